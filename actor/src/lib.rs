@@ -1,0 +1,1 @@
+//! hippo-actor (placeholder until its issue lands).

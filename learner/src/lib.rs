@@ -1,0 +1,1 @@
+//! hippo-learner (placeholder until its issue lands).

@@ -1,0 +1,188 @@
+//! The parts of the one-per-run TOML config that more than one process reads.
+//!
+//! A run has one config file (`deploy/configs/*.toml`) with a section per concern: `[run]` and
+//! `[algo]` are defined here because the replay server and the learner must agree on them; every
+//! binary's own section (`[replay]`, `[learner]`, `[actor]`, `[sim]`) is defined in its crate. Each
+//! binary reads the sections it needs with [`section`]; unknown keys inside a section are errors
+//! (a typo must not silently fall back to a default). Every default is documented on its field and
+//! mirrored, with the same value, in `deploy/configs/default.toml` (a test checks they agree).
+
+use std::path::Path;
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Errors reading a run config.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {source}")]
+    Read { path: String, source: std::io::Error },
+    #[error("config {path} is not valid TOML: {source}")]
+    Parse { path: String, source: Box<toml::de::Error> },
+    #[error("config section [{section}]: {message}")]
+    Section { section: String, message: String },
+    #[error("config value {key} = {value}: {why}")]
+    Invalid { key: &'static str, value: String, why: &'static str },
+}
+
+/// Reads a config file into a TOML table (sections are picked out with [`section`]).
+pub fn load_table(path: &Path) -> Result<toml::Table, ConfigError> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|source| ConfigError::Read { path: path.display().to_string(), source })?;
+    parse_table(&text).map_err(|e| match e {
+        ConfigError::Parse { source, .. } => {
+            ConfigError::Parse { path: path.display().to_string(), source }
+        }
+        other => other,
+    })
+}
+
+/// Parses TOML text into a table.
+pub fn parse_table(text: &str) -> Result<toml::Table, ConfigError> {
+    text.parse::<toml::Table>()
+        .map_err(|source| ConfigError::Parse { path: "<text>".into(), source: Box::new(source) })
+}
+
+/// Deserializes section `name` of `table`, or `T::default()` when the section is absent.
+pub fn section<T: DeserializeOwned + Default>(table: &toml::Table, name: &str) -> Result<T, ConfigError> {
+    match table.get(name) {
+        None => Ok(T::default()),
+        Some(v) => v
+            .clone()
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Section { section: name.into(), message: e.message().to_string() }),
+    }
+}
+
+/// `[run]`: identity and plumbing shared by every process of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Prefixes every shared-memory resource of the run, so concurrent runs never meet.
+    /// Letters, digits, '-' and '_' only, at most 32 characters. Default "hippo".
+    pub run_id: String,
+    /// Address the metrics servers bind to. Default "127.0.0.1".
+    pub metrics_host: String,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig { run_id: "hippo".into(), metrics_host: "127.0.0.1".into() }
+    }
+}
+
+impl RunConfig {
+    /// Checks the run id is usable as a resource-name prefix.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let ok = !self.run_id.is_empty()
+            && self.run_id.len() <= 32
+            && self.run_id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+        if ok {
+            Ok(())
+        } else {
+            Err(ConfigError::Invalid {
+                key: "run.run_id",
+                value: self.run_id.clone(),
+                why: "use 1-32 of [A-Za-z0-9_-]",
+            })
+        }
+    }
+}
+
+/// How the RPA penalty is charged (paper eq. 3 vs. Algorithm 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RpaMode {
+    /// Only on the intervention onset M_t = 1, M_{t-1} = 0 (eq. 3). Default.
+    Onset,
+    /// On every intervened step (Algorithm 1's r' = r - 2.5 delta(M_t = 1)).
+    EveryStep,
+}
+
+/// `[algo]`: HI-PPO switches and the return / priority constants the replay server (targets at
+/// insert) and the learner (loss, priorities) must share.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AlgoConfig {
+    /// EEM: let the supervisor take over (M_t = 1). Off: no interventions at all. Default true.
+    pub eem: bool,
+    /// RPA: add `rpa_lambda` to the reward on interventions. Default true.
+    pub rpa: bool,
+    /// BCS: behaviour-cloning similarity term on human steps. Default true.
+    pub bcs: bool,
+    /// PER: prioritized sampling (off: uniform, importance weights 1). Default true.
+    pub per: bool,
+    /// KL imitation towards the human policy on human steps. Default true.
+    pub kl: bool,
+    /// RPA penalty lambda (paper: -2.5). Default -2.5.
+    pub rpa_lambda: f32,
+    /// Where the RPA penalty is charged. Default onset.
+    pub rpa_mode: RpaMode,
+    /// Discount gamma. Default 0.99.
+    pub gamma: f32,
+    /// GAE lambda. Default 0.95.
+    pub gae_lambda: f32,
+    /// n of the n-step V_target (paper sec. 3.3). Default 5.
+    pub n_step: u32,
+    /// Priority exponent alpha in P(i) = rho_i^alpha / sum rho^alpha. Default 0.6.
+    pub per_alpha: f32,
+    /// beta in rho_i: weight of the human-RL advantage gap. Default 1.0.
+    pub per_gap_beta: f32,
+    /// epsilon in rho_i, > 0. Default 0.01.
+    pub per_epsilon: f32,
+    /// Data acted by a policy more than this many versions behind the learner is evicted. Default 8.
+    pub max_policy_lag: u64,
+}
+
+impl Default for AlgoConfig {
+    fn default() -> Self {
+        AlgoConfig {
+            eem: true,
+            rpa: true,
+            bcs: true,
+            per: true,
+            kl: true,
+            rpa_lambda: -2.5,
+            rpa_mode: RpaMode::Onset,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            n_step: 5,
+            per_alpha: 0.6,
+            per_gap_beta: 1.0,
+            per_epsilon: 0.01,
+            max_policy_lag: 8,
+        }
+    }
+}
+
+impl AlgoConfig {
+    /// Plain PPO: every HI-PPO component off.
+    pub fn plain_ppo() -> Self {
+        AlgoConfig { eem: false, rpa: false, bcs: false, per: false, kl: false, ..Default::default() }
+    }
+
+    /// Range checks that serde cannot express.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |key, value: f32, why| Err(ConfigError::Invalid { key, value: value.to_string(), why });
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return bad("algo.gamma", self.gamma, "must be in [0, 1]");
+        }
+        if !(0.0..=1.0).contains(&self.gae_lambda) {
+            return bad("algo.gae_lambda", self.gae_lambda, "must be in [0, 1]");
+        }
+        if !(self.per_epsilon > 0.0 && self.per_epsilon.is_finite()) {
+            return bad("algo.per_epsilon", self.per_epsilon, "must be > 0");
+        }
+        if !(0.0..=2.0).contains(&self.per_alpha) {
+            return bad("algo.per_alpha", self.per_alpha, "must be in [0, 2]");
+        }
+        if !self.rpa_lambda.is_finite() || !self.per_gap_beta.is_finite() || self.per_gap_beta < 0.0 {
+            return bad("algo.rpa_lambda/per_gap_beta", self.per_gap_beta, "must be finite, beta >= 0");
+        }
+        if self.n_step == 0 {
+            return Err(ConfigError::Invalid { key: "algo.n_step", value: "0".into(), why: "must be >= 1" });
+        }
+        Ok(())
+    }
+}

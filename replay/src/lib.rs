@@ -1,0 +1,1 @@
+//! hippo-replay (placeholder until its issue lands).

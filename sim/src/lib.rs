@@ -1,0 +1,20 @@
+//! hippo-sim: the colon simulator.
+//!
+//! Architecture invariant: a pure, deterministic library. It knows nothing of torch, iceoryx2 or
+//! tokio; the same seed and the same actions give the same frames, rewards and metrics.
+
+// Geometry and vision (colon shapes, meshes, camera, target detection).
+pub mod colon;
+pub mod render;
+pub mod target;
+
+// Dynamics, task and evaluation (endoscope, contacts, reward, safety, metrics, expert, env).
+pub mod endoscope;
+pub mod env;
+pub mod expert;
+pub mod metrics;
+pub mod physics;
+pub mod reward;
+pub mod safety;
+pub mod supervisor;
+pub mod vecenv;

@@ -1,0 +1,1 @@
+//! hippo-tests (placeholder until its issue lands).
