@@ -1,0 +1,160 @@
+//! `[launch]`: what the launcher itself needs from the run's config file.
+
+use serde::{Deserialize, Serialize};
+
+use hippo_proto::config::ConfigError;
+
+/// The `[launch]` section. Every default is mirrored in `deploy/configs/default.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LaunchConfig {
+    /// Actor processes; 0 picks one per CPU core. Default 0.
+    pub actors: u32,
+    /// Training time before an orderly stop, seconds; 0 runs until Ctrl-C. Default 900 (15 min).
+    pub duration_s: f64,
+    /// Seconds between progress lines. Default 10.
+    pub progress_interval_s: f64,
+    /// First restart delay of a crashed process, seconds; doubles per crash. Default 1.
+    pub restart_backoff_initial_s: f64,
+    /// Largest restart delay, seconds. Default 30.
+    pub restart_backoff_max_s: f64,
+    /// Crashes of one process after which the run is stopped. Default 20.
+    pub max_restarts: u32,
+    /// Grace period after SIGTERM before SIGKILL, seconds. Default 30.
+    pub stop_timeout_s: f64,
+    /// Start a Prometheus server scraping every process when `prometheus` is on PATH. Default true.
+    pub prometheus: bool,
+    /// Colon the final evaluation runs on (the paper's test colon). Default 3.
+    pub eval_colon: u8,
+    /// Episodes of the final evaluation; 0 skips it. Default 3.
+    pub eval_episodes: u32,
+    /// Folder that holds one sub-folder per run. Default "runs".
+    pub runs_dir: String,
+}
+
+impl Default for LaunchConfig {
+    fn default() -> Self {
+        LaunchConfig {
+            actors: 0,
+            duration_s: 900.0,
+            progress_interval_s: 10.0,
+            restart_backoff_initial_s: 1.0,
+            restart_backoff_max_s: 30.0,
+            max_restarts: 20,
+            stop_timeout_s: 30.0,
+            prometheus: true,
+            eval_colon: 3,
+            eval_episodes: 3,
+            runs_dir: "runs".into(),
+        }
+    }
+}
+
+impl LaunchConfig {
+    /// Range checks serde cannot express.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |key: &'static str, value: f64, why| {
+            Err(ConfigError::Invalid { key, value: value.to_string(), why })
+        };
+        if !(self.duration_s >= 0.0 && self.duration_s.is_finite()) {
+            return bad("launch.duration_s", self.duration_s, "must be >= 0");
+        }
+        if !(self.progress_interval_s > 0.0) {
+            return bad("launch.progress_interval_s", self.progress_interval_s, "must be > 0");
+        }
+        if !(self.restart_backoff_initial_s > 0.0
+            && self.restart_backoff_max_s >= self.restart_backoff_initial_s)
+        {
+            return bad(
+                "launch.restart_backoff_max_s",
+                self.restart_backoff_max_s,
+                "must be >= restart_backoff_initial_s > 0",
+            );
+        }
+        if !(self.stop_timeout_s > 0.0) {
+            return bad("launch.stop_timeout_s", self.stop_timeout_s, "must be > 0");
+        }
+        if self.actors > 16 {
+            return bad("launch.actors", self.actors as f64, "at most 16 (the transport's publisher limit)");
+        }
+        if !(1..=3).contains(&self.eval_colon) {
+            return bad("launch.eval_colon", self.eval_colon as f64, "must be 1, 2 or 3");
+        }
+        Ok(())
+    }
+
+    /// Actor count after resolving 0 to the number of cores.
+    pub fn actor_count(&self) -> u32 {
+        if self.actors > 0 {
+            self.actors
+        } else {
+            std::thread::available_parallelism().map(|n| n.get() as u32).unwrap_or(1).clamp(1, 16)
+        }
+    }
+}
+
+/// Applies `key.path=value` overrides (from `--set`) to a TOML table. The value is parsed as a
+/// TOML value when it parses, else taken as a string, so `--set launch.actors=3` and
+/// `--set run.run_id=abc` both work.
+pub fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), ConfigError> {
+    let (path, raw) = spec.split_once('=').ok_or(ConfigError::Invalid {
+        key: "--set",
+        value: spec.to_string(),
+        why: "expected section.key=value",
+    })?;
+    let keys: Vec<&str> = path.trim().split('.').collect();
+    if keys.len() < 2 || keys.iter().any(|k| k.is_empty()) {
+        return Err(ConfigError::Invalid {
+            key: "--set",
+            value: spec.to_string(),
+            why: "expected section.key=value",
+        });
+    }
+    let value = parse_value(raw.trim());
+    let mut cur = table;
+    for k in &keys[..keys.len() - 1] {
+        let entry = cur.entry(k.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        cur = entry.as_table_mut().ok_or(ConfigError::Invalid {
+            key: "--set",
+            value: spec.to_string(),
+            why: "path goes through a non-table value",
+        })?;
+    }
+    cur.insert(keys[keys.len() - 1].to_string(), value);
+    Ok(())
+}
+
+fn parse_value(raw: &str) -> toml::Value {
+    let doc = format!("v = {raw}");
+    match doc.parse::<toml::Table>() {
+        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.to_string())),
+        Err(_) => toml::Value::String(raw.to_string()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn overrides_parse_numbers_bools_and_strings() {
+        let mut t = toml::Table::new();
+        apply_override(&mut t, "launch.actors=3").unwrap();
+        apply_override(&mut t, "algo.kl=false").unwrap();
+        apply_override(&mut t, "run.run_id=abc-1").unwrap();
+        assert_eq!(t["launch"]["actors"].as_integer(), Some(3));
+        assert_eq!(t["algo"]["kl"].as_bool(), Some(false));
+        assert_eq!(t["run"]["run_id"].as_str(), Some("abc-1"));
+        assert!(apply_override(&mut t, "noequals").is_err());
+        assert!(apply_override(&mut t, "nosection=1").is_err());
+    }
+
+    #[test]
+    fn defaults_validate_and_bad_values_do_not() {
+        LaunchConfig::default().validate().unwrap();
+        let c = LaunchConfig { duration_s: -1.0, ..Default::default() };
+        assert!(c.validate().is_err());
+        let c = LaunchConfig { eval_colon: 7, ..Default::default() };
+        assert!(c.validate().is_err());
+    }
+}

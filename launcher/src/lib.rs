@@ -1,0 +1,21 @@
+//! hippo-launch: one training run on one machine.
+//!
+//! Starts the replay server, the learner and N actors (and Prometheus when it is installed),
+//! each with its log under `runs/<run-id>/`; restarts crashed processes with back-off; prints
+//! progress scraped from the processes' own `/metrics`; stops everything in order on Ctrl-C,
+//! SIGTERM or the end of the run's time; then evaluates the last checkpoint.
+//!
+//! It knows the other binaries only by their command lines and metric names: no library of
+//! theirs is linked, so the launcher stays small and builds without libtorch.
+
+pub mod config;
+pub mod launch;
+pub mod plan;
+pub mod ports;
+pub mod progress;
+pub mod prometheus;
+pub mod scrape;
+pub mod signals;
+pub mod supervise;
+
+pub use config::LaunchConfig;

@@ -1,0 +1,118 @@
+//! `hippo-launch`: the whole training on one machine (what `deploy/run.sh` calls).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+
+use hippo_launch::launch::{self, LaunchRequest};
+use hippo_launch::signals;
+
+/// Start, supervise and stop one hippo training run, then evaluate it.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Cli {
+    /// The run's TOML config.
+    #[arg(long, default_value = "deploy/configs/default.toml")]
+    config: PathBuf,
+    /// Reduced mode for 2 cores and a few minutes (deploy/configs/ci.toml).
+    #[arg(long)]
+    ci: bool,
+    /// Run for the configured time and print throughput figures as one JSON line at the end.
+    #[arg(long)]
+    bench: bool,
+    /// Override a config value: section.key=value (repeatable).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    set: Vec<String>,
+    /// Run id (also the run folder's name); default: derived from the clock.
+    #[arg(long)]
+    run_id: Option<String>,
+    /// Actor processes (0: one per core).
+    #[arg(long)]
+    actors: Option<u32>,
+    /// Training time in seconds (0: until Ctrl-C).
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Continue training from this learner checkpoint.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Skip the final evaluation on the test colon.
+    #[arg(long)]
+    no_eval: bool,
+    /// Folder holding the other hippo binaries (default: next to this one).
+    #[arg(long)]
+    bin_dir: Option<PathBuf>,
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt().with_env_filter(
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+    ).init();
+    let cli = Cli::parse();
+    signals::install().context("installing signal handlers")?;
+    let config_path = if cli.ci { PathBuf::from("deploy/configs/ci.toml") } else { cli.config };
+    let mut overrides = cli.set;
+    let run_id = cli.run_id.unwrap_or_else(default_run_id);
+    overrides.push(format!("run.run_id=\"{run_id}\""));
+    if let Some(a) = cli.actors {
+        overrides.push(format!("launch.actors={a}"));
+    }
+    if let Some(d) = cli.duration_s {
+        overrides.push(format!("launch.duration_s={d:?}"));
+    }
+    let bin_dir = match cli.bin_dir {
+        Some(d) => d,
+        None => std::env::current_exe()?.parent().context("binary has no folder")?.to_path_buf(),
+    };
+    let req = LaunchRequest {
+        config_path,
+        overrides,
+        bin_dir,
+        resume: cli.resume,
+        bench: cli.bench,
+        eval: !cli.no_eval && !cli.bench,
+    };
+    let out = launch::run(&req)?;
+    let e = &out.end;
+    println!(
+        "summary: {:.0}s, {} actors, {:.0} env steps, {:.0} updates (policy v{:.0}), {:.0} episodes, success {:.1}%, interventions {:.1}% of steps; run folder {}",
+        out.wall_s, out.actors, e.env_steps, e.updates, e.version, e.episodes,
+        100.0 * e.success_rate(), 100.0 * e.intervention_fraction(), out.run_dir.display()
+    );
+    for (name, n) in out.restarts.iter().filter(|(_, n)| *n > 0) {
+        println!("restarts: {name} {n}");
+    }
+    if out.shm_leftovers.is_empty() {
+        println!("shared memory: nothing of the run left in /dev/shm");
+    } else {
+        println!("shared memory: LEFT in /dev/shm: {:?}", out.shm_leftovers);
+    }
+    if cli.bench {
+        println!("{}", bench_json(&out));
+    }
+    Ok(())
+}
+
+fn default_run_id() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    format!("run-{secs}")
+}
+
+fn bench_json(out: &launch::RunOutcome) -> String {
+    let (s, e, w) = (&out.start, &out.end, out.window_s);
+    let lag_n = e.lag_count - s.lag_count;
+    let v = serde_json::json!({
+        "window_s": w,
+        "actors": out.actors,
+        "env_steps_per_s": (e.inserted - s.inserted) / w,
+        "actor_env_steps_per_s": (e.env_steps - s.env_steps) / w,
+        "learner_samples_per_s": (e.samples - s.samples) / w,
+        "learner_updates_per_s": (e.updates - s.updates) / w,
+        "learner_idle_fraction": ((e.learner_wait_s - s.learner_wait_s) / w).clamp(0.0, 1.0),
+        "mean_policy_lag": if lag_n > 0.0 { (e.lag_sum - s.lag_sum) / lag_n } else { 0.0 },
+    });
+    v.to_string()
+}

@@ -1,0 +1,239 @@
+//! Keeps the run's processes alive and stops them in order.
+
+use std::fs::OpenOptions;
+use std::os::unix::process::CommandExt;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use thiserror::Error;
+
+use crate::plan::{ProcSpec, Role};
+
+#[derive(Debug, Error)]
+pub enum SuperviseError {
+    #[error("cannot start {name} ({program}): {source}")]
+    Spawn { name: String, program: String, source: std::io::Error },
+    #[error("cannot open log {path}: {source}")]
+    Log { path: String, source: std::io::Error },
+    #[error("{name} crashed {count} times; giving up")]
+    TooManyRestarts { name: String, count: u32 },
+}
+
+/// Restart delays: doubling from `initial_s` up to `max_s`.
+#[derive(Debug, Clone, Copy)]
+pub struct Backoff {
+    pub initial_s: f64,
+    pub max_s: f64,
+}
+
+impl Backoff {
+    /// Delay before restart number `n` (1 for the first restart).
+    pub fn delay(&self, n: u32) -> Duration {
+        let d = self.initial_s * 2f64.powi(n.saturating_sub(1).min(30) as i32);
+        Duration::from_secs_f64(d.min(self.max_s))
+    }
+}
+
+/// One supervised process.
+pub struct Managed {
+    pub spec: ProcSpec,
+    child: Option<Child>,
+    pub restarts: u32,
+    restart_at: Option<Instant>,
+    pub last_exit: Option<ExitStatus>,
+}
+
+impl Managed {
+    pub fn new(spec: ProcSpec) -> Self {
+        Managed { spec, child: None, restarts: 0, restart_at: None, last_exit: None }
+    }
+
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(|c| c.id())
+    }
+
+    pub fn running(&self) -> bool {
+        self.child.is_some()
+    }
+
+    /// Starts the process with stdout and stderr appended to its log.
+    pub fn start(&mut self) -> Result<(), SuperviseError> {
+        let log = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.spec.log)
+            .map_err(|source| SuperviseError::Log { path: self.spec.log.display().to_string(), source })?;
+        let err = log
+            .try_clone()
+            .map_err(|source| SuperviseError::Log { path: self.spec.log.display().to_string(), source })?;
+        let mut cmd = Command::new(&self.spec.program);
+        cmd.args(&self.spec.args).stdin(Stdio::null()).stdout(log).stderr(err);
+        // Own process group: a terminal's Ctrl-C reaches only the launcher, which stops the
+        // children in order. Parent-death signal: if the launcher itself is killed, the children
+        // get SIGTERM instead of running on unsupervised.
+        cmd.process_group(0);
+        // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+        unsafe {
+            cmd.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        let child = cmd.spawn().map_err(|source| SuperviseError::Spawn {
+            name: self.spec.name.clone(),
+            program: self.spec.program.display().to_string(),
+            source,
+        })?;
+        tracing::info!(name = %self.spec.name, pid = child.id(), "started");
+        self.child = Some(child);
+        self.restart_at = None;
+        Ok(())
+    }
+
+    /// Reaps the process if it exited; returns its status once.
+    pub fn poll_exit(&mut self) -> Option<ExitStatus> {
+        let child = self.child.as_mut()?;
+        match child.try_wait() {
+            Ok(Some(status)) => {
+                self.child = None;
+                self.last_exit = Some(status);
+                Some(status)
+            }
+            Ok(None) => None,
+            Err(e) => {
+                tracing::warn!(name = %self.spec.name, error = %e, "wait failed");
+                None
+            }
+        }
+    }
+
+    /// Schedules a restart after the back-off; errors past `max_restarts`.
+    pub fn schedule_restart(&mut self, backoff: Backoff, max_restarts: u32) -> Result<Duration, SuperviseError> {
+        self.restarts += 1;
+        if self.restarts > max_restarts {
+            return Err(SuperviseError::TooManyRestarts { name: self.spec.name.clone(), count: self.restarts });
+        }
+        let d = backoff.delay(self.restarts);
+        self.restart_at = Some(Instant::now() + d);
+        Ok(d)
+    }
+
+    /// True when a scheduled restart is due.
+    pub fn restart_due(&self, now: Instant) -> bool {
+        self.child.is_none() && self.restart_at.is_some_and(|t| now >= t)
+    }
+
+    /// Sends `sig` to the process (no-op when not running).
+    pub fn signal(&self, sig: i32) {
+        if let Some(pid) = self.pid() {
+            // SAFETY: kill(2) on a pid we spawned and have not reaped yet.
+            unsafe {
+                libc::kill(pid as i32, sig);
+            }
+        }
+    }
+
+    /// SIGTERM, wait up to `grace`, then SIGKILL. Returns the exit status if it was reaped.
+    pub fn stop(&mut self, grace: Duration) -> Option<ExitStatus> {
+        self.restart_at = None;
+        self.child.as_ref()?;
+        self.signal(libc::SIGTERM);
+        let deadline = Instant::now() + grace;
+        while Instant::now() < deadline {
+            if let Some(st) = self.poll_exit() {
+                return Some(st);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        tracing::warn!(name = %self.spec.name, "did not stop in {:?}; SIGKILL", grace);
+        self.signal(libc::SIGKILL);
+        let child = self.child.as_mut()?;
+        let st = child.wait().ok();
+        self.child = None;
+        self.last_exit = st;
+        st
+    }
+}
+
+/// The order processes stop in: the learner first (it writes its checkpoint), then the actors,
+/// then the replay server (it writes its snapshot), then Prometheus.
+pub fn stop_rank(role: Role) -> u8 {
+    match role {
+        Role::Learner => 0,
+        Role::Actor(_) => 1,
+        Role::Replay => 2,
+        Role::Prometheus => 3,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plan::Role;
+
+    fn spec(prog: &str, args: &[&str], log: &std::path::Path) -> ProcSpec {
+        ProcSpec {
+            name: "t".into(),
+            role: Role::Actor(0),
+            program: prog.into(),
+            args: args.iter().map(|s| s.to_string()).collect(),
+            log: log.to_path_buf(),
+            metrics_port: None,
+        }
+    }
+
+    #[test]
+    fn backoff_doubles_and_saturates() {
+        let b = Backoff { initial_s: 1.0, max_s: 5.0 };
+        assert_eq!(b.delay(1), Duration::from_secs(1));
+        assert_eq!(b.delay(2), Duration::from_secs(2));
+        assert_eq!(b.delay(3), Duration::from_secs(4));
+        assert_eq!(b.delay(4), Duration::from_secs(5));
+        assert_eq!(b.delay(400), Duration::from_secs(5));
+    }
+
+    #[test]
+    fn restarts_a_crashed_process_and_gives_up_after_the_limit() {
+        let dir = std::env::temp_dir().join(format!("hippo-launch-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let log = dir.join("t.log");
+        let mut m = Managed::new(spec("/bin/sh", &["-c", "echo ran; exit 3"], &log));
+        let b = Backoff { initial_s: 0.01, max_s: 0.01 };
+        for round in 0..3 {
+            m.start().unwrap();
+            let st = loop {
+                if let Some(st) = m.poll_exit() {
+                    break st;
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            };
+            assert_eq!(st.code(), Some(3));
+            if round < 2 {
+                m.schedule_restart(b, 2).unwrap();
+                std::thread::sleep(Duration::from_millis(20));
+                assert!(m.restart_due(Instant::now()));
+            } else {
+                assert!(matches!(m.schedule_restart(b, 2), Err(SuperviseError::TooManyRestarts { .. })));
+            }
+        }
+        let text = std::fs::read_to_string(&log).unwrap();
+        assert_eq!(text.matches("ran").count(), 3);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn stop_escalates_to_sigkill() {
+        let dir = std::env::temp_dir().join(format!("hippo-launch-stop-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut m = Managed::new(spec("/bin/sh", &["-c", "trap '' TERM; exec sleep 30"], &dir.join("l")));
+        m.start().unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+        let st = m.stop(Duration::from_millis(300)).unwrap();
+        use std::os::unix::process::ExitStatusExt;
+        assert_eq!(st.signal(), Some(libc::SIGKILL));
+        assert!(!m.running());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
