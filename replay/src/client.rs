@@ -1,0 +1,142 @@
+//! The learner's side of the replay protocol over proto's transport: request a minibatch, get
+//! the matching answer, send priorities back.
+//!
+//! Requests and answers are matched by `request_id` (plain pub-sub, see proto's transport docs);
+//! an answer to an older request (one that timed out on this side) is skipped.
+
+use std::time::{Duration, Instant};
+
+use hippo_proto::transport::{Publisher, Received, Subscriber, Transport, TransportError};
+use hippo_proto::{
+    BatchStatus, MAX_BATCH, PROTOCOL_VERSION, PriorityItem, PriorityUpdate, SampleRequest,
+    SampledBatch, TransitionKey,
+};
+use thiserror::Error;
+
+use crate::pod::boxed_zeroed;
+
+#[derive(Debug, Error)]
+pub enum ClientError {
+    #[error("transport: {0}")]
+    Transport(#[from] TransportError),
+    #[error("the replay server refused request {request_id} as malformed")]
+    BadRequest { request_id: u64 },
+    #[error("the replay server answered with unknown status {0}")]
+    UnknownStatus(u32),
+}
+
+/// The outcome of one [`ReplayClient::sample`].
+pub enum Draw {
+    /// The minibatch, still in shared memory: copy out what you need, then drop it.
+    Batch(Received<SampledBatch>),
+    /// The server's rate limiter did not serve within its timeout (too little data, or the
+    /// samples-per-insert ratio is ahead of the inserts): ask again.
+    RateLimited,
+    /// No answer within the client's timeout (server absent, restarting or stuck): ask again.
+    NoAnswer,
+}
+
+pub struct ReplayClient {
+    requests: Publisher<SampleRequest>,
+    batches: Subscriber<SampledBatch>,
+    priorities: Publisher<PriorityUpdate>,
+    next_id: u64,
+    update: Box<PriorityUpdate>,
+}
+
+impl ReplayClient {
+    pub fn new(t: &Transport) -> Result<ReplayClient, ClientError> {
+        Ok(ReplayClient {
+            requests: t.publisher::<SampleRequest>()?,
+            batches: t.subscriber::<SampledBatch>()?,
+            priorities: t.publisher::<PriorityUpdate>()?,
+            next_id: 1,
+            update: boxed_zeroed::<PriorityUpdate>(),
+        })
+    }
+
+    /// Asks for `batch` (1..=MAX_BATCH) transitions drawn with importance exponent `beta_is`,
+    /// stating the learner's policy version (which drives lag eviction), and waits at most
+    /// `timeout` for the answer.
+    pub fn sample(
+        &mut self,
+        batch: u32,
+        learner_version: u64,
+        beta_is: f32,
+        timeout: Duration,
+    ) -> Result<Draw, ClientError> {
+        let request_id = self.next_id;
+        self.next_id += 1;
+        let req = SampleRequest {
+            protocol: PROTOCOL_VERSION,
+            batch: batch.clamp(1, MAX_BATCH as u32),
+            request_id,
+            learner_version,
+            beta_is,
+            _reserved: 0,
+        };
+        match self.requests.send_copy(&req) {
+            Ok(_) => {}
+            Err(TransportError::SendTimeout { .. }) => return Ok(Draw::NoAnswer),
+            Err(e) => return Err(e.into()),
+        }
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(Draw::NoAnswer);
+            }
+            let b = match self.batches.receive(left) {
+                Ok(Some(b)) if b.header.request_id == request_id => b,
+                Ok(Some(_)) | Ok(None) => continue,
+                Err(e) if !e.is_fatal() => continue,
+                Err(e) => return Err(e.into()),
+            };
+            return match BatchStatus::from_u32(b.header.status) {
+                Some(BatchStatus::Ok) => Ok(Draw::Batch(b)),
+                Some(BatchStatus::RateLimited) => Ok(Draw::RateLimited),
+                Some(BatchStatus::BadRequest) => Err(ClientError::BadRequest { request_id }),
+                None => Err(ClientError::UnknownStatus(b.header.status)),
+            };
+        }
+    }
+
+    /// Sends new priorities rho (> 0, see [`crate::targets::priority`]) for sampled keys, in
+    /// messages of up to MAX_BATCH; a send that times out is retried until `timeout`. Returns
+    /// the messages sent.
+    pub fn send_priorities(
+        &mut self,
+        items: impl IntoIterator<Item = (TransitionKey, f32)>,
+        timeout: Duration,
+    ) -> Result<usize, ClientError> {
+        let deadline = Instant::now() + timeout;
+        let mut sent = 0;
+        let mut items = items.into_iter().peekable();
+        while items.peek().is_some() {
+            let u = &mut *self.update;
+            u.protocol = PROTOCOL_VERSION;
+            u.len = 0;
+            for (key, priority) in items.by_ref().take(MAX_BATCH) {
+                u.items[u.len as usize] = PriorityItem {
+                    key,
+                    priority,
+                    _reserved: 0,
+                };
+                u.len += 1;
+            }
+            loop {
+                match self.priorities.send_copy(&self.update) {
+                    Ok(_) => break,
+                    Err(e @ TransportError::SendTimeout { .. }) => {
+                        if Instant::now() >= deadline {
+                            return Err(e.into());
+                        }
+                    }
+                    Err(e) => return Err(e.into()),
+                }
+            }
+            sent += 1;
+        }
+        Ok(sent)
+    }
+}

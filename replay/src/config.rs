@@ -1,0 +1,184 @@
+//! `[replay]`: the replay server's own section of the run config.
+//!
+//! The shared `[run]` and `[algo]` sections come from `hippo_proto::config`; the binary reads all
+//! three with `hippo_proto::config::section` and applies its flags on top.
+
+use std::path::PathBuf;
+
+use hippo_proto::{CHUNK_LEN, MAX_BATCH};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// A value the server cannot run with.
+#[derive(Debug, Error, Clone, PartialEq)]
+#[error("config value replay.{key} = {value}: {why}")]
+pub struct ReplayConfigError {
+    pub key: &'static str,
+    pub value: String,
+    pub why: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ReplayConfig {
+    /// Store capacity, in transitions (one `StepRecord`, ~49 KB, each). Default 32768 (about
+    /// 1.6 GB): with the default ratio and lag limits the learner rarely reaches data that old.
+    pub capacity_transitions: usize,
+    /// Refuse to start when the store would need more than this fraction of the machine's
+    /// `MemAvailable` (/proc/meminfo). Default 0.8.
+    pub max_memory_fraction: f64,
+    /// Transitions stored before the first sample is served. Default 1024.
+    pub min_size_to_sample: usize,
+    /// Samples drawn per inserted transition on average (Reverb's samples-per-insert; PPO's
+    /// epochs). 0 disables the ratio: only `min_size_to_sample` gates sampling and inserts never
+    /// wait. Default 4.0.
+    pub samples_per_insert: f64,
+    /// Tolerance of the ratio (Reverb's error buffer), in samples: how far the sample count may
+    /// run ahead of or behind `samples_per_insert` x inserts. Must be at least
+    /// (MAX_BATCH + CHUNK_LEN x samples_per_insert) / 2 = 160 at the default ratio, which makes a
+    /// deadlock of the two sides impossible (see `limiter`). Default 4096 (16 batches of 256).
+    pub rate_tolerance_samples: f64,
+    /// Longest time a sample request waits for the rate limiter before the learner gets
+    /// `BatchStatus::RateLimited`, seconds. Default 1.0.
+    pub sample_timeout_s: f64,
+    /// Longest time an insert waits while inserts are ahead of the ratio, seconds; then it is
+    /// stored anyway and counted (`hippo_replay_rate_limiter_timeouts_total{side="insert"}`).
+    /// Default 2.0.
+    pub insert_timeout_s: f64,
+    /// Priority rho (before the exponent alpha) new data gets while the store is empty; after that
+    /// new data enters at the current maximum. Default 1.0.
+    pub initial_priority: f32,
+    /// Seed of the sampler's RNG (stratified sampling). Default 0.
+    pub seed: u64,
+    /// TCP port of the Prometheus `/metrics` endpoint on `run.metrics_host`; 0 disables it.
+    /// Default 9102.
+    pub metrics_port: u16,
+    /// Snapshot file written on shutdown and loaded at start when present; none by default.
+    pub snapshot_path: Option<PathBuf>,
+    /// Actor incarnations tracked for duplicate / gap counting; the least recently seen is
+    /// forgotten beyond this (its later chunks count as a new incarnation). Default 4096.
+    pub max_tracked_incarnations: usize,
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        ReplayConfig {
+            capacity_transitions: 32_768,
+            max_memory_fraction: 0.8,
+            min_size_to_sample: 1024,
+            samples_per_insert: 4.0,
+            rate_tolerance_samples: 4096.0,
+            sample_timeout_s: 1.0,
+            insert_timeout_s: 2.0,
+            initial_priority: 1.0,
+            seed: 0,
+            metrics_port: 9102,
+            snapshot_path: None,
+            max_tracked_incarnations: 4096,
+        }
+    }
+}
+
+impl ReplayConfig {
+    /// The smallest tolerance that keeps the limiter deadlock-free at ratio `spi`.
+    pub fn min_tolerance(spi: f64) -> f64 {
+        (MAX_BATCH as f64 + CHUNK_LEN as f64 * spi) / 2.0
+    }
+
+    /// Range checks that serde cannot express.
+    pub fn validate(&self) -> Result<(), ReplayConfigError> {
+        let bad = |key, value: String, why: &str| {
+            Err(ReplayConfigError {
+                key,
+                value,
+                why: why.into(),
+            })
+        };
+        if self.capacity_transitions == 0 {
+            return bad("capacity_transitions", "0".into(), "must be >= 1");
+        }
+        if !(self.max_memory_fraction > 0.0 && self.max_memory_fraction <= 1.0) {
+            return bad(
+                "max_memory_fraction",
+                self.max_memory_fraction.to_string(),
+                "must be in (0, 1]",
+            );
+        }
+        if !(self.samples_per_insert.is_finite() && self.samples_per_insert >= 0.0) {
+            return bad(
+                "samples_per_insert",
+                self.samples_per_insert.to_string(),
+                "must be finite and >= 0",
+            );
+        }
+        let min_tol = Self::min_tolerance(self.samples_per_insert);
+        if self.samples_per_insert > 0.0
+            && !(self.rate_tolerance_samples.is_finite() && self.rate_tolerance_samples >= min_tol)
+        {
+            return bad(
+                "rate_tolerance_samples",
+                self.rate_tolerance_samples.to_string(),
+                &format!("must be >= (MAX_BATCH + CHUNK_LEN * samples_per_insert) / 2 = {min_tol}"),
+            );
+        }
+        for (key, v) in [
+            ("sample_timeout_s", self.sample_timeout_s),
+            ("insert_timeout_s", self.insert_timeout_s),
+        ] {
+            if !(v.is_finite() && (0.0..=3600.0).contains(&v)) {
+                return bad(key, v.to_string(), "must be in [0, 3600] seconds");
+            }
+        }
+        if !(self.initial_priority.is_finite() && self.initial_priority > 0.0) {
+            return bad(
+                "initial_priority",
+                self.initial_priority.to_string(),
+                "must be finite and > 0",
+            );
+        }
+        if self.max_tracked_incarnations == 0 {
+            return bad("max_tracked_incarnations", "0".into(), "must be >= 1");
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_parse_round_trip() {
+        let c = ReplayConfig::default();
+        c.validate().unwrap();
+        let text = toml::to_string(&c).unwrap();
+        let back: ReplayConfig = toml::from_str(&text).unwrap();
+        assert_eq!(back, c);
+        // An empty section is all defaults.
+        let empty: ReplayConfig = toml::from_str("").unwrap();
+        assert_eq!(empty, c);
+    }
+
+    #[test]
+    fn unknown_keys_are_errors() {
+        let e = toml::from_str::<ReplayConfig>("capacity = 10").unwrap_err();
+        assert!(e.to_string().contains("unknown field"), "{e}");
+    }
+
+    #[test]
+    fn too_small_tolerance_is_refused() {
+        let c = ReplayConfig {
+            rate_tolerance_samples: 100.0,
+            ..Default::default()
+        };
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.key, "rate_tolerance_samples");
+        // Ratio off: the tolerance is unused.
+        let c = ReplayConfig {
+            rate_tolerance_samples: 0.0,
+            samples_per_insert: 0.0,
+            ..Default::default()
+        };
+        c.validate().unwrap();
+    }
+}

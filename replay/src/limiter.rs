@@ -1,0 +1,164 @@
+//! The samples-per-insert rate limiter (after Reverb's `SampleToInsertRatio`), as pure decisions.
+//! The server waits on these under its lock with a condition variable and a deadline.
+//!
+//! With I transitions inserted, S sampled, ratio r and tolerance e, let diff = r I - S and
+//! min_diff = r m - e, max_diff = r m + e for the minimum size m. Then
+//! - a sample of B may proceed when size >= m and diff - B >= min_diff;
+//! - an insert of n may proceed when size < m (filling up is never held back) or
+//!   diff + r n <= max_diff.
+//!
+//! No deadlock: if a sample of B is blocked with size >= m, then diff < min_diff + B; an insert of
+//! n <= CHUNK_LEN blocked at the same time needs diff > max_diff - r n = min_diff + 2e - r n. Both
+//! hold only if 2e < B + r n <= MAX_BATCH + r CHUNK_LEN, which `ReplayConfig::validate` excludes.
+//! If the sample is blocked by size < m, inserts are free. So one side can always move, and the
+//! timeouts only matter when the other process is absent or dead.
+//!
+//! Inserts that wait out their timeout are stored anyway (counted): the limiter shapes the rate,
+//! it never drops data. A snapshot carries I and S, so after a restart the ratio continues.
+
+/// Limiter parameters (from `ReplayConfig`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RateLimiter {
+    pub min_size: usize,
+    /// Samples per insert; 0 disables the ratio.
+    pub samples_per_insert: f64,
+    pub tolerance: f64,
+}
+
+/// Counters the decisions depend on.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct LimiterState {
+    /// Transitions inserted (I).
+    pub inserted: u64,
+    /// Transitions sampled (S).
+    pub sampled: u64,
+    /// Transitions stored now.
+    pub size: usize,
+}
+
+impl RateLimiter {
+    fn diff(&self, s: &LimiterState) -> f64 {
+        self.samples_per_insert * s.inserted as f64 - s.sampled as f64
+    }
+
+    fn min_diff(&self) -> f64 {
+        self.samples_per_insert * self.min_size as f64 - self.tolerance
+    }
+
+    fn max_diff(&self) -> f64 {
+        self.samples_per_insert * self.min_size as f64 + self.tolerance
+    }
+
+    /// May a minibatch of `batch` be sampled now?
+    pub fn can_sample(&self, s: &LimiterState, batch: usize) -> bool {
+        if s.size == 0 || s.size < self.min_size {
+            return false;
+        }
+        if self.samples_per_insert <= 0.0 {
+            return true;
+        }
+        self.diff(s) - batch as f64 >= self.min_diff()
+    }
+
+    /// May `n` transitions be inserted now?
+    pub fn can_insert(&self, s: &LimiterState, n: usize) -> bool {
+        if self.samples_per_insert <= 0.0 || s.size < self.min_size {
+            return true;
+        }
+        self.diff(s) + self.samples_per_insert * n as f64 <= self.max_diff()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const L: RateLimiter = RateLimiter {
+        min_size: 10,
+        samples_per_insert: 2.0,
+        tolerance: 6.0,
+    };
+
+    #[test]
+    fn min_size_gates_sampling() {
+        let s = LimiterState {
+            inserted: 9,
+            sampled: 0,
+            size: 9,
+        };
+        assert!(!L.can_sample(&s, 1));
+        let s = LimiterState {
+            inserted: 10,
+            sampled: 0,
+            size: 10,
+        };
+        // diff = 20, min_diff = 14: up to 6 samples.
+        assert!(L.can_sample(&s, 6));
+        assert!(!L.can_sample(&s, 7));
+    }
+
+    #[test]
+    fn ratio_and_tolerance_by_hand() {
+        // I = 20, S = 20: diff = 20; min_diff = 14, max_diff = 26.
+        let s = LimiterState {
+            inserted: 20,
+            sampled: 20,
+            size: 20,
+        };
+        assert!(L.can_sample(&s, 6));
+        assert!(!L.can_sample(&s, 7));
+        // Insert of 3: 20 + 6 = 26 <= 26 ok; insert of 4: 28 > 26 blocked.
+        assert!(L.can_insert(&s, 3));
+        assert!(!L.can_insert(&s, 4));
+        // Below the minimum size inserts are free whatever the ratio says.
+        let s = LimiterState {
+            inserted: 1000,
+            sampled: 0,
+            size: 9,
+        };
+        assert!(L.can_insert(&s, 16));
+    }
+
+    #[test]
+    fn disabled_ratio_only_gates_on_size() {
+        let l = RateLimiter {
+            samples_per_insert: 0.0,
+            ..L
+        };
+        let s = LimiterState {
+            inserted: 10,
+            sampled: 1_000_000,
+            size: 10,
+        };
+        assert!(l.can_sample(&s, 256));
+        assert!(l.can_insert(&s, 16));
+        assert!(!l.can_sample(&LimiterState { size: 0, ..s }, 1));
+    }
+
+    #[test]
+    fn one_side_can_always_move_at_the_minimum_tolerance() {
+        // Exhaustive over a grid of states: with tolerance = min_tolerance, whenever a full batch
+        // is blocked at size >= min, a full chunk may be inserted.
+        let spi = 4.0;
+        let l = RateLimiter {
+            min_size: 300,
+            samples_per_insert: spi,
+            tolerance: crate::config::ReplayConfig::min_tolerance(spi),
+        };
+        for inserted in 300..700u64 {
+            for sampled in (0..3000u64).step_by(7) {
+                let s = LimiterState {
+                    inserted,
+                    sampled,
+                    size: 300,
+                };
+                if !l.can_sample(&s, hippo_proto::MAX_BATCH) {
+                    assert!(
+                        l.can_insert(&s, hippo_proto::CHUNK_LEN),
+                        "deadlock at {s:?}"
+                    );
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,72 @@
+//! hippo-replay: the replay server process (a thin shell over `hippo_replay`).
+//!
+//! Prints one JSON summary (exact counts, actor streams) as its last stdout line at shutdown.
+
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use hippo_proto::metrics::MetricsServer;
+use hippo_proto::transport::{Transport, TransportMetrics};
+use hippo_replay::ReplayServer;
+use hippo_replay::cli::Args;
+use hippo_replay::service::Service;
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let args = Args::parse();
+    let cfg = args.resolve()?;
+    let snapshot = cfg.replay.snapshot_path.clone();
+    if args.check {
+        ReplayServer::check(&cfg.replay, &cfg.algo)?;
+        if let Some(path) = snapshot.as_deref().filter(|p| p.exists()) {
+            // A snapshot that would not load must fail the check, not the start.
+            let probe = ReplayServer::with_store(cfg.replay.clone(), cfg.algo.clone())?;
+            probe
+                .load_snapshot(path)
+                .with_context(|| format!("snapshot {}", path.display()))?;
+        }
+        println!("config ok");
+        return Ok(());
+    }
+    let server = Arc::new(ReplayServer::new(cfg.replay.clone(), cfg.algo.clone())?);
+    if let Some(path) = snapshot.as_deref().filter(|p| p.exists()) {
+        let n = server
+            .load_snapshot(path)
+            .with_context(|| format!("loading snapshot {}", path.display()))?;
+        tracing::info!("loaded {n} transitions from {}", path.display());
+    }
+    let registry = server.metrics().registry.clone();
+    let transport = Transport::new(
+        &cfg.run,
+        "replay",
+        cfg.transport.clone(),
+        TransportMetrics::register(&registry)?,
+    )?;
+    let _metrics = match cfg.replay.metrics_port {
+        0 => None,
+        port => Some(MetricsServer::start(registry, &cfg.run.metrics_host, port)?),
+    };
+    let service = Service::start(server.clone(), transport)?;
+    tracing::info!(run_id = %cfg.run.run_id, "replay server running");
+    let result = service.run_until_stopped();
+    tracing::info!("shutting down");
+    if let Some(path) = snapshot.as_deref() {
+        let bytes = server
+            .write_snapshot(path)
+            .with_context(|| format!("writing snapshot {}", path.display()))?;
+        tracing::info!(
+            "snapshot of {} transitions ({bytes} bytes) written to {}",
+            server.len(),
+            path.display()
+        );
+    }
+    println!("{}", serde_json::to_string(&server.summary())?);
+    result?;
+    Ok(())
+}

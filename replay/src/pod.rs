@@ -1,0 +1,29 @@
+//! Heap allocation of the large wire types without building them on the stack.
+//!
+//! A `Chunk` is ~788 KB and a `SampledBatch` ~12.6 MB: a stack temporary would overflow a thread's
+//! stack, and `vec![x; n]` of a struct writes every byte through a clone. These helpers hand out
+//! zero-filled heap memory, valid for proto's [`Pod`] types (every bit pattern is a valid value).
+
+use std::collections::TryReserveError;
+
+use hippo_proto::transport::Pod;
+
+/// A zero-filled `Box<T>`.
+pub fn boxed_zeroed<T: Pod>() -> Box<T> {
+    // SAFETY: `Pod` promises every bit pattern, all-zero included, is a valid `T`.
+    unsafe { Box::<T>::new_zeroed().assume_init() }
+}
+
+/// A zero-filled `Vec<T>` of length `n`, every page written (committed) now, or an error when the
+/// allocation is refused, instead of an abort.
+pub fn zeroed_vec<T: Pod>(n: usize) -> Result<Vec<T>, TryReserveError> {
+    let mut v: Vec<T> = Vec::new();
+    v.try_reserve_exact(n)?;
+    // SAFETY: capacity >= n was reserved above; zero bytes are a valid `T` (`Pod`), so setting
+    // the length to n exposes only initialised values.
+    unsafe {
+        std::ptr::write_bytes(v.as_mut_ptr(), 0, n);
+        v.set_len(n);
+    }
+    Ok(v)
+}

@@ -1,0 +1,685 @@
+//! The replay server core: insert, sample, priority updates, eviction, rate limiting, snapshots.
+//! Transport-free and thread-safe: the binary's intake and learner threads (and the tests) call
+//! it directly.
+//!
+//! One mutex guards the store; targets are computed before taking it. Waits for the rate limiter
+//! release the mutex (condition variable) and always end: at their timeout, or at `shutdown()`.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Condvar, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use hippo_proto::config::AlgoConfig;
+use hippo_proto::{
+    BatchHeader, BatchStatus, CHUNK_LEN, Chunk, ChunkHeader, MAX_BATCH, PROTOCOL_VERSION,
+    PriorityUpdate, SampleRequest, SampledBatch, WireError,
+};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use thiserror::Error;
+
+use crate::actors::{ActorTracker, SeqVerdict};
+use crate::config::{ReplayConfig, ReplayConfigError};
+use crate::limiter::{LimiterState, RateLimiter};
+use crate::memory::{MemoryError, check_budget, mem_available_bytes};
+use crate::metrics::Metrics;
+use crate::pod::boxed_zeroed;
+use crate::snapshot::{self, SnapshotError, SnapshotReader, SnapshotState};
+use crate::store::{SampledInfo, Store, StoreError, UpdateVerdict};
+use crate::targets::{StepTargets, TargetError, chunk_targets};
+
+/// The server could not start.
+#[derive(Debug, Error)]
+pub enum StartError {
+    #[error(transparent)]
+    Config(#[from] ReplayConfigError),
+    #[error("invalid [algo] section: {0}")]
+    Algo(#[from] hippo_proto::config::ConfigError),
+    #[error(transparent)]
+    Memory(#[from] MemoryError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("metrics: {0}")]
+    Metrics(#[from] prometheus::Error),
+}
+
+/// Why a chunk was refused (each counted in `hippo_replay_rejected_total{cause}`).
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum InsertError {
+    #[error("invalid chunk from actor {actor_id}: {source}")]
+    Invalid { actor_id: u32, source: WireError },
+    #[error("duplicate chunk: actor {actor_id} incarnation {incarnation:#x} seq {seq}")]
+    Duplicate {
+        actor_id: u32,
+        incarnation: u64,
+        seq: u64,
+    },
+    #[error("chunk from actor {actor_id}: {source}")]
+    Targets { actor_id: u32, source: TargetError },
+}
+
+impl InsertError {
+    pub fn cause(&self) -> &'static str {
+        match self {
+            InsertError::Invalid { source, .. } => source.cause(),
+            InsertError::Duplicate { .. } => "duplicate",
+            InsertError::Targets { .. } => "targets",
+        }
+    }
+}
+
+/// A chunk that was not refused.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Inserted {
+    /// Stored; `fifo_evicted` older transitions were overwritten; `limiter_timed_out` when it
+    /// waited out the insert timeout first.
+    Stored {
+        transitions: usize,
+        fifo_evicted: usize,
+        limiter_timed_out: bool,
+    },
+    /// Acted by a policy already more than `max_policy_lag` versions behind the learner: counted
+    /// as `evicted{cause="lag_at_insert"}` and not stored.
+    TooOld { transitions: usize },
+}
+
+/// Exact counts since this process started (the final JSON summary).
+#[derive(Debug, Clone, PartialEq, Default, Serialize)]
+pub struct Counts {
+    /// Chunks handed to `insert` (the transport drops invalid ones before: see `rejected`).
+    pub received_chunks: u64,
+    pub stored_chunks: u64,
+    pub stored_transitions: u64,
+    /// Refused messages by cause (chunks, requests and priority updates), including those the
+    /// transport refused on receipt.
+    pub rejected: BTreeMap<String, u64>,
+    pub evicted_fifo: u64,
+    pub evicted_lag: u64,
+    pub evicted_lag_at_insert: u64,
+    pub sampled_transitions: u64,
+    pub batches_ok: u64,
+    pub batches_rate_limited: u64,
+    pub batches_bad_request: u64,
+    pub priority_updates_applied: u64,
+    pub priority_updates_stale: u64,
+    pub insert_waits: u64,
+    pub insert_timeouts: u64,
+    pub sample_waits: u64,
+    pub sample_timeouts: u64,
+    pub snapshot_loaded_transitions: u64,
+    pub batch_send_timeouts: u64,
+}
+
+/// One actor stream in the summary.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StreamSummary {
+    pub actor_id: u32,
+    pub incarnation: u64,
+    pub accepted: u64,
+    pub duplicates: u64,
+    pub missing: u64,
+    pub next_seq: u64,
+}
+
+/// What the binary prints at shutdown.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    pub counts: Counts,
+    pub size: usize,
+    pub capacity: usize,
+    pub learner_version: Option<u64>,
+    /// Rate limiter counters (transitions inserted and sampled, as the ratio counts them).
+    pub limiter: LimiterState,
+    pub streams: Vec<StreamSummary>,
+}
+
+/// The result of one priority-update message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct UpdateReport {
+    pub applied: usize,
+    pub stale: usize,
+}
+
+struct Inner {
+    store: Store,
+    tracker: ActorTracker,
+    limit: LimiterState,
+    learner_version: Option<u64>,
+    rng: ChaCha8Rng,
+    counts: Counts,
+    info: Box<[SampledInfo; MAX_BATCH]>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Waited {
+    No,
+    Yes,
+    TimedOut,
+}
+
+pub struct ReplayServer {
+    cfg: ReplayConfig,
+    algo: AlgoConfig,
+    limiter: RateLimiter,
+    inner: Mutex<Inner>,
+    cond: Condvar,
+    stop: AtomicBool,
+    metrics: Metrics,
+}
+
+impl ReplayServer {
+    /// Checks the config and the memory budget against this machine without allocating.
+    pub fn check(cfg: &ReplayConfig, algo: &AlgoConfig) -> Result<(), StartError> {
+        cfg.validate()?;
+        algo.validate()?;
+        let need = Store::bytes_for(cfg.capacity_transitions) as u64;
+        check_budget(
+            cfg.capacity_transitions,
+            need,
+            mem_available_bytes()?,
+            cfg.max_memory_fraction,
+        )?;
+        Ok(())
+    }
+
+    /// Checks the config and the memory budget against this machine, then allocates the store.
+    pub fn new(cfg: ReplayConfig, algo: AlgoConfig) -> Result<ReplayServer, StartError> {
+        cfg.validate()?;
+        algo.validate()?;
+        let need = Store::bytes_for(cfg.capacity_transitions) as u64;
+        check_budget(
+            cfg.capacity_transitions,
+            need,
+            mem_available_bytes()?,
+            cfg.max_memory_fraction,
+        )?;
+        tracing::info!(
+            capacity = cfg.capacity_transitions,
+            mib = need / (1 << 20),
+            "allocating the replay store"
+        );
+        Self::with_store(cfg, algo)
+    }
+
+    /// [`new`](Self::new) without the memory check (tests, benches with known sizes).
+    pub fn with_store(cfg: ReplayConfig, algo: AlgoConfig) -> Result<ReplayServer, StartError> {
+        cfg.validate()?;
+        algo.validate()?;
+        let store = Store::new(
+            cfg.capacity_transitions,
+            algo.per,
+            algo.per_alpha,
+            cfg.initial_priority,
+        )?;
+        let metrics = Metrics::new()?;
+        metrics.capacity.set(store.capacity() as i64);
+        let limiter = RateLimiter {
+            min_size: cfg.min_size_to_sample,
+            samples_per_insert: cfg.samples_per_insert,
+            tolerance: cfg.rate_tolerance_samples,
+        };
+        let inner = Inner {
+            store,
+            tracker: ActorTracker::new(cfg.max_tracked_incarnations),
+            limit: LimiterState::default(),
+            learner_version: None,
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed),
+            counts: Counts::default(),
+            info: Box::new([SampledInfo::default(); MAX_BATCH]),
+        };
+        Ok(ReplayServer {
+            cfg,
+            algo,
+            limiter,
+            inner: Mutex::new(inner),
+            cond: Condvar::new(),
+            stop: AtomicBool::new(false),
+            metrics,
+        })
+    }
+
+    pub fn config(&self) -> &ReplayConfig {
+        &self.cfg
+    }
+
+    pub fn algo(&self) -> &AlgoConfig {
+        &self.algo
+    }
+
+    pub fn metrics(&self) -> &Metrics {
+        &self.metrics
+    }
+
+    /// Ends every wait now and makes later waits return at once (inserts proceed, samples get
+    /// `RateLimited`).
+    pub fn shutdown(&self) {
+        self.stop.store(true, Ordering::SeqCst);
+        self.cond.notify_all();
+    }
+
+    pub fn is_shut_down(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Inner> {
+        // A panic while holding the lock leaves the counters consistent enough to keep serving.
+        self.inner.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn reject(&self, inner: &mut Inner, cause: &str) {
+        *inner.counts.rejected.entry(cause.to_string()).or_default() += 1;
+        self.metrics.rejected.with_label_values(&[cause]).inc();
+    }
+
+    /// Waits until `ready` holds, at most `timeout`.
+    fn wait<'a>(
+        &self,
+        mut g: MutexGuard<'a, Inner>,
+        timeout: Duration,
+        side: &str,
+        ready: impl Fn(&Inner) -> bool,
+    ) -> (MutexGuard<'a, Inner>, Waited) {
+        if ready(&g) {
+            return (g, Waited::No);
+        }
+        self.metrics.limiter_waits.with_label_values(&[side]).inc();
+        let start = Instant::now();
+        let deadline = start + timeout;
+        let outcome = loop {
+            if self.is_shut_down() {
+                break Waited::TimedOut;
+            }
+            let now = Instant::now();
+            if now >= deadline {
+                break Waited::TimedOut;
+            }
+            g = self
+                .cond
+                .wait_timeout(g, deadline - now)
+                .map(|(g, _)| g)
+                .unwrap_or_else(|e| e.into_inner().0);
+            if ready(&g) {
+                break Waited::Yes;
+            }
+        };
+        self.metrics
+            .limiter_wait_seconds
+            .with_label_values(&[side])
+            .inc_by(start.elapsed().as_secs_f64());
+        if outcome == Waited::TimedOut {
+            self.metrics
+                .limiter_timeouts
+                .with_label_values(&[side])
+                .inc();
+        }
+        (g, outcome)
+    }
+
+    fn lag_too_large(&self, learner_version: Option<u64>, policy_version: u64) -> bool {
+        learner_version
+            .is_some_and(|lv| lv.saturating_sub(policy_version) > self.algo.max_policy_lag)
+    }
+
+    /// Validates, de-duplicates, computes targets and stores one chunk.
+    pub fn insert(&self, chunk: &Chunk) -> Result<Inserted, InsertError> {
+        self.metrics.received_chunks.inc();
+        let h = chunk.header;
+        let checked = chunk.validate().map_err(|source| InsertError::Invalid {
+            actor_id: h.actor_id,
+            source,
+        });
+        let mut targets = [StepTargets::default(); CHUNK_LEN];
+        let checked = checked.and_then(|_| {
+            chunk_targets(chunk, &self.algo, &mut targets).map_err(|source| InsertError::Targets {
+                actor_id: h.actor_id,
+                source,
+            })
+        });
+        let mut g = self.lock();
+        g.counts.received_chunks += 1;
+        let n = match checked {
+            Ok(n) => n,
+            Err(e) => {
+                self.reject(&mut g, e.cause());
+                return Err(e);
+            }
+        };
+        if g.tracker.observe(h.actor_id, h.incarnation, h.seq) == SeqVerdict::Duplicate {
+            self.reject(&mut g, "duplicate");
+            return Err(InsertError::Duplicate {
+                actor_id: h.actor_id,
+                incarnation: h.incarnation,
+                seq: h.seq,
+            });
+        }
+        self.refresh_missing(&g);
+        let timeout = Duration::from_secs_f64(self.cfg.insert_timeout_s);
+        let limiter = self.limiter;
+        let (mut g, waited) = self.wait(g, timeout, "insert", |i| limiter.can_insert(&i.limit, n));
+        match waited {
+            Waited::No => {}
+            Waited::Yes => g.counts.insert_waits += 1,
+            Waited::TimedOut => {
+                g.counts.insert_waits += 1;
+                g.counts.insert_timeouts += 1;
+            }
+        }
+        // Checked after the wait: the learner may have moved on meanwhile.
+        if self.lag_too_large(g.learner_version, h.policy_version) {
+            g.counts.evicted_lag_at_insert += n as u64;
+            self.metrics
+                .evicted
+                .with_label_values(&["lag_at_insert"])
+                .inc_by(n as u64);
+            return Ok(Inserted::TooOld { transitions: n });
+        }
+        let report = g.store.insert(&h, chunk.valid_steps(), &targets[..n], None);
+        let inner = &mut *g;
+        inner.limit.inserted += n as u64;
+        inner.limit.size = inner.store.len();
+        inner.counts.stored_chunks += 1;
+        inner.counts.stored_transitions += n as u64;
+        inner.counts.evicted_fifo += report.fifo_evicted as u64;
+        self.metrics.inserted_chunks.inc();
+        self.metrics.inserted_transitions.inc_by(n as u64);
+        self.metrics
+            .evicted
+            .with_label_values(&["fifo"])
+            .inc_by(report.fifo_evicted as u64);
+        self.metrics
+            .actor_chunks
+            .with_label_values(&[&h.actor_id.to_string()])
+            .inc();
+        self.refresh_gauges(inner);
+        drop(g);
+        self.cond.notify_all();
+        Ok(Inserted::Stored {
+            transitions: n,
+            fifo_evicted: report.fifo_evicted,
+            limiter_timed_out: waited == Waited::TimedOut,
+        })
+    }
+
+    fn refresh_missing(&self, g: &Inner) {
+        self.metrics
+            .missing_chunks
+            .set(g.tracker.missing_total() as i64);
+    }
+
+    fn refresh_gauges(&self, inner: &Inner) {
+        let t = inner.store.tree();
+        let size = inner.store.len();
+        self.metrics.size.set(size as i64);
+        self.metrics.priority_sum.set(t.total());
+        self.metrics.priority_max.set(t.max());
+        self.metrics.priority_mean.set(if size > 0 {
+            t.total() / size as f64
+        } else {
+            0.0
+        });
+    }
+
+    /// Drops data more than `max_policy_lag` versions behind `learner_version`.
+    fn evict_lagging(&self, inner: &mut Inner, learner_version: u64) {
+        inner.learner_version = Some(learner_version);
+        let threshold = learner_version.saturating_sub(self.algo.max_policy_lag);
+        let evicted = inner.store.evict_versions_below(threshold);
+        if evicted > 0 {
+            inner.counts.evicted_lag += evicted as u64;
+            inner.limit.size = inner.store.len();
+            self.metrics
+                .evicted
+                .with_label_values(&["lag"])
+                .inc_by(evicted as u64);
+            self.refresh_gauges(inner);
+        }
+    }
+
+    /// Answers one sample request into `out` (header always written). Waits at most
+    /// `sample_timeout_s` for the rate limiter, then answers `RateLimited`.
+    pub fn sample(&self, req: &SampleRequest, out: &mut SampledBatch) -> BatchStatus {
+        out.header = BatchHeader {
+            protocol: PROTOCOL_VERSION,
+            len: 0,
+            request_id: req.request_id,
+            status: BatchStatus::Ok as u32,
+            _reserved: 0,
+            replay_size: 0,
+        };
+        let mut g = self.lock();
+        if let Err(e) = req.validate() {
+            self.reject(&mut g, e.cause());
+            g.counts.batches_bad_request += 1;
+            self.metrics
+                .batches
+                .with_label_values(&["bad_request"])
+                .inc();
+            out.header.status = BatchStatus::BadRequest as u32;
+            out.header.replay_size = g.store.len() as u64;
+            return BatchStatus::BadRequest;
+        }
+        let b = req.batch as usize;
+        self.evict_lagging(&mut g, req.learner_version);
+        let timeout = Duration::from_secs_f64(self.cfg.sample_timeout_s);
+        let limiter = self.limiter;
+        let (mut g, waited) = self.wait(g, timeout, "sample", |i| limiter.can_sample(&i.limit, b));
+        if waited != Waited::No {
+            g.counts.sample_waits += 1;
+        }
+        let inner = &mut *g;
+        out.header.replay_size = inner.store.len() as u64;
+        if waited == Waited::TimedOut {
+            inner.counts.sample_timeouts += 1;
+            inner.counts.batches_rate_limited += 1;
+            self.metrics
+                .batches
+                .with_label_values(&["rate_limited"])
+                .inc();
+            out.header.status = BatchStatus::RateLimited as u32;
+            return BatchStatus::RateLimited;
+        }
+        // Data may have aged past the limit while this request waited.
+        self.evict_lagging(inner, req.learner_version);
+        if !inner.store.sample(
+            &mut inner.rng,
+            req.beta_is,
+            &mut out.items[..b],
+            &mut inner.info[..b],
+        ) {
+            // Only reachable when lag eviction just emptied the store.
+            inner.counts.batches_rate_limited += 1;
+            self.metrics
+                .batches
+                .with_label_values(&["rate_limited"])
+                .inc();
+            out.header.status = BatchStatus::RateLimited as u32;
+            return BatchStatus::RateLimited;
+        }
+        for info in &inner.info[..b] {
+            self.metrics
+                .policy_lag
+                .observe(req.learner_version.saturating_sub(info.policy_version) as f64);
+        }
+        inner.limit.sampled += b as u64;
+        inner.counts.sampled_transitions += b as u64;
+        inner.counts.batches_ok += 1;
+        self.metrics.sampled_transitions.inc_by(b as u64);
+        self.metrics.batches.with_label_values(&["ok"]).inc();
+        out.header.len = b as u32;
+        drop(g);
+        self.cond.notify_all();
+        BatchStatus::Ok
+    }
+
+    /// Applies one priority-update message; keys whose slot was overwritten meanwhile are dropped
+    /// and counted as stale.
+    pub fn update_priorities(&self, upd: &PriorityUpdate) -> Result<UpdateReport, WireError> {
+        let mut g = self.lock();
+        if let Err(e) = upd.validate() {
+            self.reject(&mut g, e.cause());
+            return Err(e);
+        }
+        let mut report = UpdateReport::default();
+        for item in upd.valid_items() {
+            match g.store.update_priority(item.key, item.priority) {
+                UpdateVerdict::Applied => report.applied += 1,
+                UpdateVerdict::Stale => report.stale += 1,
+            }
+        }
+        g.counts.priority_updates_applied += report.applied as u64;
+        g.counts.priority_updates_stale += report.stale as u64;
+        self.metrics
+            .priority_updates
+            .with_label_values(&["applied"])
+            .inc_by(report.applied as u64);
+        self.metrics
+            .priority_updates
+            .with_label_values(&["stale"])
+            .inc_by(report.stale as u64);
+        self.refresh_gauges(&g);
+        Ok(report)
+    }
+
+    /// Counts a message the transport refused on receipt (it failed `validate()`).
+    pub fn count_transport_rejection(&self, cause: &str) {
+        let mut g = self.lock();
+        self.reject(&mut g, cause);
+    }
+
+    /// Counts a minibatch the learner did not take before the transport's send deadline.
+    pub fn count_batch_send_timeout(&self) {
+        self.lock().counts.batch_send_timeouts += 1;
+        self.metrics.batch_send_timeouts.inc();
+    }
+
+    /// Transitions stored now.
+    pub fn len(&self) -> usize {
+        self.lock().store.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn counts(&self) -> Counts {
+        self.lock().counts.clone()
+    }
+
+    pub fn summary(&self) -> Summary {
+        let g = self.lock();
+        Summary {
+            counts: g.counts.clone(),
+            size: g.store.len(),
+            capacity: g.store.capacity(),
+            learner_version: g.learner_version,
+            limiter: g.limit,
+            streams: g
+                .tracker
+                .streams()
+                .iter()
+                .map(|s| StreamSummary {
+                    actor_id: s.actor_id,
+                    incarnation: s.incarnation,
+                    accepted: s.accepted,
+                    duplicates: s.duplicates,
+                    missing: s.missing,
+                    next_seq: s.next_seq,
+                })
+                .collect(),
+        }
+    }
+
+    /// Calls `f` on every live transition, oldest first (tests and tools; holds the lock).
+    pub fn for_each_live(
+        &self,
+        mut f: impl FnMut(&crate::store::SlotMeta, &hippo_proto::StepRecord),
+    ) {
+        let g = self.lock();
+        for (m, s) in g.store.iter_oldest_first() {
+            f(m, s);
+        }
+    }
+
+    /// Writes the contents to `path` atomically; returns the bytes written.
+    pub fn write_snapshot(&self, path: &Path) -> Result<u64, SnapshotError> {
+        let g = self.lock();
+        let state = SnapshotState {
+            write_counter: g.store.write_counter(),
+            learner_version: g.learner_version,
+            limiter_inserted: g.limit.inserted,
+            limiter_sampled: g.limit.sampled,
+            streams: g.tracker.streams().into_iter().cloned().collect(),
+        };
+        snapshot::write(
+            path,
+            &state,
+            g.store.len() as u64,
+            g.store.iter_oldest_first(),
+        )
+    }
+
+    /// Loads a snapshot into an empty server; returns the transitions loaded. A snapshot with
+    /// more transitions than the capacity keeps the newest (the rest count as FIFO evictions).
+    pub fn load_snapshot(&self, path: &Path) -> Result<usize, SnapshotError> {
+        let mut g = self.lock();
+        if !g.store.is_empty() {
+            return Err(SnapshotError::Corrupt {
+                path: path.to_path_buf(),
+                what: "refusing to load into a non-empty store".into(),
+            });
+        }
+        let (mut reader, state) = SnapshotReader::open(path)?;
+        let inner = &mut *g;
+        // Generations continue above the snapshot's, so no key from before a restart matches a
+        // transition written after it.
+        inner.store.advance_write_counter(state.write_counter);
+        let mut step = boxed_zeroed::<hippo_proto::StepRecord>();
+        let mut loaded = 0usize;
+        let mut fifo = 0usize;
+        loop {
+            let meta = match reader.next_record(&mut step) {
+                Ok(Some(m)) => m,
+                Ok(None) => break,
+                Err(e) => {
+                    // Leave no partial contents behind a failed load.
+                    inner.store.clear();
+                    return Err(e);
+                }
+            };
+            let header = ChunkHeader {
+                protocol: PROTOCOL_VERSION,
+                actor_id: meta.actor_id,
+                env_id: meta.env_id,
+                len: 1,
+                episode_id: meta.episode_id,
+                first_step: meta.step_in_episode,
+                policy_version: meta.policy_version,
+                seq: meta.seq,
+                incarnation: meta.incarnation,
+            };
+            let r = inner.store.insert(
+                &header,
+                std::slice::from_ref(&*step),
+                &[meta.targets],
+                Some(meta.priority),
+            );
+            fifo += r.fifo_evicted;
+            loaded += 1;
+        }
+        inner.learner_version = state.learner_version;
+        inner.limit = LimiterState {
+            inserted: state.limiter_inserted,
+            sampled: state.limiter_sampled,
+            size: inner.store.len(),
+        };
+        inner.tracker =
+            ActorTracker::from_streams(self.cfg.max_tracked_incarnations, state.streams);
+        inner.counts.snapshot_loaded_transitions += (loaded - fifo) as u64;
+        inner.counts.evicted_fifo += fifo as u64;
+        self.refresh_gauges(inner);
+        Ok(loaded - fifo)
+    }
+}

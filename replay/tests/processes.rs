@@ -1,0 +1,363 @@
+//! Real processes over the shared-memory transport: the `hippo-replay` server, two actor
+//! stand-ins and a learner stand-in (`replay-standin`). One actor is SIGKILLed mid-stream and
+//! restarted; every chunk of the survivors must be stored exactly once and the server's counts
+//! must match what was sent. Then the server restarts from its snapshot.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use hippo_replay::testkit::read_stamp;
+use serde_json::Value;
+
+const SERVER: &str = env!("CARGO_BIN_EXE_hippo-replay");
+const STANDIN: &str = env!("CARGO_BIN_EXE_replay-standin");
+const LEN: usize = 4;
+
+/// Kills what it holds when dropped, so a failing test leaves no processes behind.
+struct Proc(Option<Child>);
+
+impl Proc {
+    fn spawn(cmd: &mut Command) -> Proc {
+        Proc(Some(
+            cmd.stdout(Stdio::piped())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap(),
+        ))
+    }
+    fn pid(&self) -> i32 {
+        self.0.as_ref().unwrap().id() as i32
+    }
+    fn signal(&self, sig: i32) {
+        // SAFETY: kill(2) on our own child's pid.
+        assert_eq!(unsafe { libc::kill(self.pid(), sig) }, 0);
+    }
+    /// Waits (at most `limit`) and returns (success, stdout, stderr).
+    fn finish(mut self, limit: Duration) -> (bool, String, String) {
+        let mut child = self.0.take().unwrap();
+        let start = Instant::now();
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                let out = child.wait_with_output().unwrap();
+                return (
+                    status.success(),
+                    String::from_utf8_lossy(&out.stdout).into_owned(),
+                    String::from_utf8_lossy(&out.stderr).into_owned(),
+                );
+            }
+            if start.elapsed() > limit {
+                let _ = child.kill();
+                let out = child.wait_with_output().unwrap();
+                panic!(
+                    "process did not finish in {limit:?}; stderr:\n{}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn server(run_id: &str, snapshot: &Path, metrics_port: u16) -> Proc {
+    let port = metrics_port.to_string();
+    Proc::spawn(Command::new(SERVER).args([
+        "--run-id",
+        run_id,
+        "--capacity",
+        "2048",
+        "--min-size",
+        "64",
+        "--samples-per-insert",
+        "0",
+        "--metrics-port",
+        &port,
+        "--snapshot",
+        snapshot.to_str().unwrap(),
+    ]))
+}
+
+fn actor(run_id: &str, actor_id: u32, chunks: u64, rate_hz: f64, malformed_every: u64) -> Command {
+    let mut c = Command::new(STANDIN);
+    c.args([
+        "--role",
+        "actor",
+        "--run-id",
+        run_id,
+        "--actor-id",
+        &actor_id.to_string(),
+    ])
+    .args([
+        "--chunks",
+        &chunks.to_string(),
+        "--len",
+        &LEN.to_string(),
+        "--rate-hz",
+        &rate_hz.to_string(),
+    ])
+    .args(["--malformed-every", &malformed_every.to_string()]);
+    c
+}
+
+fn last_json(stdout: &str) -> Value {
+    let line = stdout.lines().last().unwrap_or_default();
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("last line {line:?} is not JSON: {e}"))
+}
+
+/// A port that was free a moment ago (the server binds it right after).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn scrape(port: u16) -> String {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.write_all(b"GET /metrics HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n")
+        .unwrap();
+    let mut text = String::new();
+    s.read_to_string(&mut text).unwrap();
+    text
+}
+
+fn tempdir() -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hippo-replay-proc-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn actors_killed_and_restarted_every_survivor_chunk_stored_once() {
+    let run_id = format!("rpt{}", std::process::id());
+    let dir = tempdir();
+    let snap = dir.join("replay.snap");
+    let _ = std::fs::remove_file(&snap);
+    let limit = Duration::from_secs(60);
+
+    let port = free_port();
+    let srv = server(&run_id, &snap, port);
+    // Actor 1: 160 chunks, every 25th malformed (6 of them, all followed by good ones). Actor 2: paced, killed mid-stream.
+    let a1 = Proc::spawn(&mut actor(&run_id, 1, 160, 300.0, 25));
+    let mut a2 = Proc::spawn(&mut actor(&run_id, 2, 100_000, 200.0, 0));
+    let learner = Proc::spawn(Command::new(STANDIN).args([
+        "--role",
+        "learner",
+        "--run-id",
+        &run_id,
+        "--batches",
+        "12",
+        "--batch",
+        "64",
+        "--learner-version",
+        "0",
+    ]));
+
+    // Follow actor 2's progress; SIGKILL it after 30 delivered chunks.
+    let out = a2.0.as_mut().unwrap().stdout.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(out).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let mut last_sent = None;
+    let start = Instant::now();
+    while last_sent.is_none_or(|s| s < 30) {
+        assert!(start.elapsed() < limit, "actor 2 made no progress");
+        if let Ok(line) = rx.recv_timeout(Duration::from_millis(100)) {
+            last_sent = line
+                .strip_prefix("sent ")
+                .and_then(|s| s.parse::<u64>().ok());
+        }
+    }
+    a2.signal(libc::SIGKILL);
+    let _ = a2.finish(limit);
+    // Whatever it printed after the count we saw was also delivered.
+    while let Ok(line) = rx.try_recv() {
+        if let Some(s) = line
+            .strip_prefix("sent ")
+            .and_then(|s| s.parse::<u64>().ok())
+        {
+            last_sent = Some(s);
+        }
+    }
+    let killed_delivered = last_sent.unwrap() + 1;
+
+    // Restarted actor 2: same id, new incarnation, seq from 0.
+    let a2b = Proc::spawn(&mut actor(&run_id, 2, 60, 0.0, 0));
+    let (ok1, out1, err1) = a1.finish(limit);
+    assert!(ok1, "actor 1 failed: {err1}");
+    let (ok2, out2, err2) = a2b.finish(limit);
+    assert!(ok2, "restarted actor 2 failed: {err2}");
+    let (okl, outl, errl) = learner.finish(limit);
+    assert!(okl, "learner failed: {errl}");
+    let (s1, s2, sl) = (last_json(&out1), last_json(&out2), last_json(&outl));
+    assert_eq!(s1["malformed"], 6);
+
+    // The metrics endpoint shows the per-actor inserts and the learner's traffic.
+    // (The server may still be taking the last queued chunks: poll.)
+    let start = Instant::now();
+    let mut text = scrape(port);
+    while !text.contains("hippo_replay_actor_inserted_chunks_total{actor=\"1\"} 154") {
+        assert!(start.elapsed() < limit, "{text}");
+        std::thread::sleep(Duration::from_millis(50));
+        text = scrape(port);
+    }
+    assert!(
+        text.contains("hippo_replay_batches_total{status=\"ok\"} 12"),
+        "{text}"
+    );
+    assert!(
+        text.contains("hippo_rejected_total{cause=\"not_finite\",service=\"transitions\"} 6"),
+        "{text}"
+    );
+
+    // Everything sent has been delivered into the server's queue; it drains it on SIGTERM.
+    srv.signal(libc::SIGTERM);
+    let (oks, outs, errs) = srv.finish(limit);
+    assert!(oks, "server failed: {errs}");
+    let sum = last_json(&outs);
+    let c = &sum["counts"];
+
+    let inc1 = s1["incarnation"].as_u64().unwrap();
+    let inc2b = s2["incarnation"].as_u64().unwrap();
+    let streams: BTreeMap<(u64, u64), &Value> = sum["streams"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| {
+            (
+                (
+                    s["actor_id"].as_u64().unwrap(),
+                    s["incarnation"].as_u64().unwrap(),
+                ),
+                s,
+            )
+        })
+        .collect();
+    assert_eq!(streams.len(), 3, "{sum}");
+    let st1 = streams[&(1, inc1)];
+    assert_eq!(
+        (
+            st1["accepted"].as_u64(),
+            st1["missing"].as_u64(),
+            st1["duplicates"].as_u64()
+        ),
+        (Some(154), Some(6), Some(0))
+    );
+    let st2b = streams[&(2, inc2b)];
+    assert_eq!(
+        (
+            st2b["accepted"].as_u64(),
+            st2b["missing"].as_u64(),
+            st2b["duplicates"].as_u64()
+        ),
+        (Some(60), Some(0), Some(0))
+    );
+    let (&(_, inc2), st2) = streams
+        .iter()
+        .find(|((a, i), _)| *a == 2 && *i != inc2b)
+        .unwrap();
+    let killed_stored = st2["accepted"].as_u64().unwrap();
+    // A chunk in flight at the kill may or may not have made it; nothing delivered is lost.
+    assert!(
+        killed_stored == killed_delivered || killed_stored == killed_delivered + 1,
+        "{killed_stored} vs {killed_delivered}"
+    );
+    assert_eq!(
+        (st2["missing"].as_u64(), st2["duplicates"].as_u64()),
+        (Some(0), Some(0))
+    );
+
+    // Counts match what was sent.
+    let chunks = 154 + 60 + killed_stored;
+    assert_eq!(c["stored_chunks"].as_u64(), Some(chunks));
+    assert_eq!(c["stored_transitions"].as_u64(), Some(chunks * LEN as u64));
+    assert_eq!(
+        c["received_chunks"].as_u64(),
+        Some(chunks),
+        "malformed chunks never reach the server core"
+    );
+    assert_eq!(c["rejected"], serde_json::json!({"not_finite": 6}));
+    assert_eq!(c["evicted_fifo"].as_u64(), Some(0));
+    assert_eq!(sum["size"].as_u64(), Some(chunks * LEN as u64));
+    assert_eq!(c["batches_ok"], sl["batches_ok"]);
+    assert_eq!(c["sampled_transitions"], sl["sampled"]);
+    assert_eq!(c["sampled_transitions"].as_u64(), Some(12 * 64));
+    let updates = c["priority_updates_applied"].as_u64().unwrap()
+        + c["priority_updates_stale"].as_u64().unwrap();
+    assert_eq!(updates, 12 * 64);
+
+    // The snapshot written at SIGTERM holds each survivor transition exactly once.
+    let mut seen: BTreeMap<(u32, u64, u64, u8), u32> = BTreeMap::new();
+    let state = hippo_replay::snapshot::read(&snap, |meta, step| {
+        let (cid, k) = read_stamp(step);
+        assert_eq!(
+            (cid.actor_id, cid.incarnation, cid.seq),
+            (meta.actor_id, meta.incarnation, meta.seq)
+        );
+        *seen
+            .entry((cid.actor_id, cid.incarnation, cid.seq, k))
+            .or_default() += 1;
+    })
+    .unwrap();
+    assert_eq!(state.streams.len(), 3);
+    assert!(
+        seen.values().all(|n| *n == 1),
+        "a transition is stored twice"
+    );
+    let seqs = |actor_id: u32, inc: u64| -> BTreeSet<u64> {
+        let steps: Vec<_> = seen
+            .keys()
+            .filter(|k| k.0 == actor_id && k.1 == inc)
+            .collect();
+        let set: BTreeSet<u64> = steps.iter().map(|k| k.2).collect();
+        assert_eq!(
+            steps.len(),
+            set.len() * LEN,
+            "every stored chunk has all its steps"
+        );
+        set
+    };
+    let want1: BTreeSet<u64> = (0..160).filter(|s| s % 25 != 24).collect();
+    assert_eq!(seqs(1, inc1), want1);
+    assert_eq!(seqs(2, inc2b), (0..60).collect());
+    assert_eq!(seqs(2, inc2), (0..killed_stored).collect());
+
+    // A restart reloads the snapshot.
+    let srv = server(&run_id, &snap, 0);
+    std::thread::sleep(Duration::from_millis(500));
+    srv.signal(libc::SIGTERM);
+    let (oks, outs, errs) = srv.finish(limit);
+    assert!(oks, "restarted server failed: {errs}");
+    let sum2 = last_json(&outs);
+    assert_eq!(
+        sum2["counts"]["snapshot_loaded_transitions"].as_u64(),
+        Some(chunks * LEN as u64)
+    );
+    assert_eq!(sum2["size"], sum["size"]);
+    assert_eq!(sum2["streams"].as_array().unwrap().len(), 3);
+
+    // Nothing of the run is left in shared memory once the dead actor's node is cleaned.
+    let _ = hippo_proto::transport::cleanup_dead(&run_id);
+    let left = hippo_proto::transport::leftovers(&run_id);
+    assert!(left.is_empty(), "left behind: {left:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

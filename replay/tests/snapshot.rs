@@ -1,0 +1,232 @@
+//! Snapshot round trip and every way a snapshot file can be refused.
+
+use std::path::PathBuf;
+
+use hippo_proto::config::AlgoConfig;
+use hippo_proto::{
+    BatchStatus, PROTOCOL_VERSION, PriorityItem, PriorityUpdate, SampleRequest, SampledBatch,
+    TransitionKey,
+};
+use hippo_replay::pod::boxed_zeroed;
+use hippo_replay::server::InsertError;
+use hippo_replay::snapshot::SnapshotError;
+use hippo_replay::store::SlotMeta;
+use hippo_replay::testkit::{ChunkId, chunk, read_stamp};
+use hippo_replay::{ReplayConfig, ReplayServer};
+
+fn cfg(capacity: usize) -> ReplayConfig {
+    ReplayConfig {
+        capacity_transitions: capacity,
+        min_size_to_sample: 1,
+        samples_per_insert: 2.0,
+        rate_tolerance_samples: 10_000.0,
+        sample_timeout_s: 0.0,
+        metrics_port: 0,
+        ..ReplayConfig::default()
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("hippo-replay-snap-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join("replay.snap")
+}
+
+fn id(seq: u64) -> ChunkId {
+    ChunkId {
+        actor_id: 3,
+        incarnation: 99,
+        seq,
+    }
+}
+
+/// A server with 5 chunks, priorities set on some, a few samples drawn.
+fn populated(capacity: usize) -> ReplayServer {
+    let s = ReplayServer::with_store(cfg(capacity), AlgoConfig::default()).unwrap();
+    for seq in 0..5 {
+        s.insert(&chunk(id(seq), 8 + seq as usize, seq)).unwrap();
+    }
+    let mut keys = Vec::new();
+    s.for_each_live(|m, _| {
+        keys.push(TransitionKey {
+            slot: m.generation % capacity as u64,
+            generation: m.generation,
+        })
+    });
+    let mut u = boxed_zeroed::<PriorityUpdate>();
+    u.protocol = PROTOCOL_VERSION;
+    u.len = 10;
+    for i in 0..10 {
+        u.items[i] = PriorityItem {
+            key: keys[i * 3],
+            priority: 0.5 + i as f32,
+            _reserved: 0,
+        };
+    }
+    s.update_priorities(&u).unwrap();
+    let mut b = boxed_zeroed::<SampledBatch>();
+    let req = SampleRequest {
+        protocol: PROTOCOL_VERSION,
+        batch: 16,
+        request_id: 1,
+        learner_version: 4,
+        beta_is: 0.3,
+        _reserved: 0,
+    };
+    assert_eq!(s.sample(&req, &mut b), BatchStatus::Ok);
+    s
+}
+
+/// Everything about the live contents except the generation (renumbered on load).
+fn contents(s: &ReplayServer) -> Vec<(SlotMeta, Vec<u8>, f32, f32, u8)> {
+    let mut v = Vec::new();
+    s.for_each_live(|m, st| {
+        let m = SlotMeta {
+            generation: 0,
+            ..*m
+        };
+        v.push((m, st.rgb.to_vec(), st.reward, st.value, st.flags));
+    });
+    v
+}
+
+#[test]
+fn round_trip_keeps_contents_streams_and_limiter() {
+    let path = tmp("round");
+    let a = populated(128);
+    let bytes = a.write_snapshot(&path).unwrap();
+    assert_eq!(bytes, std::fs::metadata(&path).unwrap().len());
+    assert!(
+        !path.with_file_name("replay.snap.tmp").exists(),
+        "the temporary was renamed"
+    );
+
+    let b = ReplayServer::with_store(cfg(128), AlgoConfig::default()).unwrap();
+    assert_eq!(b.load_snapshot(&path).unwrap(), a.len());
+    assert_eq!(contents(&b), contents(&a));
+    assert_eq!(b.counts().snapshot_loaded_transitions, a.len() as u64);
+    let (sa, sb) = (a.summary(), b.summary());
+    assert_eq!(sb.learner_version, Some(4));
+    assert_eq!(sb.limiter, sa.limiter);
+    assert_eq!((sa.limiter.inserted, sa.limiter.sampled), (50, 16));
+    assert_eq!(
+        sa.streams
+            .iter()
+            .map(|s| (s.incarnation, s.accepted, s.next_seq))
+            .collect::<Vec<_>>(),
+        sb.streams
+            .iter()
+            .map(|s| (s.incarnation, s.accepted, s.next_seq))
+            .collect::<Vec<_>>()
+    );
+    // A chunk resent after the restart is still a duplicate; the next one is new.
+    assert!(matches!(
+        b.insert(&chunk(id(4), 4, 4)),
+        Err(InsertError::Duplicate { .. })
+    ));
+    b.insert(&chunk(id(5), 4, 4)).unwrap();
+    // Keys from before the restart never match: generations continue above the old ones.
+    let mut old_keys = Vec::new();
+    a.for_each_live(|m, _| {
+        old_keys.push(TransitionKey {
+            slot: m.generation % 128,
+            generation: m.generation,
+        })
+    });
+    let mut u = boxed_zeroed::<PriorityUpdate>();
+    u.protocol = PROTOCOL_VERSION;
+    u.len = old_keys.len() as u32;
+    for (i, k) in old_keys.iter().enumerate() {
+        u.items[i] = PriorityItem {
+            key: *k,
+            priority: 1.0,
+            _reserved: 0,
+        };
+    }
+    let rep = b.update_priorities(&u).unwrap();
+    assert_eq!((rep.applied, rep.stale), (0, old_keys.len()));
+    // The restored contents serve minibatches.
+    let mut batch = boxed_zeroed::<SampledBatch>();
+    let req = SampleRequest {
+        protocol: PROTOCOL_VERSION,
+        batch: 8,
+        request_id: 2,
+        learner_version: 4,
+        beta_is: 0.3,
+        _reserved: 0,
+    };
+    assert_eq!(b.sample(&req, &mut batch), BatchStatus::Ok);
+    for t in batch.valid_items() {
+        let (cid, _) = read_stamp(&t.step);
+        assert_eq!(cid.actor_id, 3);
+    }
+}
+
+#[test]
+fn a_smaller_store_keeps_the_newest() {
+    let path = tmp("smaller");
+    let a = populated(128); // 8 + 9 + 10 + 11 + 12 = 50 transitions
+    a.write_snapshot(&path).unwrap();
+    let b = ReplayServer::with_store(cfg(20), AlgoConfig::default()).unwrap();
+    assert_eq!(b.load_snapshot(&path).unwrap(), 20);
+    let want: Vec<_> = contents(&a).into_iter().skip(30).collect();
+    assert_eq!(contents(&b), want);
+    assert_eq!(b.counts().evicted_fifo, 30);
+}
+
+fn expect_err(path: &std::path::Path) -> SnapshotError {
+    let b = ReplayServer::with_store(cfg(128), AlgoConfig::default()).unwrap();
+    let e = b.load_snapshot(path).unwrap_err();
+    assert!(b.is_empty(), "a failed load leaves nothing behind");
+    e
+}
+
+#[test]
+fn corrupt_truncated_and_foreign_files_are_clear_errors() {
+    let path = tmp("corrupt");
+    populated(128).write_snapshot(&path).unwrap();
+    let good = std::fs::read(&path).unwrap();
+
+    let mut flipped = good.clone();
+    flipped[good.len() / 2] ^= 0x40;
+    std::fs::write(&path, &flipped).unwrap();
+    let e = expect_err(&path);
+    assert!(matches!(e, SnapshotError::Checksum { .. }), "{e}");
+    assert!(e.to_string().contains("corrupt"), "{e}");
+
+    std::fs::write(&path, &good[..good.len() - 100]).unwrap();
+    assert!(matches!(expect_err(&path), SnapshotError::Length { .. }));
+
+    std::fs::write(&path, &good[..10]).unwrap();
+    assert!(matches!(expect_err(&path), SnapshotError::Length { .. }));
+
+    let mut magic = good.clone();
+    magic[0] = b'X';
+    std::fs::write(&path, &magic).unwrap();
+    assert!(matches!(expect_err(&path), SnapshotError::BadMagic { .. }));
+
+    let mut format = good.clone();
+    format[8] = 9;
+    std::fs::write(&path, &format).unwrap();
+    assert!(matches!(
+        expect_err(&path),
+        SnapshotError::Format { found: 9, .. }
+    ));
+
+    let mut proto = good.clone();
+    proto[12] = 7;
+    std::fs::write(&path, &proto).unwrap();
+    assert!(matches!(
+        expect_err(&path),
+        SnapshotError::Protocol { found: 7, .. }
+    ));
+
+    std::fs::remove_file(&path).unwrap();
+    assert!(matches!(expect_err(&path), SnapshotError::Io { .. }));
+
+    // The intact file still loads, but not into a store that holds data.
+    std::fs::write(&path, &good).unwrap();
+    let busy = populated(128);
+    assert!(busy.load_snapshot(&path).is_err());
+    assert_eq!(busy.len(), 50);
+}
