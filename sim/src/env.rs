@@ -1,1 +1,988 @@
-//! (being written: dynamics/task helper)
+//! The colonoscopy environment: reset / step, deterministic for a seed.
+//!
+//! One step: validate the action → safety override (Algorithm 1, on the target seen in the
+//! previous observation) → kinematics (translation, then the wires) clamped so the tip never
+//! pushes deeper than the physics' penetration bound nor backs out past the start → rapier
+//! contacts → render → target detection → base reward and termination → metrics.
+//!
+//! The hot path does not allocate: the observation buffers, the safety buffers, the metrics and
+//! the `Step` itself are allocated once and reused (rendered frames are swapped into place).
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use nalgebra::{Point3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::colon::{Colon, ColonError, Complexity, Segment};
+use crate::endoscope::{Action, ActionError, Endoscope, EndoscopeConfig};
+use crate::metrics::{EpisodeMetrics, MetricsAccumulator, MetricsConfig, StepSample};
+use crate::physics::{
+    Contact, Physics, PhysicsConfig, PhysicsError, Wall, largest_feasible_fraction,
+};
+use crate::render::{CameraConfig, Frame, Renderer};
+use crate::reward::{self, Outcome, Progress, RewardConfig};
+use crate::safety::{SafetyConfig, SafetyMode, SafetyOverride};
+use crate::target::{self, Target, TargetConfig};
+
+/// Which colon an env drives through.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum ColonSpec {
+    /// Preset 1 (simple, training), 2 (complex, training) or 3 (complex, test only).
+    Preset {
+        /// Preset id.
+        id: u8,
+    },
+    /// A procedural colon from a seed.
+    Procedural {
+        /// Generator seed.
+        seed: u64,
+        /// Tortuosity.
+        complexity: Complexity,
+    },
+    /// The bundled HuBMAP visible-human colon, inflated to at least `min_radius_m`.
+    RealVhm {
+        /// Minimum lumen radius after inflation, m.
+        min_radius_m: f64,
+    },
+    /// A surface mesh with its mid-line path and landmarks.
+    MeshFiles {
+        /// Closed surface mesh (VTK/OBJ/STL, mm).
+        mesh: PathBuf,
+        /// Mid-line path JSON (mm).
+        path: PathBuf,
+        /// Landmarks JSON.
+        landmarks: PathBuf,
+        /// Minimum lumen radius after inflation, m.
+        min_radius_m: f64,
+    },
+}
+
+impl Default for ColonSpec {
+    fn default() -> Self {
+        ColonSpec::Preset { id: 1 }
+    }
+}
+
+/// Default inflation radius of the real colon, m: 15 mm, so that the 12 mm endoscope has
+/// 9 mm of clearance where the CT colon had collapsed.
+pub const DEFAULT_REAL_MIN_RADIUS_M: f64 = 0.015;
+
+impl ColonSpec {
+    /// Builds the colon.
+    pub fn build(&self) -> Result<Colon, ColonError> {
+        match self {
+            ColonSpec::Preset { id } => Colon::preset(*id),
+            ColonSpec::Procedural { seed, complexity } => Colon::procedural(*seed, *complexity),
+            ColonSpec::RealVhm { min_radius_m } => Colon::real_vhm(*min_radius_m),
+            ColonSpec::MeshFiles {
+                mesh,
+                path,
+                landmarks,
+                min_radius_m,
+            } => Colon::from_mesh_files(mesh, path, landmarks, *min_radius_m),
+        }
+    }
+}
+
+/// Everything an env needs. Every default is documented on its field's type.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EnvConfig {
+    /// The colon. Default preset 1.
+    pub colon: ColonSpec,
+    /// Kinematics.
+    pub endoscope: EndoscopeConfig,
+    /// Contacts and tissue.
+    pub physics: PhysicsConfig,
+    /// Camera.
+    pub camera: CameraConfig,
+    /// Target detection.
+    pub target: TargetConfig,
+    /// Reward and termination.
+    pub reward: RewardConfig,
+    /// Safety override.
+    pub safety: SafetyConfig,
+    /// Metrics (its `dt_s` is replaced by the endoscope's).
+    pub metrics: MetricsConfig,
+    /// Reset randomisation.
+    pub start: StartConfig,
+}
+
+/// Randomisation of the start pose by the reset seed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct StartConfig {
+    /// Largest lateral offset from the axis at reset, m. Default 0.002.
+    pub max_offset_m: f64,
+    /// Largest tilt of the view from the centreline tangent at reset, rad. Default 5°.
+    pub max_tilt_rad: f64,
+    /// The tip cannot be pulled back more than this behind the start arc length, m. Default
+    /// 0.008 (the start is 10 mm inside the anus; the tube is open there).
+    pub backstop_m: f64,
+}
+
+impl Default for StartConfig {
+    fn default() -> Self {
+        StartConfig {
+            max_offset_m: 0.002,
+            max_tilt_rad: 5f64.to_radians(),
+            backstop_m: 0.008,
+        }
+    }
+}
+
+/// Errors of the env API.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// The action is malformed (the env counts these, see [`Env::rejected_actions`]).
+    #[error("invalid action: {0}")]
+    Action(#[from] ActionError),
+    /// `step` after the episode ended, or before the first reset.
+    #[error("the episode is over (or was never started): call reset")]
+    NeedsReset,
+    /// The colon could not be built.
+    #[error("colon: {0}")]
+    Colon(#[from] ColonError),
+    /// The wall mesh could not be built.
+    #[error("physics: {0}")]
+    Physics(#[from] PhysicsError),
+}
+
+/// What the agent sees.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Observation {
+    /// 128×128×3 RGB, row-major.
+    pub rgb: Vec<u8>,
+    /// 128×128 depth along the view axis, m (`INFINITY` where nothing).
+    pub depth_m: Vec<f32>,
+    /// Target vector (x, y, d, L) in [-1, 1].
+    pub target: [f32; 4],
+}
+
+/// Everything about a step besides the observation. `Copy`, no heap.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepInfo {
+    /// Step index in the episode (1 for the first step).
+    pub step: u32,
+    /// The action actually executed (after the safety override; before the wall clamp).
+    pub executed: Action,
+    /// The step was under human control.
+    pub human: bool,
+    /// What the safety override did.
+    pub safety_mode: SafetyMode,
+    /// Safety timer τ after this step, s.
+    pub safety_timer_s: f64,
+    /// Fraction of the executed translation the wall allowed (1 = all of it).
+    pub motion_fraction: f64,
+    /// The bend (or reset) was blocked by the wall.
+    pub bend_blocked: bool,
+    /// Distance from the tip centre to the wall, m.
+    pub wall_distance_m: f64,
+    /// Gap between the tip surface and the wall, m (negative while indenting).
+    pub clearance_m: f64,
+    /// Contact force, N.
+    pub contact_force_n: f64,
+    /// The tip touches the wall.
+    pub in_contact: bool,
+    /// Collision: contact onset in this step.
+    pub collision: bool,
+    /// Distance violation: clearance below D.
+    pub violation: bool,
+    /// Jerk magnitude of this step (third difference of the tip positions / dt³), m/s³; 0 for
+    /// the first two steps.
+    pub jerk_m_per_s3: f64,
+    /// Distance from the tip to the nearest centreline point (the ATE term), m.
+    pub axis_distance_m: f64,
+    /// Arc length of the tip, m.
+    pub s_m: f64,
+    /// Arc-length fraction of the tip, in [0, 1].
+    pub progress: f64,
+    /// Segment of the tip.
+    pub segment: Segment,
+    /// Tip position, m.
+    pub tip_m: [f64; 3],
+    /// Target visible (L) in the new observation.
+    pub target_visible: bool,
+    /// Target centroid, px.
+    pub target_px: [f32; 2],
+    /// How the episode stands after this step.
+    pub outcome: Outcome,
+}
+
+/// Result of one step (reused by the env; copy out what you keep).
+#[derive(Clone, Debug)]
+pub struct Step {
+    /// The new observation.
+    pub obs: Observation,
+    /// The paper's base reward r_t (eq. 1 plus terminal terms; no RPA).
+    pub reward: f32,
+    /// Terminal state (cecum reached, returned to start, perforation).
+    pub terminated: bool,
+    /// Time limit.
+    pub truncated: bool,
+    /// Step details.
+    pub info: StepInfo,
+    /// The episode's metrics, on the last step only.
+    pub episode: Option<EpisodeMetrics>,
+}
+
+/// Privileged ground truth for the scripted expert and the supervisor (never for the agent).
+#[derive(Clone, Copy, Debug)]
+pub struct Privileged<'a> {
+    /// The colon.
+    pub colon: &'a Colon,
+    /// The endoscope state.
+    pub endoscope: &'a Endoscope,
+    /// Its kinematic constants.
+    pub endoscope_cfg: &'a EndoscopeConfig,
+    /// Arc length of the tip, m.
+    pub s_m: f64,
+    /// Distance from the tip to the centreline, m.
+    pub axis_distance_m: f64,
+    /// Gap between tip surface and wall, m.
+    pub clearance_m: f64,
+    /// The target is visible in the current observation.
+    pub target_visible: bool,
+    /// Steps taken in this episode.
+    pub steps: u32,
+}
+
+/// One colonoscopy environment.
+pub struct Env {
+    cfg: EnvConfig,
+    colon: Arc<Colon>,
+    physics: Physics,
+    renderer: Renderer,
+    frame: Frame,
+    endo: Endoscope,
+    safety: SafetyOverride,
+    metrics: MetricsAccumulator,
+    target: Target,
+    contact: Contact,
+    s_m: f64,
+    axis_distance_m: f64,
+    start_s_m: f64,
+    max_s_m: f64,
+    steps: u32,
+    running: bool,
+    rejected_actions: u64,
+    last: Step,
+}
+
+impl std::fmt::Debug for Env {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Env")
+            .field("colon", &self.colon.name())
+            .field("steps", &self.steps)
+            .field("running", &self.running)
+            .finish()
+    }
+}
+
+impl Env {
+    /// Builds the colon and its wall, then the env (call [`Env::reset`] before stepping).
+    pub fn new(cfg: EnvConfig) -> Result<Env, EnvError> {
+        let colon = Arc::new(cfg.colon.build()?);
+        let wall = Wall::from_colon(&colon)?;
+        Ok(Env::with_shared(cfg, colon, wall))
+    }
+
+    /// An env on an already built colon and wall (shared by the envs of a [`crate::vecenv::VecEnv`]).
+    pub fn with_shared(cfg: EnvConfig, colon: Arc<Colon>, wall: Wall) -> Env {
+        let mut metrics_cfg = cfg.metrics.clone();
+        metrics_cfg.dt_s = cfg.endoscope.dt_s;
+        let frame = Frame::new();
+        let obs = Observation {
+            rgb: frame.rgb.clone(),
+            depth_m: frame.depth_m.clone(),
+            target: [0.0; 4],
+        };
+        let endo = Endoscope::new(&colon.start_pose());
+        let start_s_m = colon.project(&endo.tip, None).s_m;
+        let info = StepInfo {
+            step: 0,
+            executed: Action::IDLE,
+            human: false,
+            safety_mode: SafetyMode::Normal,
+            safety_timer_s: 0.0,
+            motion_fraction: 1.0,
+            bend_blocked: false,
+            wall_distance_m: 0.0,
+            clearance_m: 0.0,
+            contact_force_n: 0.0,
+            in_contact: false,
+            collision: false,
+            violation: false,
+            jerk_m_per_s3: 0.0,
+            axis_distance_m: 0.0,
+            s_m: start_s_m,
+            progress: 0.0,
+            segment: Segment::Rectum,
+            tip_m: endo.tip.coords.into(),
+            target_visible: false,
+            target_px: [0.0; 2],
+            outcome: Outcome::Running,
+        };
+        Env {
+            physics: Physics::new(wall, cfg.physics.clone()),
+            renderer: Renderer::new(&cfg.camera),
+            safety: SafetyOverride::new(cfg.safety.clone(), &cfg.endoscope),
+            metrics: MetricsAccumulator::new(metrics_cfg),
+            frame,
+            endo,
+            target: target::detect(&obs.depth_m, &cfg.target),
+            contact: Contact::default(),
+            s_m: start_s_m,
+            axis_distance_m: 0.0,
+            start_s_m,
+            max_s_m: start_s_m,
+            steps: 0,
+            running: false,
+            rejected_actions: 0,
+            last: Step {
+                obs,
+                reward: 0.0,
+                terminated: false,
+                truncated: false,
+                info,
+                episode: None,
+            },
+            colon,
+            cfg,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EnvConfig {
+        &self.cfg
+    }
+
+    /// The colon.
+    pub fn colon(&self) -> &Colon {
+        &self.colon
+    }
+
+    /// The shared colon handle.
+    pub fn colon_arc(&self) -> &Arc<Colon> {
+        &self.colon
+    }
+
+    /// The endoscope state.
+    pub fn endoscope(&self) -> &Endoscope {
+        &self.endo
+    }
+
+    /// The current observation (after reset or the last step).
+    pub fn observation(&self) -> &Observation {
+        &self.last.obs
+    }
+
+    /// The last step's result (meaningful after the first step).
+    pub fn last_step(&self) -> &Step {
+        &self.last
+    }
+
+    /// The target detected in the current observation.
+    pub fn target(&self) -> &Target {
+        &self.target
+    }
+
+    /// Whether an episode is under way (reset called, not yet ended).
+    pub fn is_running(&self) -> bool {
+        self.running
+    }
+
+    /// Malformed actions received so far (each also returned as an error).
+    pub fn rejected_actions(&self) -> u64 {
+        self.rejected_actions
+    }
+
+    /// Ground truth for the expert and the supervisor.
+    pub fn privileged(&self) -> Privileged<'_> {
+        Privileged {
+            colon: &self.colon,
+            endoscope: &self.endo,
+            endoscope_cfg: &self.cfg.endoscope,
+            s_m: self.s_m,
+            axis_distance_m: self.axis_distance_m,
+            clearance_m: self.contact.clearance_m,
+            target_visible: self.target.visible,
+            steps: self.steps,
+        }
+    }
+
+    /// The metrics of the episode so far.
+    pub fn episode_metrics(&self) -> EpisodeMetrics {
+        let success = self.last.info.outcome == Outcome::ReachedCecum;
+        self.metrics.finish(success, self.progress())
+    }
+
+    fn progress(&self) -> f64 {
+        (self.max_s_m / self.colon.length_m()).clamp(0.0, 1.0)
+    }
+
+    /// Starts an episode; the seed fixes the start pose jitter.
+    pub fn reset(&mut self, seed: u64) -> &Observation {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let pose = self.colon.start_pose();
+        let st = &self.cfg.start;
+        // Uniform in the disc of radius max_offset, and a tilt about a random in-plane axis.
+        let r = st.max_offset_m * rng.random::<f64>().sqrt();
+        let a = std::f64::consts::TAU * rng.random::<f64>();
+        let tilt = st.max_tilt_rad * rng.random::<f64>();
+        let b = std::f64::consts::TAU * rng.random::<f64>();
+        let offset = pose.rotation * Vector3::new(r * a.cos(), r * a.sin(), 0.0);
+        let tilt_rot = UnitQuaternion::from_scaled_axis(Vector3::new(b.cos(), b.sin(), 0.0) * tilt);
+        let mut endo = Endoscope::new(&pose);
+        endo.tip += offset;
+        endo.base_rot = pose.rotation * tilt_rot;
+        self.endo = endo;
+
+        self.safety.reset();
+        self.renderer.reseed(seed);
+        let tip = self.endo.tip;
+        let proj = self.colon.project(&tip, None);
+        let colon = &self.colon;
+        self.contact = self
+            .physics
+            .reset(&tip, || colon.wall_distance_m(&tip, Some(proj.s_m)));
+        self.s_m = proj.s_m;
+        self.start_s_m = proj.s_m;
+        self.max_s_m = proj.s_m;
+        self.axis_distance_m = proj.distance_m;
+        self.steps = 0;
+        self.running = true;
+        self.metrics.reset(self.endo.tip, self.contact.in_contact);
+        self.observe();
+        self.last.reward = 0.0;
+        self.last.terminated = false;
+        self.last.truncated = false;
+        self.last.episode = None;
+        self.last.info = self.info_at_reset(proj.segment);
+        &self.last.obs
+    }
+
+    /// The step info describing the state right after a reset (step 0, nothing executed).
+    fn info_at_reset(&self, segment: Segment) -> StepInfo {
+        StepInfo {
+            step: 0,
+            executed: Action::IDLE,
+            human: false,
+            safety_mode: SafetyMode::Normal,
+            safety_timer_s: 0.0,
+            motion_fraction: 1.0,
+            bend_blocked: false,
+            wall_distance_m: self.contact.wall_distance_m,
+            clearance_m: self.contact.clearance_m,
+            contact_force_n: self.contact.force_n,
+            in_contact: self.contact.in_contact,
+            collision: false,
+            violation: self.contact.clearance_m < self.metrics.config().violation_distance_m,
+            jerk_m_per_s3: 0.0,
+            axis_distance_m: self.axis_distance_m,
+            s_m: self.s_m,
+            progress: (self.s_m / self.colon.length_m()).clamp(0.0, 1.0),
+            segment,
+            tip_m: self.endo.tip.coords.into(),
+            target_visible: self.target.visible,
+            target_px: self.target.p_px,
+            outcome: Outcome::Running,
+        }
+    }
+
+    /// Renders the current camera pose and detects the target into the observation.
+    fn observe(&mut self) {
+        let cam = self.endo.camera_pose();
+        self.renderer.render(&self.colon, &cam, &mut self.frame);
+        std::mem::swap(&mut self.frame.rgb, &mut self.last.obs.rgb);
+        std::mem::swap(&mut self.frame.depth_m, &mut self.last.obs.depth_m);
+        self.target = target::detect(&self.last.obs.depth_m, &self.cfg.target);
+        self.last.obs.target = self.target.vector;
+    }
+
+    /// One control step. `human`: the action comes from a human (or the supervisor standing in
+    /// for one); it matters for the return-to-start rule.
+    pub fn step(&mut self, action: &Action, human: bool) -> Result<&Step, EnvError> {
+        if !self.running {
+            return Err(EnvError::NeedsReset);
+        }
+        if let Err(e) = action.validate() {
+            self.rejected_actions += 1;
+            return Err(e.into());
+        }
+        let in_safe_zone = self.contact.clearance_m >= self.cfg.safety.safe_clearance_m;
+        let (executed, safety_mode) = self.safety.apply(
+            action,
+            self.target.visible,
+            &self.endo.tip,
+            &self.endo.camera_rotation(),
+            in_safe_zone,
+        );
+
+        let (motion_fraction, bend_blocked) = self.move_tip(&executed);
+
+        let tip = self.endo.tip;
+        let proj = self.colon.project(&tip, Some(self.s_m));
+        let colon = &self.colon;
+        self.contact = self
+            .physics
+            .place(&tip, || colon.wall_distance_m(&tip, Some(proj.s_m)));
+        self.s_m = proj.s_m;
+        self.axis_distance_m = proj.distance_m;
+        self.max_s_m = self.max_s_m.max(proj.s_m);
+        self.steps += 1;
+        self.observe();
+
+        let outcome = reward::outcome(
+            &Progress {
+                s_m: self.s_m,
+                start_s_m: self.start_s_m,
+                max_s_m: self.max_s_m,
+                length_m: self.colon.length_m(),
+                contact_force_n: self.contact.force_n,
+                human,
+                steps: self.steps,
+            },
+            &self.cfg.reward,
+        );
+        let reward = reward::step_reward(
+            self.target.visible,
+            self.target.p_px,
+            outcome,
+            &self.cfg.reward,
+        );
+        let per_step = self.metrics.push(&StepSample {
+            position_m: self.endo.tip,
+            axis_distance_m: self.axis_distance_m,
+            clearance_m: self.contact.clearance_m,
+            in_contact: self.contact.in_contact,
+            contact_force_n: self.contact.force_n,
+            segment: proj.segment,
+        });
+
+        self.last.info = StepInfo {
+            step: self.steps,
+            executed,
+            human,
+            safety_mode,
+            safety_timer_s: self.safety.timer_s(),
+            motion_fraction,
+            bend_blocked,
+            wall_distance_m: self.contact.wall_distance_m,
+            clearance_m: self.contact.clearance_m,
+            contact_force_n: self.contact.force_n,
+            in_contact: self.contact.in_contact,
+            collision: per_step.collision,
+            violation: per_step.violation,
+            jerk_m_per_s3: per_step.jerk_m_per_s3.unwrap_or(0.0),
+            axis_distance_m: self.axis_distance_m,
+            s_m: self.s_m,
+            progress: (self.s_m / self.colon.length_m()).clamp(0.0, 1.0),
+            segment: proj.segment,
+            tip_m: self.endo.tip.coords.into(),
+            target_visible: self.target.visible,
+            target_px: self.target.p_px,
+            outcome,
+        };
+        self.last.reward = reward;
+        self.last.terminated = outcome.terminated();
+        self.last.truncated = outcome.truncated();
+        self.last.episode = None;
+        if outcome != Outcome::Running {
+            self.running = false;
+            self.last.episode = Some(self.episode_metrics());
+        }
+        Ok(&self.last)
+    }
+
+    /// Applies the executed action to the kinematics, clamped by the wall and the backstop.
+    /// Returns the admitted translation fraction and whether a bend was blocked.
+    fn move_tip(&mut self, a: &Action) -> (f64, bool) {
+        let ecfg = &self.cfg.endoscope;
+        let bound = self
+            .cfg
+            .physics
+            .max_penetration_m
+            .max(self.physics.penetration_m(&self.endo.tip));
+        // Translation first, in the camera frame the action was chosen in.
+        let mut fraction = 1.0;
+        if !a.is_bend() && a.translation != [0.0; 3] {
+            let from = self.endo;
+            fraction = largest_feasible_fraction(self.cfg.physics.clamp_iterations, |f| {
+                let cand = from.after_translation(a, f, ecfg);
+                self.admissible(&cand.tip, bound)
+            });
+            self.endo = from.after_translation(a, fraction, ecfg);
+        }
+        // Then the wires: a bend (never together with a translation) or an automatic reset.
+        let bent = self.endo.after_bend(a, ecfg);
+        let mut bend_blocked = false;
+        if bent != self.endo {
+            if self.admissible(&bent.tip, bound) {
+                self.endo = bent;
+            } else {
+                bend_blocked = true;
+            }
+        }
+        (fraction, bend_blocked)
+    }
+
+    /// A tip position the endoscope may take: not deeper than `bound` into the wall, not
+    /// behind the backstop.
+    fn admissible(&self, p: &Point3<f64>, bound: f64) -> bool {
+        if self.physics.penetration_m(p) > bound {
+            return false;
+        }
+        let st = &self.cfg.start;
+        // Only near the start can a move cross the backstop.
+        if self.s_m < self.start_s_m + st.backstop_m + 0.005 {
+            let s = self.colon.project(p, Some(self.s_m)).s_m;
+            if s < self.start_s_m - st.backstop_m {
+                return false;
+            }
+        }
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::endoscope::{BEND_NONE, BEND_RIGHT};
+    use crate::expert::Expert;
+
+    fn env_with(f: impl FnOnce(&mut EnvConfig)) -> Env {
+        let mut cfg = EnvConfig::default();
+        f(&mut cfg);
+        Env::new(cfg).unwrap()
+    }
+
+    /// A fixed pseudo-random action sequence (expert steps mixed with arbitrary actions).
+    fn mixed_actions(env: &Env, i: usize, rng: &mut ChaCha8Rng) -> Action {
+        if i.is_multiple_of(3) {
+            Action {
+                translation: [
+                    rng.random_range(-1.0..=1.0),
+                    rng.random_range(-1.0..=1.0),
+                    rng.random_range(-1.0..=1.0),
+                ],
+                bend: rng.random_range(0..5),
+            }
+        } else {
+            Expert::default().act(&env.privileged())
+        }
+    }
+
+    fn digest(obs: &Observation) -> u64 {
+        // FNV-1a over the frame and target bytes.
+        let mut h: u64 = 0xcbf29ce484222325;
+        let bytes = obs
+            .rgb
+            .iter()
+            .copied()
+            .chain(obs.depth_m.iter().flat_map(|d| d.to_le_bytes()))
+            .chain(obs.target.iter().flat_map(|d| d.to_le_bytes()));
+        for b in bytes {
+            h = (h ^ u64::from(b)).wrapping_mul(0x100000001b3);
+        }
+        h
+    }
+
+    #[test]
+    fn same_seed_same_actions_same_steps() {
+        let run = |seed: u64| {
+            let mut env = env_with(|_| {});
+            let mut rng = ChaCha8Rng::seed_from_u64(7);
+            let mut out = vec![digest(env.reset(seed))];
+            let mut infos = Vec::new();
+            for i in 0..300 {
+                let a = mixed_actions(&env, i, &mut rng);
+                let s = env.step(&a, i % 50 < 5).unwrap();
+                out.push(digest(&s.obs));
+                infos.push((s.info, s.reward, s.terminated, s.truncated));
+                if s.episode.is_some() {
+                    break;
+                }
+            }
+            (out, infos)
+        };
+        let a = run(11);
+        let b = run(11);
+        assert_eq!(a, b);
+        assert!(a.1.len() >= 100);
+        let c = run(12);
+        assert_ne!(a.0[0], c.0[0], "another seed starts elsewhere");
+    }
+
+    #[test]
+    fn config_round_trips_through_toml_with_defaults() {
+        let mut cfg = EnvConfig {
+            colon: ColonSpec::RealVhm {
+                min_radius_m: 0.014,
+            },
+            ..EnvConfig::default()
+        };
+        cfg.reward.perforation_force_n = Some(0.9);
+        let text = toml::to_string(&cfg).unwrap();
+        let back: EnvConfig = toml::from_str(&text).unwrap();
+        assert_eq!(back, cfg);
+        // Partial files keep the documented defaults elsewhere.
+        let part: EnvConfig =
+            toml::from_str("[colon]\nkind = \"preset\"\nid = 3\n[safety]\nenabled = false\n")
+                .unwrap();
+        assert_eq!(part.colon, ColonSpec::Preset { id: 3 });
+        assert!(!part.safety.enabled);
+        assert_eq!(part.physics, PhysicsConfig::default());
+        assert_eq!(part.endoscope.step_length_m(), 0.001);
+    }
+
+    #[test]
+    fn an_episode_depends_only_on_its_seed_and_actions() {
+        // Wall contact and bends, so that rapier's contact caches and the safety buffers are used.
+        let script = |env: &mut Env, seed: u64| {
+            env.reset(seed);
+            let mut out = Vec::new();
+            for i in 0..120 {
+                let a = match i % 40 {
+                    0..=24 => Action::translate([1.0, 0.3, 0.2]),
+                    25..=29 => Action::bend(BEND_RIGHT),
+                    _ => Action::translate([-1.0, 0.0, 0.5]),
+                };
+                let s = env.step(&a, false).unwrap();
+                out.push((s.info, s.reward));
+            }
+            out
+        };
+        let mut fresh = env_with(|_| {});
+        let reference = script(&mut fresh, 21);
+        assert!(reference.iter().any(|(i, _)| i.in_contact));
+        let mut used = env_with(|_| {});
+        script(&mut used, 5);
+        assert_eq!(script(&mut used, 21), reference);
+    }
+
+    #[test]
+    fn bad_actions_are_errors_and_counted() {
+        let mut env = env_with(|_| {});
+        assert!(matches!(
+            env.step(&Action::IDLE, false),
+            Err(EnvError::NeedsReset)
+        ));
+        env.reset(0);
+        let bad = Action {
+            translation: [0.0, 2.0, 0.0],
+            bend: BEND_NONE,
+        };
+        assert!(matches!(env.step(&bad, false), Err(EnvError::Action(_))));
+        assert!(matches!(
+            env.step(&Action::bend(9), false),
+            Err(EnvError::Action(_))
+        ));
+        assert_eq!(env.rejected_actions(), 2);
+        // The env did not move.
+        assert_eq!(env.privileged().steps, 0);
+        assert!(env.step(&Action::IDLE, false).is_ok());
+    }
+
+    #[test]
+    fn observation_buffers_are_reused() {
+        let mut env = env_with(|_| {});
+        env.reset(3);
+        let mut ptrs = std::collections::BTreeSet::new();
+        for _ in 0..20 {
+            let s = env
+                .step(&Action::translate([0.0, 0.0, 1.0]), false)
+                .unwrap();
+            assert_eq!(s.obs.rgb.len(), 128 * 128 * 3);
+            assert_eq!(s.obs.depth_m.len(), 128 * 128);
+            ptrs.insert(s.obs.rgb.as_ptr() as usize);
+        }
+        // The frame and the observation swap two buffers: no new allocation per step.
+        assert!(ptrs.len() <= 2, "{ptrs:?}");
+    }
+
+    #[test]
+    fn one_millimetre_per_unit_step_and_mode_exclusivity_in_the_env() {
+        let mut env = env_with(|c| c.start.max_tilt_rad = 0.0);
+        env.reset(0);
+        let p0 = env.endoscope().tip;
+        let v0 = env.endoscope().view_dir();
+        let s = env
+            .step(&Action::translate([0.0, 0.0, 1.0]), false)
+            .unwrap();
+        assert_eq!(s.info.motion_fraction, 1.0);
+        let p1 = env.endoscope().tip;
+        assert!(((p1 - p0) - v0 * 0.001).norm() < 1e-12);
+        let both = Action {
+            translation: [0.0, 0.0, 1.0],
+            bend: BEND_RIGHT,
+        };
+        env.step(&both, false).unwrap();
+        let p2 = env.endoscope().tip;
+        // Only the bend sweep moved the tip (backwards along the old view, sideways).
+        assert!((p2 - p1).dot(&v0) < 0.0);
+        assert!((env.endoscope().theta_rad[1] - 5f64.to_radians()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_wall_stops_the_tip_and_collisions_are_onsets() {
+        let mut env = env_with(|c| c.start.max_tilt_rad = 0.0);
+        env.reset(0);
+        let max_pen = env.config().physics.max_penetration_m;
+        let k = env.config().physics.stiffness_n_per_m;
+        let mut onsets = 0;
+        let mut cut = false;
+        for _ in 0..60 {
+            let s = env
+                .step(&Action::translate([1.0, 0.0, 0.0]), false)
+                .unwrap();
+            onsets += u32::from(s.info.collision);
+            cut |= s.info.motion_fraction < 1.0;
+            assert!(
+                s.info.contact_force_n <= k * max_pen * 1.01 + 1e-9,
+                "{:?}",
+                s.info
+            );
+            assert!(s.info.clearance_m > -max_pen - 1e-4, "{:?}", s.info);
+        }
+        let s = env.last_step();
+        assert!(s.info.in_contact && cut);
+        assert_eq!(onsets, 1, "pressing on counts one collision");
+        assert!(s.info.contact_force_n > 0.5 * k * max_pen);
+        // Back off and press again: a second collision.
+        for _ in 0..10 {
+            env.step(&Action::translate([-1.0, 0.0, 0.0]), false)
+                .unwrap();
+        }
+        assert!(!env.last_step().info.in_contact);
+        for _ in 0..15 {
+            env.step(&Action::translate([1.0, 0.0, 0.0]), false)
+                .unwrap();
+        }
+        let m = env.episode_metrics();
+        assert_eq!(m.total.collisions, 2);
+        assert!(m.total.violations > 20);
+    }
+
+    #[test]
+    fn returning_to_the_start_is_penalised_unless_human() {
+        for human in [false, true] {
+            let mut env = env_with(|c| {
+                c.start.max_tilt_rad = 0.0;
+                c.start.max_offset_m = 0.0;
+            });
+            env.reset(0);
+            for _ in 0..35 {
+                env.step(&Action::translate([0.0, 0.0, 1.0]), false)
+                    .unwrap();
+            }
+            let mut ended = None;
+            for _ in 0..60 {
+                let s = env
+                    .step(&Action::translate([0.0, 0.0, -1.0]), human)
+                    .unwrap();
+                if s.terminated {
+                    ended = Some((s.reward, s.info.outcome));
+                    break;
+                }
+            }
+            if human {
+                assert_eq!(ended, None);
+                // The backstop holds the tip inside.
+                let s0 = env.start_s_m;
+                assert!(env.privileged().s_m >= s0 - env.config().start.backstop_m - 1e-3);
+            } else {
+                let (r, o) = ended.unwrap();
+                assert_eq!(o, Outcome::ReturnedToStart);
+                assert!(r < -9.0 && r > -11.5, "{r}");
+                assert!(!env.is_running());
+                assert!(env.last_step().episode.is_some());
+                assert!(matches!(
+                    env.step(&Action::IDLE, false),
+                    Err(EnvError::NeedsReset)
+                ));
+            }
+        }
+    }
+
+    #[test]
+    fn time_limit_truncates() {
+        let mut env = env_with(|c| c.reward.max_episode_steps = 7);
+        env.reset(0);
+        for i in 1..=7 {
+            let s = env.step(&Action::IDLE, false).unwrap();
+            assert_eq!(s.truncated, i == 7);
+            assert!(!s.terminated);
+        }
+        let m = env.last_step().episode.unwrap();
+        assert_eq!(m.length_steps, 7);
+        assert!(!m.success);
+    }
+
+    /// Turns the camera to the wall until the target is lost; returns the bends used.
+    fn look_at_wall(env: &mut Env) -> usize {
+        for i in 0..18 {
+            if !env.target().visible {
+                return i;
+            }
+            env.step(&Action::bend(BEND_RIGHT), false).unwrap();
+        }
+        assert!(
+            !env.target().visible,
+            "the wall at 90° should hide the lumen"
+        );
+        18
+    }
+
+    #[test]
+    fn safety_override_freezes_then_retracts_after_five_seconds() {
+        // A safe zone that is never reached, to see the retraction itself.
+        let mut env = env_with(|c| c.safety.safe_clearance_m = 1.0);
+        env.reset(0);
+        for _ in 0..40 {
+            env.step(&Action::translate([0.0, 0.0, 1.0]), false)
+                .unwrap();
+        }
+        look_at_wall(&mut env);
+        let push = Action::translate([0.0, 0.0, 1.0]);
+        for i in 1..=49 {
+            let before = env.endoscope().tip;
+            let info = env.step(&push, false).unwrap().info;
+            assert_eq!(info.safety_mode, SafetyMode::Frozen, "lost step {i}");
+            assert_eq!(info.executed.translation, [0.0; 3]);
+            assert_eq!(env.endoscope().tip, before);
+            assert!((info.safety_timer_s - 0.1 * i as f64).abs() < 1e-9);
+        }
+        let before = env.endoscope().tip;
+        let info = env.step(&push, false).unwrap().info;
+        assert_eq!(info.safety_mode, SafetyMode::Retracting);
+        let v = info.executed.translation;
+        let speed = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        assert!(
+            (speed - 0.05).abs() < 1e-4,
+            "0.5 mm/s = 0.05 action units: {v:?}"
+        );
+        let moved = (env.endoscope().tip - before).norm();
+        assert!((moved - 0.00005).abs() < 1e-7, "{moved}");
+    }
+
+    #[test]
+    fn safety_override_holds_in_the_safe_zone() {
+        let mut env = env_with(|c| c.safety.safe_clearance_m = 0.0);
+        env.reset(0);
+        look_at_wall(&mut env);
+        for _ in 0..49 {
+            env.step(&Action::translate([0.0, 0.0, 1.0]), false)
+                .unwrap();
+        }
+        let s = env
+            .step(&Action::translate([0.0, 0.0, 1.0]), false)
+            .unwrap();
+        assert_eq!(s.info.safety_mode, SafetyMode::Hold);
+        assert_eq!(s.info.executed.translation, [0.0; 3]);
+    }
+}

@@ -18,3 +18,12 @@ pub mod reward;
 pub mod safety;
 pub mod supervisor;
 pub mod vecenv;
+
+// The task API most callers need.
+pub use endoscope::{Action, ActionError};
+pub use env::{ColonSpec, Env, EnvConfig, EnvError, Observation, Privileged, Step, StepInfo};
+pub use metrics::{EpisodeMetrics, SegmentMetrics};
+pub use reward::Outcome;
+pub use safety::SafetyMode;
+pub use supervisor::{ScriptedSupervisor, Supervisor, SupervisorConfig, SupervisorView};
+pub use vecenv::VecEnv;

@@ -1,0 +1,68 @@
+//! Typed errors for colon construction and file loading.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong building a colon. File problems never panic.
+#[derive(Debug, thiserror::Error)]
+pub enum ColonError {
+    #[error("unknown colon preset {0} (presets are 1 simple, 2 complex, 3 complex test)")]
+    UnknownPreset(u8),
+    #[error("cannot read {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}:{line}: parse error: {message}")]
+    Parse {
+        path: PathBuf,
+        line: usize,
+        message: String,
+    },
+    #[error("{path}: unsupported mesh format (expected .vtk, .obj or .stl)")]
+    UnsupportedFormat { path: PathBuf },
+    #[error("{path}: {what} index {index} out of range (count {count})")]
+    IndexOutOfRange {
+        path: PathBuf,
+        what: &'static str,
+        index: i64,
+        count: usize,
+    },
+    #[error("{path}: non-finite value in {what}")]
+    NonFinite { path: PathBuf, what: &'static str },
+    #[error("{path}: mesh is empty ({vertices} vertices, {triangles} triangles)")]
+    EmptyMesh {
+        path: PathBuf,
+        vertices: usize,
+        triangles: usize,
+    },
+    #[error("{path}: mesh is not closed: edge ({a}, {b}) is shared by {count} triangle(s), not 2")]
+    OpenMesh {
+        path: PathBuf,
+        a: u32,
+        b: u32,
+        count: u32,
+    },
+    #[error(
+        "{path}: boundary is not a set of closed loops: vertex {vertex} has {edges} boundary edges"
+    )]
+    BoundaryNotLoop {
+        path: PathBuf,
+        vertex: u32,
+        edges: u32,
+    },
+    #[error("{path}: degenerate triangle with repeated vertex {vertex}")]
+    DegenerateTriangle { path: PathBuf, vertex: u32 },
+    #[error("{path}: bad JSON: {source}")]
+    Json {
+        path: PathBuf,
+        source: serde_json::Error,
+    },
+    #[error("{path}: {message}")]
+    BadPath { path: PathBuf, message: String },
+    #[error("landmarks {path}: {message}")]
+    BadLandmarks { path: PathBuf, message: String },
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    #[error("procedural generation failed for seed {seed}: {message}")]
+    Generation { seed: u64, message: String },
+}
