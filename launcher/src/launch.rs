@@ -134,9 +134,13 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     for i in 0..actors {
         specs.push(plan::actor(&req.bin_dir, &run, port_list[3 + i as usize], i));
     }
-    // Every binary checks the config and the files it names before anything starts.
+    // Every binary checks the config and the files it names before anything starts; a refusal
+    // leaves no run folder behind.
     for spec in specs.iter().take(3) {
-        check(spec)?;
+        if let Err(e) = check(spec) {
+            let _ = std::fs::remove_dir_all(&run.root);
+            return Err(e);
+        }
     }
     if launch.prometheus {
         match prometheus::find() {
@@ -196,8 +200,9 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
             start_snap = Some((now, scrape_all(&host, &procs)));
         }
         if now >= next_progress {
-            last = scrape_all(&host, &procs);
-            println!("{}", last.line(now.duration_since(t0).as_secs_f64()));
+            let snap = scrape_all(&host, &procs);
+            println!("{}", snap.line(now.duration_since(t0).as_secs_f64(), &last));
+            last = snap;
             next_progress = now + Duration::from_secs_f64(launch.progress_interval_s);
         }
         std::thread::sleep(Duration::from_millis(100));

@@ -90,9 +90,9 @@ pub fn learner(bin: &Path, run: &RunDir, port: u16, resume: Option<&Path>) -> Pr
         s(&run.config()),
         "--metrics-port".into(),
         port.to_string(),
-        "--checkpoint-dir".into(),
-        s(&run.checkpoints()),
-        "--train-log".into(),
+        "--checkpoint".into(),
+        s(&run.latest_checkpoint()),
+        "--log".into(),
         s(&run.train_log()),
     ];
     if let Some(r) = resume {

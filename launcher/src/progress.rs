@@ -10,14 +10,16 @@ pub mod names {
     pub const ACTOR_SUCCESSES: &str = "hippo_actor_successes_total";
     pub const ACTOR_INTERVENTION_STEPS: &str = "hippo_actor_intervention_steps_total";
     pub const ACTOR_POLICY_VERSION: &str = "hippo_actor_policy_version";
+    pub const ACTOR_REWARD: &str = "hippo_actor_reward_total";
+    pub const ACTOR_MEAN_PROGRESS: &str = "hippo_actor_mean_progress";
     pub const REPLAY_INSERTED: &str = "hippo_replay_inserted_transitions_total";
     pub const REPLAY_SIZE: &str = "hippo_replay_size";
     pub const LEARNER_UPDATES: &str = "hippo_learner_updates_total";
     pub const LEARNER_SAMPLES: &str = "hippo_learner_samples_total";
     pub const LEARNER_VERSION: &str = "hippo_learner_policy_version";
     pub const LEARNER_WAIT_SECONDS: &str = "hippo_learner_wait_seconds_total";
-    pub const LEARNER_LAG_SUM: &str = "hippo_learner_sample_lag_sum";
-    pub const LEARNER_LAG_COUNT: &str = "hippo_learner_sample_lag_count";
+    pub const LEARNER_LAG_SUM: &str = "hippo_learner_sample_lag_versions_sum";
+    pub const LEARNER_LAG_COUNT: &str = "hippo_learner_sample_lag_versions_count";
 }
 
 /// Totals over every process of the run at one moment.
@@ -27,6 +29,10 @@ pub struct Snapshot {
     pub episodes: f64,
     pub successes: f64,
     pub intervention_steps: f64,
+    pub reward: f64,
+    /// Sum over actors of their running episodes' mean progress (divide by `actors`).
+    pub progress_sum: f64,
+    pub actors: f64,
     pub inserted: f64,
     pub replay_size: f64,
     pub updates: f64,
@@ -47,6 +53,11 @@ impl Snapshot {
         self.episodes += get(names::ACTOR_EPISODES);
         self.successes += get(names::ACTOR_SUCCESSES);
         self.intervention_steps += get(names::ACTOR_INTERVENTION_STEPS);
+        self.reward += get(names::ACTOR_REWARD);
+        if let Some(p) = totals.get(names::ACTOR_MEAN_PROGRESS) {
+            self.progress_sum += p;
+            self.actors += 1.0;
+        }
         self.inserted += get(names::REPLAY_INSERTED);
         self.replay_size += get(names::REPLAY_SIZE);
         self.updates += get(names::LEARNER_UPDATES);
@@ -70,14 +81,19 @@ impl Snapshot {
         if self.env_steps > 0.0 { self.intervention_steps / self.env_steps } else { 0.0 }
     }
 
-    /// One progress line.
-    pub fn line(&self, elapsed_s: f64) -> String {
+    /// One progress line; `prev` is the previous line's snapshot, for the reward per step of
+    /// the interval (the figure that shows learning before episodes end).
+    pub fn line(&self, elapsed_s: f64, prev: &Snapshot) -> String {
+        let steps = self.env_steps - prev.env_steps;
+        let reward_per_step = if steps > 0.0 { (self.reward - prev.reward) / steps } else { 0.0 };
+        let progress = if self.actors > 0.0 { self.progress_sum / self.actors } else { 0.0 };
         format!(
-            "[{:>6.0}s] env steps {:>8.0} | stored {:>8.0} | updates {:>6.0} (v{:.0}) | samples {:>9.0} | \
-             episodes {:>5.0} success {:>5.1}% | interventions {:>5.1}% of steps",
+            "[{:>6.0}s] env steps {:>8.0} | reward/step {:>6.3} | progress {:>5.1}% | updates {:>6.0} (v{:.0}) | \
+             samples {:>9.0} | episodes {:>4.0} success {:>5.1}% | interventions {:>5.1}% of steps",
             elapsed_s,
             self.env_steps,
-            self.inserted,
+            reward_per_step,
+            100.0 * progress,
             self.updates,
             self.version,
             self.samples,
@@ -109,6 +125,6 @@ mod tests {
         assert_eq!(s.success_rate(), 0.25);
         assert_eq!(s.intervention_fraction(), 0.25);
         assert_eq!(s.min_actor_version, Some(5.0));
-        assert!(s.line(1.0).contains("success  25.0%"));
+        assert!(s.line(1.0, &Snapshot::default()).contains("success  25.0%"));
     }
 }

@@ -17,23 +17,36 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum ConfigError {
     #[error("cannot read config {path}: {source}")]
-    Read { path: String, source: std::io::Error },
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("config {path} is not valid TOML: {source}")]
-    Parse { path: String, source: Box<toml::de::Error> },
+    Parse {
+        path: String,
+        source: Box<toml::de::Error>,
+    },
     #[error("config section [{section}]: {message}")]
     Section { section: String, message: String },
     #[error("config value {key} = {value}: {why}")]
-    Invalid { key: &'static str, value: String, why: &'static str },
+    Invalid {
+        key: &'static str,
+        value: String,
+        why: &'static str,
+    },
 }
 
 /// Reads a config file into a TOML table (sections are picked out with [`section`]).
 pub fn load_table(path: &Path) -> Result<toml::Table, ConfigError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|source| ConfigError::Read { path: path.display().to_string(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.display().to_string(),
+        source,
+    })?;
     parse_table(&text).map_err(|e| match e {
-        ConfigError::Parse { source, .. } => {
-            ConfigError::Parse { path: path.display().to_string(), source }
-        }
+        ConfigError::Parse { source, .. } => ConfigError::Parse {
+            path: path.display().to_string(),
+            source,
+        },
         other => other,
     })
 }
@@ -41,17 +54,26 @@ pub fn load_table(path: &Path) -> Result<toml::Table, ConfigError> {
 /// Parses TOML text into a table.
 pub fn parse_table(text: &str) -> Result<toml::Table, ConfigError> {
     text.parse::<toml::Table>()
-        .map_err(|source| ConfigError::Parse { path: "<text>".into(), source: Box::new(source) })
+        .map_err(|source| ConfigError::Parse {
+            path: "<text>".into(),
+            source: Box::new(source),
+        })
 }
 
 /// Deserializes section `name` of `table`, or `T::default()` when the section is absent.
-pub fn section<T: DeserializeOwned + Default>(table: &toml::Table, name: &str) -> Result<T, ConfigError> {
+pub fn section<T: DeserializeOwned + Default>(
+    table: &toml::Table,
+    name: &str,
+) -> Result<T, ConfigError> {
     match table.get(name) {
         None => Ok(T::default()),
         Some(v) => v
             .clone()
             .try_into()
-            .map_err(|e: toml::de::Error| ConfigError::Section { section: name.into(), message: e.message().to_string() }),
+            .map_err(|e: toml::de::Error| ConfigError::Section {
+                section: name.into(),
+                message: e.message().to_string(),
+            }),
     }
 }
 
@@ -68,7 +90,10 @@ pub struct RunConfig {
 
 impl Default for RunConfig {
     fn default() -> Self {
-        RunConfig { run_id: "hippo".into(), metrics_host: "127.0.0.1".into() }
+        RunConfig {
+            run_id: "hippo".into(),
+            metrics_host: "127.0.0.1".into(),
+        }
     }
 }
 
@@ -77,7 +102,10 @@ impl RunConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         let ok = !self.run_id.is_empty()
             && self.run_id.len() <= 32
-            && self.run_id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+            && self
+                .run_id
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
         if ok {
             Ok(())
         } else {
@@ -159,12 +187,25 @@ impl Default for AlgoConfig {
 impl AlgoConfig {
     /// Plain PPO: every HI-PPO component off.
     pub fn plain_ppo() -> Self {
-        AlgoConfig { eem: false, rpa: false, bcs: false, per: false, kl: false, ..Default::default() }
+        AlgoConfig {
+            eem: false,
+            rpa: false,
+            bcs: false,
+            per: false,
+            kl: false,
+            ..Default::default()
+        }
     }
 
     /// Range checks that serde cannot express.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let bad = |key, value: f32, why| Err(ConfigError::Invalid { key, value: value.to_string(), why });
+        let bad = |key, value: f32, why| {
+            Err(ConfigError::Invalid {
+                key,
+                value: value.to_string(),
+                why,
+            })
+        };
         if !(0.0..=1.0).contains(&self.gamma) {
             return bad("algo.gamma", self.gamma, "must be in [0, 1]");
         }
@@ -177,11 +218,20 @@ impl AlgoConfig {
         if !(0.0..=2.0).contains(&self.per_alpha) {
             return bad("algo.per_alpha", self.per_alpha, "must be in [0, 2]");
         }
-        if !self.rpa_lambda.is_finite() || !self.per_gap_beta.is_finite() || self.per_gap_beta < 0.0 {
-            return bad("algo.rpa_lambda/per_gap_beta", self.per_gap_beta, "must be finite, beta >= 0");
+        if !self.rpa_lambda.is_finite() || !self.per_gap_beta.is_finite() || self.per_gap_beta < 0.0
+        {
+            return bad(
+                "algo.rpa_lambda/per_gap_beta",
+                self.per_gap_beta,
+                "must be finite, beta >= 0",
+            );
         }
         if self.n_step == 0 {
-            return Err(ConfigError::Invalid { key: "algo.n_step", value: "0".into(), why: "must be >= 1" });
+            return Err(ConfigError::Invalid {
+                key: "algo.n_step",
+                value: "0".into(),
+                why: "must be >= 1",
+            });
         }
         Ok(())
     }

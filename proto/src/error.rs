@@ -12,13 +12,20 @@ pub enum WireError {
     #[error("field `{field}` out of range: {value}")]
     OutOfRange { field: &'static str, value: f64 },
     #[error("field `{field}`: length {len} is not within 1..={max}")]
-    BadLength { field: &'static str, len: usize, max: usize },
+    BadLength {
+        field: &'static str,
+        len: usize,
+        max: usize,
+    },
     #[error("invalid flag bits {0:#010b}")]
     BadFlags(u8),
     #[error("step {index} ends the episode but is not the chunk's last step")]
     EpisodeEndInsideChunk { index: usize },
     #[error("step {index}: {source}")]
-    Step { index: usize, source: Box<WireError> },
+    Step {
+        index: usize,
+        source: Box<WireError>,
+    },
     #[error("weights checksum mismatch: header {expected:#010x}, payload {actual:#010x}")]
     Checksum { expected: u32, actual: u32 },
 }

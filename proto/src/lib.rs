@@ -1,11 +1,19 @@
-//! hippo-proto: the wire types and the shared-memory transport.
+//! hippo-proto: the wire types, the shared-memory transport and the metrics server.
 //!
 //! Architecture invariant: this is the only crate that names iceoryx2. Every other crate talks
 //! through the typed wrappers here, so the shared-memory format lives in exactly one place.
+//!
+//! * [`wire`]: every `#[repr(C)]` type that crosses a process boundary, with `validate()`.
+//! * [`transport`]: typed publishers / subscribers over iceoryx2 (see its module docs).
+//! * [`metrics`]: a Prometheus registry per process served at `/metrics`.
+//! * [`config`]: the run config sections shared by several processes.
 
+pub mod config;
 pub mod error;
+pub mod metrics;
+pub mod transport;
 pub mod wire;
 
 pub use error::WireError;
+pub use transport::boxed_zeroed;
 pub use wire::*;
-pub mod config;

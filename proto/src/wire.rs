@@ -124,10 +124,16 @@ impl StepRecord {
         in_range("exec_translation", &self.exec_translation, -1.0, 1.0)?;
         in_range("human_translation", &self.human_translation, -1.0, 1.0)?;
         if self.policy_logp > 1e3 {
-            return Err(WireError::OutOfRange { field: "policy_logp", value: self.policy_logp as f64 });
+            return Err(WireError::OutOfRange {
+                field: "policy_logp",
+                value: self.policy_logp as f64,
+            });
         }
         if self.contact_force_n < 0.0 {
-            return Err(WireError::OutOfRange { field: "contact_force_n", value: self.contact_force_n as f64 });
+            return Err(WireError::OutOfRange {
+                field: "contact_force_n",
+                value: self.contact_force_n as f64,
+            });
         }
         for (field, bend) in [
             ("policy_bend", self.policy_bend),
@@ -135,7 +141,10 @@ impl StepRecord {
             ("human_bend", self.human_bend),
         ] {
             if bend >= NUM_BENDS {
-                return Err(WireError::OutOfRange { field, value: bend as f64 });
+                return Err(WireError::OutOfRange {
+                    field,
+                    value: bend as f64,
+                });
             }
         }
         if self.flags & !flags::ALL != 0 {
@@ -203,13 +212,22 @@ impl Chunk {
         check_protocol(self.header.protocol)?;
         let len = self.header.len as usize;
         if len == 0 || len > CHUNK_LEN {
-            return Err(WireError::BadLength { field: "chunk.len", len, max: CHUNK_LEN });
+            return Err(WireError::BadLength {
+                field: "chunk.len",
+                len,
+                max: CHUNK_LEN,
+            });
         }
         if !self.bootstrap_value.is_finite() {
-            return Err(WireError::NotFinite { field: "bootstrap_value" });
+            return Err(WireError::NotFinite {
+                field: "bootstrap_value",
+            });
         }
         for (i, s) in self.steps[..len].iter().enumerate() {
-            s.validate().map_err(|e| WireError::Step { index: i, source: Box::new(e) })?;
+            s.validate().map_err(|e| WireError::Step {
+                index: i,
+                source: Box::new(e),
+            })?;
             // Only the last step may end the episode: a chunk never spans episodes.
             if s.episode_end() && i + 1 != len {
                 return Err(WireError::EpisodeEndInsideChunk { index: i });
@@ -256,7 +274,10 @@ impl WeightsHeader {
         }
         let sum = crc32fast::hash(payload);
         if sum != self.checksum {
-            return Err(WireError::Checksum { expected: self.checksum, actual: sum });
+            return Err(WireError::Checksum {
+                expected: self.checksum,
+                actual: sum,
+            });
         }
         Ok(())
     }
@@ -284,10 +305,17 @@ impl SampleRequest {
         check_protocol(self.protocol)?;
         let b = self.batch as usize;
         if b == 0 || b > MAX_BATCH {
-            return Err(WireError::BadLength { field: "sample.batch", len: b, max: MAX_BATCH });
+            return Err(WireError::BadLength {
+                field: "sample.batch",
+                len: b,
+                max: MAX_BATCH,
+            });
         }
         if !self.beta_is.is_finite() || !(0.0..=1.0).contains(&self.beta_is) {
-            return Err(WireError::OutOfRange { field: "beta_is", value: self.beta_is as f64 });
+            return Err(WireError::OutOfRange {
+                field: "beta_is",
+                value: self.beta_is as f64,
+            });
         }
         Ok(())
     }
@@ -383,16 +411,32 @@ impl SampledBatch {
         check_protocol(self.header.protocol)?;
         let len = self.header.len as usize;
         if len > MAX_BATCH {
-            return Err(WireError::BadLength { field: "batch.len", len, max: MAX_BATCH });
+            return Err(WireError::BadLength {
+                field: "batch.len",
+                len,
+                max: MAX_BATCH,
+            });
         }
         if BatchStatus::from_u32(self.header.status).is_none() {
-            return Err(WireError::OutOfRange { field: "batch.status", value: self.header.status as f64 });
+            return Err(WireError::OutOfRange {
+                field: "batch.status",
+                value: self.header.status as f64,
+            });
         }
         for (i, t) in self.valid_items().iter().enumerate() {
-            t.step.validate().map_err(|e| WireError::Step { index: i, source: Box::new(e) })?;
-            finite("targets", &[t.adv_rl, t.adv_h, t.v_target, t.ret, t.reward_rpa])?;
+            t.step.validate().map_err(|e| WireError::Step {
+                index: i,
+                source: Box::new(e),
+            })?;
+            finite(
+                "targets",
+                &[t.adv_rl, t.adv_h, t.v_target, t.ret, t.reward_rpa],
+            )?;
             if !(t.is_weight > 0.0 && t.is_weight <= 1.0 + 1e-6) {
-                return Err(WireError::OutOfRange { field: "is_weight", value: t.is_weight as f64 });
+                return Err(WireError::OutOfRange {
+                    field: "is_weight",
+                    value: t.is_weight as f64,
+                });
             }
         }
         Ok(())
@@ -429,11 +473,18 @@ impl PriorityUpdate {
         check_protocol(self.protocol)?;
         let len = self.len as usize;
         if len > MAX_BATCH {
-            return Err(WireError::BadLength { field: "priority.len", len, max: MAX_BATCH });
+            return Err(WireError::BadLength {
+                field: "priority.len",
+                len,
+                max: MAX_BATCH,
+            });
         }
         for it in self.valid_items() {
             if !it.priority.is_finite() || it.priority <= 0.0 {
-                return Err(WireError::OutOfRange { field: "priority", value: it.priority as f64 });
+                return Err(WireError::OutOfRange {
+                    field: "priority",
+                    value: it.priority as f64,
+                });
             }
         }
         Ok(())
@@ -442,7 +493,10 @@ impl PriorityUpdate {
 
 fn check_protocol(v: u32) -> Result<(), WireError> {
     if v != PROTOCOL_VERSION {
-        return Err(WireError::ProtocolMismatch { expected: PROTOCOL_VERSION, found: v });
+        return Err(WireError::ProtocolMismatch {
+            expected: PROTOCOL_VERSION,
+            found: v,
+        });
     }
     Ok(())
 }
@@ -457,7 +511,10 @@ fn finite(field: &'static str, xs: &[f32]) -> Result<(), WireError> {
 
 fn in_range(field: &'static str, xs: &[f32], lo: f32, hi: f32) -> Result<(), WireError> {
     match xs.iter().find(|x| **x < lo || **x > hi) {
-        Some(x) => Err(WireError::OutOfRange { field, value: *x as f64 }),
+        Some(x) => Err(WireError::OutOfRange {
+            field,
+            value: *x as f64,
+        }),
         None => Ok(()),
     }
 }

@@ -42,6 +42,7 @@ pub struct ReplayClient {
     priorities: Publisher<PriorityUpdate>,
     next_id: u64,
     update: Box<PriorityUpdate>,
+    late_samples: u64,
 }
 
 impl ReplayClient {
@@ -52,6 +53,7 @@ impl ReplayClient {
             priorities: t.publisher::<PriorityUpdate>()?,
             next_id: 1,
             update: boxed_zeroed::<PriorityUpdate>(),
+            late_samples: 0,
         })
     }
 
@@ -88,7 +90,15 @@ impl ReplayClient {
             }
             let b = match self.batches.receive(left) {
                 Ok(Some(b)) if b.header.request_id == request_id => b,
-                Ok(Some(_)) | Ok(None) => continue,
+                Ok(Some(late)) => {
+                    // The answer to a request that timed out here: served by the server, not
+                    // trained on; counted so both sides' totals still add up.
+                    if late.header.status == BatchStatus::Ok as u32 {
+                        self.late_samples += late.header.len as u64;
+                    }
+                    continue;
+                }
+                Ok(None) => continue,
                 Err(e) if !e.is_fatal() => continue,
                 Err(e) => return Err(e.into()),
             };
@@ -99,6 +109,11 @@ impl ReplayClient {
                 None => Err(ClientError::UnknownStatus(b.header.status)),
             };
         }
+    }
+
+    /// Transitions in answers that arrived after their request timed out (skipped).
+    pub fn late_samples(&self) -> u64 {
+        self.late_samples
     }
 
     /// Sends new priorities rho (> 0, see [`crate::targets::priority`]) for sampled keys, in

@@ -1,1 +1,20 @@
-//! hippo-tests (placeholder until its issue lands).
+//! hippo-tests: end-to-end tests across real processes, and the stand-in binaries they run.
+//!
+//! * [`content`]: deterministic chunk contents, so a receiver can check every byte it got.
+//! * [`procs`]: spawning stand-ins, reading their JSON status lines, signals, timeouts.
+//! * [`prom`]: a strict checker of the Prometheus text exposition format.
+
+pub mod content;
+pub mod procs;
+pub mod prom;
+
+/// A run id unique to this test process and call (tests run in parallel threads).
+pub fn unique_run_id(tag: &str) -> String {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static N: AtomicU32 = AtomicU32::new(0);
+    let n = N.fetch_add(1, Ordering::Relaxed);
+    let id = format!("t{}-{}-{tag}", std::process::id(), n);
+    id.chars().take(32).collect()
+}
+pub mod run;
+pub mod defaults;

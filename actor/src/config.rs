@@ -1,0 +1,61 @@
+//! `[actor]`: the actor process's own settings.
+
+use serde::{Deserialize, Serialize};
+
+use hippo_proto::config::ConfigError;
+
+/// The `[actor]` section. Every default is mirrored in `deploy/configs/default.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActorConfig {
+    /// Environments stepped in lock-step by one actor (one batched forward pass per step). Default 4.
+    pub envs: u32,
+    /// libtorch intra-op threads for inference. Default 1.
+    pub torch_threads: u32,
+    /// rayon threads stepping the envs. Default 1 (actors are one process per core).
+    pub sim_threads: u32,
+    /// Chunks an actor keeps while the replay server cannot take them; when full, the actor stops
+    /// stepping and waits (nothing is dropped). Small on purpose: a deep queue only ages the data
+    /// past the learner's lag limit. Default 8 (about 6 MB).
+    pub send_buffer_chunks: u32,
+    /// How long one send may block on back-pressure before the actor goes on stepping, ms.
+    /// Default 200.
+    pub send_deadline_ms: u64,
+    /// How long a starting actor waits for the learner's first weights, s. Default 300.
+    pub first_weights_timeout_s: f64,
+    /// Base seed; env i of actor a resets with seeds derived from (seed, a, i, episode). Default 1.
+    pub seed: u64,
+}
+
+impl Default for ActorConfig {
+    fn default() -> Self {
+        ActorConfig {
+            envs: 4,
+            torch_threads: 1,
+            sim_threads: 1,
+            send_buffer_chunks: 8,
+            send_deadline_ms: 200,
+            first_weights_timeout_s: 300.0,
+            seed: 1,
+        }
+    }
+}
+
+impl ActorConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |key: &'static str, v: String, why| Err(ConfigError::Invalid { key, value: v, why });
+        if self.envs == 0 || self.envs > 64 {
+            return bad("actor.envs", self.envs.to_string(), "must be 1..=64");
+        }
+        if self.torch_threads == 0 || self.sim_threads == 0 {
+            return bad("actor.torch_threads", self.torch_threads.to_string(), "threads must be >= 1");
+        }
+        if self.send_buffer_chunks == 0 {
+            return bad("actor.send_buffer_chunks", "0".into(), "must be >= 1");
+        }
+        if !(self.first_weights_timeout_s > 0.0) {
+            return bad("actor.first_weights_timeout_s", self.first_weights_timeout_s.to_string(), "must be > 0");
+        }
+        Ok(())
+    }
+}

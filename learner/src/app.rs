@@ -1,0 +1,298 @@
+//! The learner process behind the `hippo-learner` binary: config resolution (file sections +
+//! command-line overrides) and the wiring of transport, metrics, learner and loop.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use thiserror::Error;
+
+use crate::checkpoint::{self, CheckpointConfig, CheckpointError};
+use crate::config::{LearnerConfig, LearnerConfigError};
+use crate::learner::Learner;
+use crate::link::{LinkError, TransportReplay, TransportWeights};
+use crate::metrics::LearnerMetrics;
+use crate::model::{DevicePref, set_threads};
+use crate::trainer::{RunSummary, StopReason, TrainError, Trainer};
+use hippo_proto::config::{self, AlgoConfig, ConfigError, RunConfig};
+use hippo_proto::transport::{Transport, TransportMetrics, TransportOptions};
+
+#[derive(Debug, Error)]
+pub enum AppError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Learner(#[from] LearnerConfigError),
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    #[error("model: {0}")]
+    Model(#[from] crate::error::ModelError),
+    #[error("metrics: {0}")]
+    Metrics(String),
+}
+
+/// Command-line overrides; `None` keeps the file's (or the default) value.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Overrides {
+    pub eem: Option<bool>,
+    pub rpa: Option<bool>,
+    pub bcs: Option<bool>,
+    pub per: Option<bool>,
+    pub kl: Option<bool>,
+    /// All five switches off (applied before the individual ones).
+    pub plain_ppo: bool,
+    pub run_id: Option<String>,
+    pub max_updates: Option<u64>,
+    pub threads: Option<usize>,
+    pub seed: Option<u64>,
+    pub device: Option<DevicePref>,
+    pub checkpoint_path: Option<PathBuf>,
+    pub log_path: Option<PathBuf>,
+    pub metrics_port: Option<u16>,
+}
+
+/// Every section the learner reads, after overrides and validation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Resolved {
+    pub run: RunConfig,
+    pub algo: AlgoConfig,
+    pub learner: LearnerConfig,
+    pub transport: TransportOptions,
+}
+
+/// Reads `[run]`, `[algo]`, `[learner]`, `[transport]` from `table` and applies `o`.
+pub fn resolve(table: &toml::Table, o: &Overrides) -> Result<Resolved, AppError> {
+    let mut run: RunConfig = config::section(table, "run")?;
+    let mut algo: AlgoConfig = config::section(table, "algo")?;
+    let mut learner: LearnerConfig = config::section(table, "learner")?;
+    let transport: TransportOptions = config::section(table, "transport")?;
+    if o.plain_ppo {
+        algo.eem = false;
+        algo.rpa = false;
+        algo.bcs = false;
+        algo.per = false;
+        algo.kl = false;
+    }
+    for (slot, v) in [
+        (&mut algo.eem, o.eem),
+        (&mut algo.rpa, o.rpa),
+        (&mut algo.bcs, o.bcs),
+        (&mut algo.per, o.per),
+        (&mut algo.kl, o.kl),
+    ] {
+        if let Some(v) = v {
+            *slot = v;
+        }
+    }
+    if let Some(v) = &o.run_id {
+        run.run_id = v.clone();
+    }
+    if let Some(v) = o.max_updates {
+        learner.max_updates = v;
+    }
+    if let Some(v) = o.threads {
+        learner.threads = v;
+    }
+    if let Some(v) = o.seed {
+        learner.seed = v;
+    }
+    if let Some(v) = o.device {
+        learner.device = v;
+    }
+    if let Some(v) = &o.checkpoint_path {
+        learner.checkpoint_path = v.clone();
+    }
+    if let Some(v) = &o.log_path {
+        learner.log_path = v.clone();
+    }
+    if let Some(v) = o.metrics_port {
+        learner.metrics_port = v;
+    }
+    run.validate()?;
+    algo.validate()?;
+    learner.validate()?;
+    Ok(Resolved {
+        run,
+        algo,
+        learner,
+        transport,
+    })
+}
+
+/// A new learner, or the one in `resume` (checked against the config in force).
+pub fn build_learner(
+    r: &Resolved,
+    resume: Option<&Path>,
+    allow_config_change: bool,
+) -> Result<Learner, AppError> {
+    let device = r.learner.device.device()?;
+    let loss = r.learner.loss_config(&r.algo);
+    let adam = r.learner.adam_config();
+    match resume {
+        None => Ok(Learner::new(
+            &r.learner.model,
+            device,
+            r.learner.seed,
+            adam,
+            loss,
+            r.learner.max_grad_norm,
+        )?),
+        Some(path) => {
+            let ck = checkpoint::load(path)?;
+            let current = CheckpointConfig {
+                algo: r.algo.clone(),
+                learner: r.learner.clone(),
+            };
+            for d in ck.check_config(&current, allow_config_change)? {
+                tracing::warn!("resuming with a changed config: {d}");
+            }
+            let l = ck.restore(device, adam, loss, r.learner.max_grad_norm)?;
+            tracing::info!(
+                path = %path.display(),
+                version = l.version(),
+                samples = l.counters.samples,
+                "resumed from checkpoint"
+            );
+            Ok(l)
+        }
+    }
+}
+
+/// Runs the learner process until SIGTERM / SIGINT or `max_updates`.
+pub fn run(
+    r: &Resolved,
+    resume: Option<&Path>,
+    allow_config_change: bool,
+) -> Result<(StopReason, RunSummary), AppError> {
+    set_threads(r.learner.threads);
+    let registry = prometheus::Registry::new();
+    let lm = LearnerMetrics::register(&registry).map_err(|e| AppError::Metrics(e.to_string()))?;
+    let tm = TransportMetrics::register(&registry).map_err(|e| AppError::Metrics(e.to_string()))?;
+    let _server = if r.learner.metrics_port > 0 {
+        Some(
+            hippo_proto::metrics::MetricsServer::start(
+                registry.clone(),
+                &r.run.metrics_host,
+                r.learner.metrics_port,
+            )
+            .map_err(|e| AppError::Metrics(e.to_string()))?,
+        )
+    } else {
+        None
+    };
+    let learner = build_learner(r, resume, allow_config_change)?;
+    // The transport installs the SIGTERM handler: from here on a signal means "checkpoint and
+    // exit" (before it, the default action ends a process that has nothing to save yet).
+    let t = Transport::new(&r.run, "learner", r.transport.clone(), tm)
+        .map_err(|e| AppError::Link(LinkError::Transport(e)))?;
+    // iceoryx2 registers its handler lazily, on the first query of the flag: query it now so a
+    // SIGTERM from this point on is caught (and latched by proto) rather than fatal.
+    let _ = t.termination_requested();
+    let timeout = Duration::from_secs_f64(r.learner.sample_timeout_s);
+    let replay = TransportReplay::new(&t, timeout)?;
+    let weights_len = learner.weights_bytes().map(|b| b.len()).unwrap_or(1 << 20);
+    let weights = TransportWeights::new(&t, weights_len)?;
+    tracing::info!(
+        run_id = %r.run.run_id,
+        params = learner.net().num_params(),
+        device = ?learner.net().device(),
+        version = learner.version(),
+        eem = r.algo.eem,
+        rpa = r.algo.rpa,
+        bcs = r.algo.bcs,
+        per = r.algo.per,
+        kl = r.algo.kl,
+        "learner starting"
+    );
+    let ckpt_cfg = CheckpointConfig {
+        algo: r.algo.clone(),
+        learner: r.learner.clone(),
+    };
+    let mut trainer = Trainer::new(learner, replay, weights, ckpt_cfg, lm)?;
+    let stop_t = t.clone();
+    Ok(trainer.run(move || stop_t.termination_requested())?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn table(text: &str) -> toml::Table {
+        config::parse_table(text).unwrap()
+    }
+
+    #[test]
+    fn defaults_without_a_file() {
+        let r = resolve(&toml::Table::new(), &Overrides::default()).unwrap();
+        assert_eq!(r.algo, AlgoConfig::default());
+        assert_eq!(r.learner, LearnerConfig::default());
+        assert_eq!(r.learner.model.obs_side, hippo_proto::OBS_SIDE);
+    }
+
+    #[test]
+    fn plain_ppo_then_individual_switches() {
+        let o = Overrides {
+            plain_ppo: true,
+            bcs: Some(true),
+            ..Default::default()
+        };
+        let r = resolve(&toml::Table::new(), &o).unwrap();
+        let a = &r.algo;
+        assert_eq!(
+            (a.eem, a.rpa, a.bcs, a.per, a.kl),
+            (false, false, true, false, false)
+        );
+        // The file's value stands unless a flag says otherwise.
+        let t = table("[algo]\nkl = false\n[learner]\nlr = 0.001\n");
+        let r = resolve(
+            &t,
+            &Overrides {
+                eem: Some(false),
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        assert_eq!((r.algo.eem, r.algo.kl, r.algo.bcs), (false, false, true));
+        assert_eq!(r.learner.lr, 0.001);
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_errors() {
+        let e = resolve(
+            &table("[learner]\nlearning_rate = 0.1\n"),
+            &Overrides::default(),
+        );
+        assert!(e.unwrap_err().to_string().contains("learning_rate"));
+        let e = resolve(
+            &table("[learner]\nbatch_size = 300\n"),
+            &Overrides::default(),
+        );
+        assert!(e.unwrap_err().to_string().contains("batch_size"));
+        let e = resolve(
+            &table("[learner.model]\nobs_side = 20\n"),
+            &Overrides::default(),
+        );
+        assert!(e.unwrap_err().to_string().contains("model"));
+        let e = resolve(
+            &table("[learner]\nratio_cap = 1.1\n"),
+            &Overrides::default(),
+        );
+        assert!(e.unwrap_err().to_string().contains("ratio_cap"));
+    }
+
+    #[test]
+    fn beta_is_anneals_linearly_to_one() {
+        let c = LearnerConfig {
+            beta_is_start: 0.4,
+            beta_is_anneal_updates: 100,
+            ..Default::default()
+        };
+        assert_eq!(c.beta_is(0), 0.4);
+        assert!((c.beta_is(50) - 0.7).abs() < 1e-6);
+        assert_eq!(c.beta_is(100), 1.0);
+        assert_eq!(c.beta_is(1000), 1.0);
+    }
+}

@@ -1,0 +1,280 @@
+//! A sampled minibatch as tensors, built from the replay server's `SampledTransition`s.
+
+use tch::{Device, Kind, Tensor};
+
+use crate::error::ModelError;
+use hippo_proto::{NUM_BENDS, SampledTransition, TARGET_DIM, TRANSLATION_DIM, TransitionKey};
+
+/// The learner's view of B sampled transitions. Every tensor has B rows.
+#[derive(Debug)]
+pub struct TrainBatch {
+    /// u8 [B, H, W, 3], wire layout.
+    pub obs: Tensor,
+    /// f32 [B, 4].
+    pub target: Tensor,
+    /// The behaviour policy's pre-tanh translation sample, f32 [B, 3].
+    pub policy_raw: Tensor,
+    /// The behaviour policy's sampled bend, i64 [B].
+    pub policy_bend: Tensor,
+    /// log pi_b of (policy_raw, policy_bend), f32 [B].
+    pub behaviour_logp: Tensor,
+    /// The human's translation in [-1, 1], f32 [B, 3] (meaningful where `intervened` = 1).
+    pub human_translation: Tensor,
+    /// The human's bend, i64 [B].
+    pub human_bend: Tensor,
+    /// M_t as 0.0 / 1.0, f32 [B].
+    pub intervened: Tensor,
+    /// A^RL (GAE with behaviour values), f32 [B].
+    pub adv_rl: Tensor,
+    /// A^H (0 on agent steps), f32 [B].
+    pub adv_h: Tensor,
+    /// n-step V_target, f32 [B] (priorities).
+    pub v_target: Tensor,
+    /// lambda-return, f32 [B] (value-loss target).
+    pub ret: Tensor,
+    /// Prioritized-replay importance weight, f32 [B].
+    pub is_weight: Tensor,
+    /// V_b(s) of the behaviour policy, f32 [B] (value clipping).
+    pub behaviour_value: Tensor,
+    /// Versions the learner is ahead of the acting policy, f32 [B] (0 when the data claims a
+    /// newer version than the learner's, see [`BatchInfo::future_version`]).
+    pub lag: Tensor,
+}
+
+/// Host-side facts about a batch (the keys for the priority answer, lag statistics).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BatchInfo {
+    pub keys: Vec<TransitionKey>,
+    pub lags: Vec<u64>,
+    /// Items whose policy version is newer than the learner's (possible right after a resume
+    /// from an older checkpoint): treated as lag 0 and counted.
+    pub future_version: usize,
+    pub human: usize,
+    /// Per item, what the priority formula needs besides the new value.
+    pub prio: Vec<PriorityInputs>,
+}
+
+/// The sampled-transition fields of rho_i (paper sec. 3.3).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PriorityInputs {
+    pub v_target: f32,
+    pub adv_h: f32,
+    pub adv_rl: f32,
+    pub intervened: bool,
+}
+
+impl TrainBatch {
+    pub fn len(&self) -> usize {
+        self.adv_rl.size()[0] as usize
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Gathers `items` (already validated by the transport) into tensors on `device`.
+    /// `learner_version` is the version of the weights being trained (lag = it minus the acting
+    /// version).
+    pub fn from_sampled(
+        items: &[SampledTransition],
+        obs_side: usize,
+        learner_version: u64,
+        device: Device,
+    ) -> Result<(TrainBatch, BatchInfo), ModelError> {
+        let b = items.len();
+        if b == 0 {
+            return Err(ModelError::Input("empty batch".into()));
+        }
+        if obs_side != hippo_proto::OBS_SIDE {
+            return Err(ModelError::Input(format!(
+                "the wire carries {0}x{0} images; the model expects {obs_side}",
+                hippo_proto::OBS_SIDE
+            )));
+        }
+        let mut rgb = Vec::with_capacity(b * hippo_proto::OBS_BYTES);
+        let mut cols = Columns::with_capacity(b);
+        for it in items {
+            let s = &it.step;
+            rgb.extend_from_slice(&s.rgb);
+            let (lag, future) = match learner_version.checked_sub(it.policy_version) {
+                Some(l) => (l, false),
+                None => (0, true),
+            };
+            cols.push_keyed(
+                Row {
+                    target: s.target,
+                    policy_raw: s.policy_translation_raw,
+                    policy_bend: s.policy_bend,
+                    behaviour_logp: s.policy_logp,
+                    human_translation: s.human_translation,
+                    human_bend: s.human_bend,
+                    intervened: s.intervened(),
+                    adv_rl: it.adv_rl,
+                    adv_h: it.adv_h,
+                    v_target: it.v_target,
+                    ret: it.ret,
+                    is_weight: it.is_weight,
+                    behaviour_value: s.value,
+                    lag,
+                },
+                it.key,
+                future,
+            )?;
+        }
+        let obs = Tensor::f_from_slice(&rgb)?.f_view([
+            b as i64,
+            obs_side as i64,
+            obs_side as i64,
+            hippo_proto::OBS_CHANNELS as i64,
+        ])?;
+        cols.into_batch(obs, device)
+    }
+}
+
+/// One transition's scalar columns (the builder for synthetic batches in tests and benches).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Row {
+    pub target: [f32; TARGET_DIM],
+    pub policy_raw: [f32; TRANSLATION_DIM],
+    pub policy_bend: u8,
+    pub behaviour_logp: f32,
+    pub human_translation: [f32; TRANSLATION_DIM],
+    pub human_bend: u8,
+    pub intervened: bool,
+    pub adv_rl: f32,
+    pub adv_h: f32,
+    pub v_target: f32,
+    pub ret: f32,
+    pub is_weight: f32,
+    pub behaviour_value: f32,
+    /// Versions behind the learner.
+    pub lag: u64,
+}
+
+/// Column-wise accumulation of [`Row`]s.
+#[derive(Debug, Default)]
+pub struct Columns {
+    target: Vec<f32>,
+    policy_raw: Vec<f32>,
+    policy_bend: Vec<i64>,
+    behaviour_logp: Vec<f32>,
+    human_translation: Vec<f32>,
+    human_bend: Vec<i64>,
+    intervened: Vec<f32>,
+    adv_rl: Vec<f32>,
+    adv_h: Vec<f32>,
+    v_target: Vec<f32>,
+    ret: Vec<f32>,
+    is_weight: Vec<f32>,
+    behaviour_value: Vec<f32>,
+    lag: Vec<f32>,
+    info: BatchInfo,
+}
+
+impl Columns {
+    pub fn with_capacity(b: usize) -> Self {
+        Columns {
+            target: Vec::with_capacity(b * TARGET_DIM),
+            policy_raw: Vec::with_capacity(b * TRANSLATION_DIM),
+            human_translation: Vec::with_capacity(b * TRANSLATION_DIM),
+            ..Default::default()
+        }
+    }
+
+    /// Appends a row with a default key; see [`push_keyed`](Self::push_keyed).
+    pub fn push(&mut self, r: Row) -> Result<(), ModelError> {
+        self.push_keyed(r, TransitionKey::default(), false)
+    }
+
+    /// Appends a row; bends outside 0..NUM_BENDS are refused (they would index out of range).
+    /// `future` marks an item whose version was newer than the learner's (its lag is 0).
+    pub fn push_keyed(
+        &mut self,
+        r: Row,
+        key: TransitionKey,
+        future: bool,
+    ) -> Result<(), ModelError> {
+        if r.policy_bend >= NUM_BENDS || r.human_bend >= NUM_BENDS {
+            return Err(ModelError::Input(format!(
+                "bend out of range: policy {}, human {}",
+                r.policy_bend, r.human_bend
+            )));
+        }
+        self.target.extend_from_slice(&r.target);
+        self.policy_raw.extend_from_slice(&r.policy_raw);
+        self.policy_bend.push(r.policy_bend as i64);
+        self.behaviour_logp.push(r.behaviour_logp);
+        self.human_translation
+            .extend_from_slice(&r.human_translation);
+        self.human_bend.push(r.human_bend as i64);
+        self.intervened.push(if r.intervened { 1.0 } else { 0.0 });
+        self.adv_rl.push(r.adv_rl);
+        self.adv_h.push(r.adv_h);
+        self.v_target.push(r.v_target);
+        self.ret.push(r.ret);
+        self.is_weight.push(r.is_weight);
+        self.behaviour_value.push(r.behaviour_value);
+        self.lag.push(r.lag as f32);
+        self.info.keys.push(key);
+        self.info.lags.push(r.lag);
+        self.info.future_version += future as usize;
+        self.info.human += r.intervened as usize;
+        self.info.prio.push(PriorityInputs {
+            v_target: r.v_target,
+            adv_h: r.adv_h,
+            adv_rl: r.adv_rl,
+            intervened: r.intervened,
+        });
+        Ok(())
+    }
+
+    pub fn len(&self) -> usize {
+        self.adv_rl.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.adv_rl.is_empty()
+    }
+
+    /// Builds the batch with `obs` (u8 [B, H, W, 3]) on `device`.
+    pub fn into_batch(
+        self,
+        obs: Tensor,
+        device: Device,
+    ) -> Result<(TrainBatch, BatchInfo), ModelError> {
+        let b = self.len() as i64;
+        if obs.size().first() != Some(&b) || obs.kind() != Kind::Uint8 {
+            return Err(ModelError::Input(format!(
+                "obs {:?} {:?} for {b} rows",
+                obs.kind(),
+                obs.size()
+            )));
+        }
+        let f = |v: &[f32], cols: i64| -> Result<Tensor, ModelError> {
+            let t = Tensor::f_from_slice(v)?;
+            let t = if cols > 1 { t.f_view([b, cols])? } else { t };
+            Ok(t.f_to_device(device)?)
+        };
+        let i = |v: &[i64]| -> Result<Tensor, ModelError> {
+            Ok(Tensor::f_from_slice(v)?.f_to_device(device)?)
+        };
+        let batch = TrainBatch {
+            obs: obs.f_to_device(device)?,
+            target: f(&self.target, TARGET_DIM as i64)?,
+            policy_raw: f(&self.policy_raw, TRANSLATION_DIM as i64)?,
+            policy_bend: i(&self.policy_bend)?,
+            behaviour_logp: f(&self.behaviour_logp, 1)?,
+            human_translation: f(&self.human_translation, TRANSLATION_DIM as i64)?,
+            human_bend: i(&self.human_bend)?,
+            intervened: f(&self.intervened, 1)?,
+            adv_rl: f(&self.adv_rl, 1)?,
+            adv_h: f(&self.adv_h, 1)?,
+            v_target: f(&self.v_target, 1)?,
+            ret: f(&self.ret, 1)?,
+            is_weight: f(&self.is_weight, 1)?,
+            behaviour_value: f(&self.behaviour_value, 1)?,
+            lag: f(&self.lag, 1)?,
+        };
+        Ok((batch, self.info))
+    }
+}

@@ -1,0 +1,159 @@
+//! learner-bench: training and inference throughput of the real-size network.
+//!
+//! Training: the full HI-PPO loss (PPO + value + entropy + BCS + KL, a quarter of the batch
+//! human-controlled), forward + backward + gradient clipping + Adam, batch 256, 2 threads,
+//! 128x128 RGB. Measured twice: the update alone, and with gathering the batch from 256
+//! `SampledTransition`s (what the learner does per replay answer). Inference: `Policy::act` on
+//! 16 observations with 1 thread. The last stdout line is one JSON object.
+//!
+//! Flags: `--updates N` (default 12 timed after 3 warm-up), `--infer N` (default 200), `--quick`
+//! (4 updates, 50 inference calls: for `deploy/run.sh --bench`).
+
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use hippo_learner::batch::TrainBatch;
+use hippo_learner::learner::{Learner, PriorityParams};
+use hippo_learner::model::{ModelConfig, ObsBatch, Policy, set_threads};
+use hippo_learner::{LearnerConfig, adam::AdamConfig};
+use hippo_proto::config::AlgoConfig;
+use hippo_proto::{OBS_BYTES, SampledTransition, TARGET_DIM, flags};
+
+fn arg(name: &str, default: usize) -> Result<usize> {
+    let args: Vec<String> = std::env::args().collect();
+    match args.iter().position(|a| a == name) {
+        Some(i) => args
+            .get(i + 1)
+            .with_context(|| format!("{name} needs a value"))?
+            .parse()
+            .with_context(|| format!("{name}: not a number")),
+        None => Ok(default),
+    }
+}
+
+/// 256 plausible transitions: random images, a quarter human-controlled.
+fn synthetic_items(n: usize, rng: &mut ChaCha8Rng) -> Vec<SampledTransition> {
+    let mut items = Vec::with_capacity(n);
+    for i in 0..n {
+        let mut t: SampledTransition = *hippo_learner::link::boxed_zeroed::<SampledTransition>();
+        t.key.slot = i as u64;
+        rng.fill(&mut t.step.rgb[..]);
+        for d in 0..TARGET_DIM {
+            t.step.target[d] = rng.random_range(-1.0..1.0);
+        }
+        for d in 0..3 {
+            t.step.policy_translation_raw[d] = rng.random_range(-1.5..1.5);
+            t.step.human_translation[d] = rng.random_range(-1.0..1.0);
+            t.step.exec_translation[d] = t.step.policy_translation_raw[d].tanh();
+        }
+        t.step.policy_bend = rng.random_range(0..5);
+        t.step.human_bend = rng.random_range(0..5);
+        t.step.policy_logp = rng.random_range(-6.0..-2.0);
+        t.step.value = rng.random_range(-1.0..1.0);
+        if i % 4 == 0 {
+            t.step.flags = flags::INTERVENTION;
+            t.adv_h = rng.random_range(-1.0..2.0);
+        }
+        t.adv_rl = rng.random_range(-1.0..1.0);
+        t.ret = t.adv_rl + t.step.value;
+        t.v_target = t.ret;
+        t.is_weight = rng.random_range(0.2..1.0);
+        t.policy_version = 0;
+        items.push(t);
+    }
+    items
+}
+
+fn main() -> Result<()> {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let updates = arg("--updates", if quick { 4 } else { 12 })?;
+    let infer_iters = arg("--infer", if quick { 50 } else { 200 })?;
+    let warmup = 3;
+    let model = ModelConfig::default();
+    let lcfg = LearnerConfig::default();
+    let algo = AlgoConfig::default();
+    let device = tch::Device::Cpu;
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+
+    // --- training, 2 threads ------------------------------------------------------------------
+    set_threads(2);
+    let mut learner = Learner::new(
+        &model,
+        device,
+        0,
+        AdamConfig::default(),
+        lcfg.loss_config(&algo),
+        lcfg.max_grad_norm,
+    )?;
+    let params = learner.net().num_params();
+    let prio = PriorityParams {
+        gap_beta: algo.per_gap_beta,
+        epsilon: algo.per_epsilon,
+    };
+    let items = synthetic_items(256, &mut rng);
+    let (batch, info) = TrainBatch::from_sampled(&items, model.obs_side, 0, device)?;
+    for _ in 0..warmup {
+        learner.update(&batch, &info, prio)?;
+    }
+    let t0 = Instant::now();
+    for _ in 0..updates {
+        learner.update(&batch, &info, prio)?;
+    }
+    let train_s = t0.elapsed().as_secs_f64();
+    let train_sps = (updates * 256) as f64 / train_s;
+
+    let t0 = Instant::now();
+    for _ in 0..updates {
+        let (b, i) = TrainBatch::from_sampled(&items, model.obs_side, 0, device)?;
+        learner.update(&b, &i, prio)?;
+    }
+    let gather_sps = (updates * 256) as f64 / t0.elapsed().as_secs_f64();
+    let t0 = Instant::now();
+    let mut wbytes = 0;
+    for _ in 0..5 {
+        wbytes = learner.weights_bytes()?.len();
+    }
+    let weights_ms = t0.elapsed().as_secs_f64() * 1e3 / 5.0;
+
+    // --- inference, 1 thread --------------------------------------------------------------------
+    set_threads(1);
+    let mut policy = Policy::new(&model, device, 0, 1)?;
+    let rgb: Vec<u8> = (0..16 * OBS_BYTES).map(|_| rng.random()).collect();
+    let target: Vec<[f32; 4]> = (0..16).map(|_| [0.1, -0.2, 0.5, 1.0]).collect();
+    let obs = ObsBatch {
+        rgb: &rgb,
+        target: &target,
+    };
+    for _ in 0..10 {
+        policy.act(&obs)?;
+    }
+    let t0 = Instant::now();
+    for _ in 0..infer_iters {
+        policy.act(&obs)?;
+    }
+    let infer_sps = (infer_iters * 16) as f64 / t0.elapsed().as_secs_f64();
+
+    println!(
+        "train: {train_sps:.0} samples/s ({:.1} ms/update of 256), with gather {gather_sps:.0}/s; \
+         infer b16 1 thread: {infer_sps:.0} samples/s; params {params}; weights {wbytes} B in {weights_ms:.2} ms",
+        train_s * 1e3 / updates as f64
+    );
+    let json = serde_json::json!({
+        "train_samples_per_s": train_sps,
+        "train_ms_per_update_b256": train_s * 1e3 / updates as f64,
+        "train_with_gather_samples_per_s": gather_sps,
+        "infer_samples_per_s_batch16_1thread": infer_sps,
+        "params": params,
+        "weights_bytes": wbytes,
+        "weights_encode_ms": weights_ms,
+        "threads_train": 2,
+        "batch": 256,
+        "obs_side": model.obs_side,
+        "timed_updates": updates,
+    });
+    println!("{json}");
+    Ok(())
+}

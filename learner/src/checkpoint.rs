@@ -1,0 +1,310 @@
+//! Checkpoints: everything needed to continue a run exactly.
+//!
+//! ```text
+//! magic "HIPPOCKP" | format: u32 = 1
+//! header: u32 length + JSON { config: {algo, learner}, counters, adam_step, rng }
+//! tensor section (see `tensor_io`): every parameter (name-sorted), then `adam_m/<name>` and
+//! `adam_v/<name>` for each parameter
+//! CRC-32 (IEEE) of everything before it: u32
+//! ```
+//!
+//! Written atomically: `<path>.tmp`, fsync, rename over `<path>`, fsync of the folder, so a crash
+//! leaves either the old or the new checkpoint, never a torn one. On load, the checksum catches
+//! corruption, and the stored config is compared with the one in force: a different architecture
+//! (`learner.model`) is always refused; other differing keys are refused unless explicitly
+//! allowed, except the operational keys in [`OPERATIONAL_KEYS`] (paths, ports, limits), which may
+//! change between a run and its resume.
+
+use std::fs::File;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use tch::Device;
+use thiserror::Error;
+
+use crate::config::LearnerConfig;
+use crate::learner::{Counters, Learner};
+use crate::loss::LossConfig;
+use crate::model::{PolicyNet, RngState};
+use crate::tensor_io::{self, DecodeError, NamedArray, Reader};
+use hippo_proto::config::AlgoConfig;
+
+pub const CHECKPOINT_MAGIC: &[u8; 8] = b"HIPPOCKP";
+pub const CHECKPOINT_FORMAT: u32 = 1;
+
+/// Config keys that may differ between a checkpoint and the resumed run.
+pub const OPERATIONAL_KEYS: &[&str] = &[
+    "learner.max_updates",
+    "learner.checkpoint_path",
+    "learner.checkpoint_every",
+    "learner.log_path",
+    "learner.metrics_port",
+    "learner.threads",
+    "learner.device",
+    "learner.sample_timeout_s",
+    "learner.give_up_after_s",
+    "learner.broadcast_every",
+];
+
+#[derive(Debug, Error)]
+pub enum CheckpointError {
+    #[error("checkpoint {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("checkpoint {path} is corrupt or not a checkpoint: {source}")]
+    Decode { path: PathBuf, source: DecodeError },
+    #[error("checkpoint {path} was written for another architecture: {}", .diffs.join("; "))]
+    Architecture { path: PathBuf, diffs: Vec<String> },
+    #[error(
+        "checkpoint {path} was written with another config (pass --allow-config-change to accept): {}",
+        .diffs.join("; ")
+    )]
+    Config { path: PathBuf, diffs: Vec<String> },
+    #[error("checkpoint {path}: {what}")]
+    Content { path: PathBuf, what: String },
+    #[error("libtorch: {0}")]
+    Torch(#[from] tch::TchError),
+}
+
+/// The config a checkpoint records (and a resume is compared against).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointConfig {
+    pub algo: AlgoConfig,
+    pub learner: LearnerConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Header {
+    config: CheckpointConfig,
+    counters: Counters,
+    adam_step: u64,
+    rng: RngState,
+}
+
+/// A decoded checkpoint.
+#[derive(Debug, Clone)]
+pub struct Checkpoint {
+    pub path: PathBuf,
+    pub config: CheckpointConfig,
+    /// The stored config as JSON (compared key by key).
+    pub config_json: serde_json::Value,
+    pub counters: Counters,
+    pub adam_step: u64,
+    pub rng: RngState,
+    pub tensors: Vec<NamedArray>,
+}
+
+/// Serializes the learner's complete state.
+pub fn encode(learner: &Learner, config: &CheckpointConfig) -> Result<Vec<u8>, CheckpointError> {
+    let header = Header {
+        config: config.clone(),
+        counters: learner.counters,
+        adam_step: learner.adam().step,
+        rng: RngState::capture(&learner.rng),
+    };
+    let json = serde_json::to_vec(&header)
+        .map_err(|e| CheckpointError::Torch(tch::TchError::Convert(e.to_string())))?;
+    let mut tensors = learner.net().sorted_variables();
+    tensors.extend(learner.adam().state_tensors());
+    let numel: usize = tensors.iter().map(|(_, t)| t.numel()).sum();
+    let mut out = Vec::with_capacity(numel * 4 + json.len() + 4096);
+    out.extend_from_slice(CHECKPOINT_MAGIC);
+    tensor_io::put_u32(&mut out, CHECKPOINT_FORMAT);
+    tensor_io::put_u32(&mut out, json.len() as u32);
+    out.extend_from_slice(&json);
+    tensor_io::encode_tensors(&mut out, &tensors)?;
+    let crc = crc32fast::hash(&out);
+    tensor_io::put_u32(&mut out, crc);
+    Ok(out)
+}
+
+/// Writes `bytes` to `path` atomically (tmp file, fsync, rename, fsync of the folder).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    let io = |source| CheckpointError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&dir).map_err(io)?;
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    {
+        let mut f = File::create(&tmp).map_err(io)?;
+        f.write_all(bytes).map_err(io)?;
+        f.sync_all().map_err(io)?;
+    }
+    std::fs::rename(&tmp, path).map_err(io)?;
+    // Make the rename itself durable.
+    File::open(&dir).and_then(|d| d.sync_all()).map_err(io)?;
+    Ok(())
+}
+
+/// Writes a checkpoint of `learner` to `path`; returns its size in bytes.
+pub fn save(
+    path: &Path,
+    learner: &Learner,
+    config: &CheckpointConfig,
+) -> Result<usize, CheckpointError> {
+    let bytes = encode(learner, config)?;
+    write_atomic(path, &bytes)?;
+    Ok(bytes.len())
+}
+
+/// Reads and checks a checkpoint file (magic, format, checksum, header).
+pub fn load(path: &Path) -> Result<Checkpoint, CheckpointError> {
+    let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+        path: path.into(),
+        source,
+    })?;
+    decode(path, &bytes)
+}
+
+/// [`load`] from bytes; `path` only names the source in errors.
+pub fn decode(path: &Path, bytes: &[u8]) -> Result<Checkpoint, CheckpointError> {
+    let dec = |source| CheckpointError::Decode {
+        path: path.into(),
+        source,
+    };
+    if bytes.len() < 4 {
+        return Err(dec(DecodeError::Truncated {
+            offset: 0,
+            needed: 4,
+            available: bytes.len(),
+        }));
+    }
+    let (body, tail) = bytes.split_at(bytes.len() - 4);
+    let mut r = Reader::new(body);
+    r.header(CHECKPOINT_MAGIC, CHECKPOINT_FORMAT).map_err(dec)?;
+    let stored = u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]);
+    let computed = crc32fast::hash(body);
+    if stored != computed {
+        return Err(dec(DecodeError::Checksum { stored, computed }));
+    }
+    let header_json = r.json().map_err(dec)?;
+    let header: Header = serde_json::from_value(header_json.clone())
+        .map_err(|e| dec(DecodeError::Json(e.to_string())))?;
+    let tensors = r.tensors().map_err(dec)?;
+    if r.remaining() != 0 {
+        return Err(dec(DecodeError::Trailing(r.remaining())));
+    }
+    let config_json = header_json
+        .get("config")
+        .cloned()
+        .unwrap_or(serde_json::Value::Null);
+    Ok(Checkpoint {
+        path: path.into(),
+        config: header.config,
+        config_json,
+        counters: header.counters,
+        adam_step: header.adam_step,
+        rng: header.rng,
+        tensors,
+    })
+}
+
+impl Checkpoint {
+    /// Compares the stored config with `current`. Returns the differing non-operational keys
+    /// when `allow_change` (for a warning); errors on an architecture difference, and on any
+    /// other difference unless `allow_change`.
+    pub fn check_config(
+        &self,
+        current: &CheckpointConfig,
+        allow_change: bool,
+    ) -> Result<Vec<String>, CheckpointError> {
+        let here = tensor_io::to_json_value(current).map_err(|e| CheckpointError::Content {
+            path: self.path.clone(),
+            what: e.to_string(),
+        })?;
+        let diffs: Vec<String> = tensor_io::json_diff(&here, &self.config_json)
+            .into_iter()
+            .filter(|d| {
+                !OPERATIONAL_KEYS
+                    .iter()
+                    .any(|k| d.starts_with(&format!("{k}:")))
+            })
+            .collect();
+        let (arch, other): (Vec<String>, Vec<String>) = diffs
+            .into_iter()
+            .partition(|d| d.starts_with("learner.model."));
+        if !arch.is_empty() {
+            return Err(CheckpointError::Architecture {
+                path: self.path.clone(),
+                diffs: arch,
+            });
+        }
+        if !other.is_empty() && !allow_change {
+            return Err(CheckpointError::Config {
+                path: self.path.clone(),
+                diffs: other,
+            });
+        }
+        Ok(other)
+    }
+
+    /// Rebuilds the learner: parameters, Adam moments and step, counters, RNG. The network is
+    /// built with the checkpoint's own architecture (checked against the config in force by
+    /// [`check_config`](Self::check_config) beforehand).
+    pub fn restore(
+        &self,
+        device: Device,
+        adam: crate::adam::AdamConfig,
+        loss_cfg: LossConfig,
+        max_grad_norm: f64,
+    ) -> Result<Learner, CheckpointError> {
+        let content = |what: String| CheckpointError::Content {
+            path: self.path.clone(),
+            what,
+        };
+        let model = &self.config.learner.model;
+        let mut learner = Learner::new(model, device, 0, adam, loss_cfg, max_grad_norm)
+            .map_err(|e| content(e.to_string()))?;
+        let mut want: Vec<(String, tch::Tensor)> = learner.net().sorted_variables();
+        want.extend(learner.adam().state_tensors());
+        tensor_io::assign(&want, &self.tensors).map_err(|e| match e {
+            DecodeError::Architecture(diffs) => CheckpointError::Architecture {
+                path: self.path.clone(),
+                diffs,
+            },
+            other => CheckpointError::Decode {
+                path: self.path.clone(),
+                source: other,
+            },
+        })?;
+        learner.adam_mut().step = self.adam_step;
+        learner.counters = self.counters;
+        learner.rng = self.rng.restore().map_err(content)?;
+        learner.seed_libtorch();
+        Ok(learner)
+    }
+}
+
+/// Bit-level equality of two networks' parameters (tests and resume checks).
+pub fn same_parameters(a: &PolicyNet, b: &PolicyNet) -> bool {
+    let (va, vb) = (a.sorted_variables(), b.sorted_variables());
+    va.len() == vb.len()
+        && va
+            .iter()
+            .zip(&vb)
+            .all(|((na, ta), (nb, tb))| na == nb && bit_equal(ta, tb))
+}
+
+/// Bit-level equality of two f32 tensors (NaN payloads included).
+pub fn bit_equal(a: &tch::Tensor, b: &tch::Tensor) -> bool {
+    if a.size() != b.size() {
+        return false;
+    }
+    match (
+        crate::model::policy::to_vec(a),
+        crate::model::policy::to_vec(b),
+    ) {
+        (Ok(x), Ok(y)) => x.iter().zip(&y).all(|(p, q)| p.to_bits() == q.to_bits()),
+        _ => false,
+    }
+}

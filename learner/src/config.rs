@@ -1,0 +1,263 @@
+//! `[learner]`: the learner's own section of the run config (the shared `[run]` and `[algo]` live
+//! in `hippo_proto::config`). Every default is documented on its field, with its unit.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::adam::AdamConfig;
+use crate::loss::LossConfig;
+use crate::model::{DevicePref, ModelConfig};
+use hippo_proto::config::AlgoConfig;
+
+#[derive(Debug, Error)]
+#[error("config value learner.{key} = {value}: {why}")]
+pub struct LearnerConfigError {
+    pub key: &'static str,
+    pub value: String,
+    pub why: &'static str,
+}
+
+/// `[learner]` section.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnerConfig {
+    /// Network shape (`[learner.model]`), also broadcast to the actors with the weights.
+    pub model: ModelConfig,
+    /// Where tensors live: "auto" (CUDA if present, else CPU), "cpu", "cuda". Default "auto".
+    pub device: DevicePref,
+    /// libtorch intra-op threads. Default 2 (this machine's cores).
+    pub threads: usize,
+    /// Seed of the parameter initialisation and of the learner's RNG stream. Default 0.
+    pub seed: u64,
+    /// Transitions per minibatch, 1..=256 (`hippo_proto::MAX_BATCH`). Default 256.
+    pub batch_size: u32,
+    /// Adam learning rate. Default 3e-4.
+    pub lr: f64,
+    /// Adam beta1. Default 0.9.
+    pub adam_beta1: f64,
+    /// Adam beta2. Default 0.999.
+    pub adam_beta2: f64,
+    /// Adam epsilon. Default 1e-5.
+    pub adam_eps: f64,
+    /// Global gradient L2-norm clip; <= 0 disables. Default 0.5.
+    pub max_grad_norm: f64,
+    /// PPO clip epsilon of the ratio pi_theta / pi_b. Default 0.2.
+    pub clip_eps: f64,
+    /// Dual-clip bound of the ratio for negative advantages (the truncated importance weight
+    /// against stale data, see `loss`); must be > 1 + clip_eps. Default 3.0.
+    pub ratio_cap: f64,
+    /// Value clipping around the behaviour value V_b (value units); <= 0 disables. Default 0.2.
+    pub value_clip_eps: f64,
+    /// Value-loss coefficient c_v. Default 0.5.
+    pub value_coef: f64,
+    /// Entropy-bonus coefficient c_H. Default 0.01.
+    pub entropy_coef: f64,
+    /// Normalise A^RL over the batch's agent steps. Default true.
+    pub normalize_advantages: bool,
+    /// BCS weight alpha in [0, 1] (paper eq. 4). Default 0.5.
+    pub bcs_alpha: f64,
+    /// KL imitation weight lambda (paper eq. 9). Default 0.1.
+    pub kl_lambda: f64,
+    /// sigma_H of the human policy's Gaussian, pre-squash (atanh) units. Default 0.3.
+    pub human_sigma: f64,
+    /// Label smoothing of the human bend distribution, in (0, 1]. Default 0.1.
+    pub bend_smoothing: f64,
+    /// Human translations are clamped to +-this before atanh (|a| = 1 has no pre-image).
+    /// Default 0.995 (atanh = 2.99).
+    pub human_action_clamp: f64,
+    /// Floor of omega's denominator sum |A^H| (return units). Default 1e-6.
+    pub omega_eps: f64,
+    /// Initial importance-sampling exponent beta_IS sent to the replay server. Default 0.4.
+    pub beta_is_start: f32,
+    /// Updates over which beta_IS is annealed linearly to 1. Default 100000.
+    pub beta_is_anneal_updates: u64,
+    /// Broadcast the weights every this many updates (and once at start). Default 1.
+    pub broadcast_every: u64,
+    /// Write a checkpoint every this many updates (and on SIGTERM); 0: only on exit. Default 500.
+    pub checkpoint_every: u64,
+    /// Checkpoint file (written atomically: `<path>.tmp`, fsync, rename). Default
+    /// "runs/learner/checkpoint.hck".
+    pub checkpoint_path: PathBuf,
+    /// Training log, one JSON object per update; appended. Default "runs/learner/train.jsonl".
+    pub log_path: PathBuf,
+    /// How long to wait for the replay server's answer to one sample request, seconds. Must
+    /// exceed the replay's `sample_timeout_s` (1 s by default) so a `RateLimited` answer arrives
+    /// before the learner gives up on it. Default 5.0.
+    pub sample_timeout_s: f64,
+    /// Stop with an error when no batch arrived for this long, seconds; 0 waits forever (logging
+    /// and counting every timeout). Default 0.
+    pub give_up_after_s: f64,
+    /// Stop after this many updates in total (counting those before a resume); 0: no limit.
+    /// Default 0.
+    pub max_updates: u64,
+    /// TCP port of the Prometheus `/metrics` endpoint on `run.metrics_host`; 0 disables it (as
+    /// in `[replay]`). Default 9103.
+    pub metrics_port: u16,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        LearnerConfig {
+            model: ModelConfig::default(),
+            device: DevicePref::Auto,
+            threads: 2,
+            seed: 0,
+            batch_size: 256,
+            lr: 3e-4,
+            adam_beta1: 0.9,
+            adam_beta2: 0.999,
+            adam_eps: 1e-5,
+            max_grad_norm: 0.5,
+            clip_eps: 0.2,
+            ratio_cap: 3.0,
+            value_clip_eps: 0.2,
+            value_coef: 0.5,
+            entropy_coef: 0.01,
+            normalize_advantages: true,
+            bcs_alpha: 0.5,
+            kl_lambda: 0.1,
+            human_sigma: 0.3,
+            bend_smoothing: 0.1,
+            human_action_clamp: 0.995,
+            omega_eps: 1e-6,
+            beta_is_start: 0.4,
+            beta_is_anneal_updates: 100_000,
+            broadcast_every: 1,
+            checkpoint_every: 500,
+            checkpoint_path: PathBuf::from("runs/learner/checkpoint.hck"),
+            log_path: PathBuf::from("runs/learner/train.jsonl"),
+            sample_timeout_s: 5.0,
+            give_up_after_s: 0.0,
+            max_updates: 0,
+            metrics_port: 9103,
+        }
+    }
+}
+
+impl LearnerConfig {
+    /// Range checks serde cannot express.
+    pub fn validate(&self) -> Result<(), LearnerConfigError> {
+        fn bad<T: ToString>(
+            key: &'static str,
+            v: T,
+            why: &'static str,
+        ) -> Result<(), LearnerConfigError> {
+            Err(LearnerConfigError {
+                key,
+                value: v.to_string(),
+                why,
+            })
+        }
+        self.model.validate().map_err(|_| LearnerConfigError {
+            key: "model",
+            value: format!("{:?}", self.model),
+            why: "invalid model shape",
+        })?;
+        if self.batch_size == 0 || self.batch_size as usize > hippo_proto::MAX_BATCH {
+            return bad("batch_size", self.batch_size, "must be in 1..=256");
+        }
+        if self.threads == 0 {
+            return bad("threads", self.threads, "must be >= 1");
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return bad("lr", self.lr, "must be > 0");
+        }
+        if !(0.0..1.0).contains(&self.adam_beta1) || !(0.0..1.0).contains(&self.adam_beta2) {
+            return bad(
+                "adam_beta1/adam_beta2",
+                self.adam_beta1,
+                "must be in [0, 1)",
+            );
+        }
+        if self.adam_eps.is_nan() || self.adam_eps <= 0.0 {
+            return bad("adam_eps", self.adam_eps, "must be > 0");
+        }
+        if !(self.clip_eps > 0.0 && self.clip_eps < 1.0) {
+            return bad("clip_eps", self.clip_eps, "must be in (0, 1)");
+        }
+        if self.ratio_cap.is_nan() || self.ratio_cap <= 1.0 + self.clip_eps {
+            return bad("ratio_cap", self.ratio_cap, "must be > 1 + clip_eps");
+        }
+        for (k, v) in [
+            ("value_coef", self.value_coef),
+            ("entropy_coef", self.entropy_coef),
+            ("kl_lambda", self.kl_lambda),
+            ("omega_eps", self.omega_eps),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return bad(k, v, "must be finite and >= 0");
+            }
+        }
+        if !(0.0..=1.0).contains(&self.bcs_alpha) {
+            return bad("bcs_alpha", self.bcs_alpha, "must be in [0, 1]");
+        }
+        if !(self.human_sigma > 0.0 && self.human_sigma.is_finite()) {
+            return bad("human_sigma", self.human_sigma, "must be > 0");
+        }
+        if !(self.bend_smoothing > 0.0 && self.bend_smoothing <= 1.0) {
+            return bad("bend_smoothing", self.bend_smoothing, "must be in (0, 1]");
+        }
+        if !(self.human_action_clamp > 0.0 && self.human_action_clamp < 1.0) {
+            return bad(
+                "human_action_clamp",
+                self.human_action_clamp,
+                "must be in (0, 1)",
+            );
+        }
+        if !(0.0..=1.0).contains(&self.beta_is_start) {
+            return bad("beta_is_start", self.beta_is_start, "must be in [0, 1]");
+        }
+        if self.broadcast_every == 0 {
+            return bad("broadcast_every", self.broadcast_every, "must be >= 1");
+        }
+        if !(self.sample_timeout_s > 0.0 && self.sample_timeout_s.is_finite()) {
+            return bad("sample_timeout_s", self.sample_timeout_s, "must be > 0");
+        }
+        if !(self.give_up_after_s >= 0.0 && self.give_up_after_s.is_finite()) {
+            return bad("give_up_after_s", self.give_up_after_s, "must be >= 0");
+        }
+        Ok(())
+    }
+
+    /// The loss configuration for these settings and the run's switches.
+    pub fn loss_config(&self, algo: &AlgoConfig) -> LossConfig {
+        LossConfig {
+            clip_eps: self.clip_eps,
+            ratio_cap: self.ratio_cap,
+            value_clip_eps: self.value_clip_eps,
+            value_coef: self.value_coef,
+            entropy_coef: self.entropy_coef,
+            normalize_advantages: self.normalize_advantages,
+            bcs_alpha: self.bcs_alpha,
+            kl_lambda: self.kl_lambda,
+            human_sigma: self.human_sigma,
+            bend_smoothing: self.bend_smoothing,
+            human_action_clamp: self.human_action_clamp,
+            omega_eps: self.omega_eps,
+            bcs: algo.bcs,
+            kl: algo.kl,
+            per: algo.per,
+            max_policy_lag: algo.max_policy_lag,
+        }
+    }
+
+    pub fn adam_config(&self) -> AdamConfig {
+        AdamConfig {
+            lr: self.lr,
+            beta1: self.adam_beta1,
+            beta2: self.adam_beta2,
+            eps: self.adam_eps,
+        }
+    }
+
+    /// beta_IS after `updates` updates: linear from `beta_is_start` to 1.
+    pub fn beta_is(&self, updates: u64) -> f32 {
+        if self.beta_is_anneal_updates == 0 {
+            return 1.0;
+        }
+        let f = (updates as f64 / self.beta_is_anneal_updates as f64).min(1.0);
+        (self.beta_is_start as f64 + (1.0 - self.beta_is_start as f64) * f) as f32
+    }
+}

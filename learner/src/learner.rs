@@ -1,0 +1,199 @@
+//! The learner's state and one update: forward, HI-PPO loss, backward, gradient clipping, Adam,
+//! and the new priorities of the batch.
+
+use rand::{RngCore, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::Device;
+
+use crate::adam::{Adam, AdamConfig};
+use crate::batch::{BatchInfo, TrainBatch};
+use crate::error::ModelError;
+use crate::loss::{LossConfig, LossStats, hi_ppo_loss};
+use crate::model::policy::to_vec;
+use crate::model::{ModelConfig, PolicyNet, weights};
+
+/// Counters that survive a resume.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Counters {
+    /// Updates applied (equals the policy version: every update makes a new version).
+    pub updates: u64,
+    /// Transitions trained on (kept and dropped).
+    pub samples: u64,
+    /// Of those, human-controlled (M_t = 1).
+    pub human_samples: u64,
+    /// Dropped by the learner for lag > max_policy_lag.
+    pub dropped_lag: u64,
+    /// Claimed a policy version newer than the learner's (treated as lag 0).
+    pub future_version: u64,
+    /// Batches whose loss or gradient was not finite: no step was taken.
+    pub skipped_nonfinite: u64,
+}
+
+/// Priority constants (shared `[algo]`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PriorityParams {
+    pub gap_beta: f32,
+    pub epsilon: f32,
+}
+
+/// The result of one update.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct UpdateReport {
+    #[serde(flatten)]
+    pub stats: LossStats,
+    /// Global gradient norm before clipping.
+    pub grad_norm: f64,
+    /// rho_i for each batch item (paper sec. 3.3) from the value head *before* this update.
+    #[serde(skip)]
+    pub priorities: Vec<f32>,
+    pub lag_mean: f64,
+    pub lag_max: u64,
+    pub human_fraction: f64,
+    pub batch: usize,
+    /// The loss or the gradient norm was NaN / infinite: the parameters were left unchanged, the
+    /// version did not move, and `priorities` is empty.
+    pub skipped: bool,
+}
+
+/// Network, optimizer, version and counters.
+pub struct Learner {
+    net: PolicyNet,
+    adam: Adam,
+    pub loss_cfg: LossConfig,
+    pub max_grad_norm: f64,
+    pub counters: Counters,
+    /// Learner RNG: seeds libtorch's global generator at start and after a resume, so
+    /// libtorch-side randomness (none in the current model, which has no dropout) would replay.
+    /// Saved in checkpoints.
+    pub rng: ChaCha8Rng,
+}
+
+impl Learner {
+    /// A fresh learner: parameters from `seed`, version 0.
+    pub fn new(
+        model: &ModelConfig,
+        device: Device,
+        seed: u64,
+        adam: AdamConfig,
+        loss_cfg: LossConfig,
+        max_grad_norm: f64,
+    ) -> Result<Learner, ModelError> {
+        let net = PolicyNet::new(model, device, seed)?;
+        let adam = Adam::new(net.sorted_variables(), adam);
+        let rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6c65_6172_6e65_7221);
+        let l = Learner {
+            net,
+            adam,
+            loss_cfg,
+            max_grad_norm,
+            counters: Counters::default(),
+            rng,
+        };
+        l.seed_libtorch();
+        Ok(l)
+    }
+
+    /// Seeds libtorch's global generator from the learner RNG without advancing it (so a resumed
+    /// run's stream continues exactly where the checkpoint left it).
+    pub fn seed_libtorch(&self) {
+        tch::manual_seed(self.rng.clone().next_u64() as i64);
+    }
+
+    pub fn net(&self) -> &PolicyNet {
+        &self.net
+    }
+
+    pub fn adam(&self) -> &Adam {
+        &self.adam
+    }
+
+    pub fn adam_mut(&mut self) -> &mut Adam {
+        &mut self.adam
+    }
+
+    /// The version of the current weights.
+    pub fn version(&self) -> u64 {
+        self.counters.updates
+    }
+
+    /// The current weights as a broadcast payload.
+    pub fn weights_bytes(&self) -> Result<Vec<u8>, tch::TchError> {
+        weights::encode(&self.net)
+    }
+
+    /// One gradient step on `batch`. `info` is the host side of the same batch.
+    pub fn update(
+        &mut self,
+        batch: &TrainBatch,
+        info: &BatchInfo,
+        prio: PriorityParams,
+    ) -> Result<UpdateReport, ModelError> {
+        self.net.check_input(&batch.obs, &batch.target)?;
+        self.adam.zero_grad();
+        let out = self.net.forward(&batch.obs, &batch.target);
+        let loss = hi_ppo_loss(&out, batch, &self.loss_cfg);
+        loss.total.f_backward()?;
+        let grad_norm = self.adam.clip_grad_norm(self.max_grad_norm);
+        let b = batch.len();
+        if !(grad_norm.is_finite() && loss.stats.loss.is_finite()) {
+            // One bad batch (or a numerical blow-up) must not poison the weights every actor
+            // receives: skip the step, keep the version, and let the caller count it.
+            self.adam.zero_grad();
+            self.counters.skipped_nonfinite += 1;
+            return Ok(UpdateReport {
+                stats: loss.stats,
+                grad_norm,
+                batch: b,
+                skipped: true,
+                ..Default::default()
+            });
+        }
+        // Priorities from the value head that was just evaluated (before the step): the paper's
+        // |V_theta(s_i) - V_target| with the learner's current theta.
+        let values = to_vec(&out.value)?;
+        self.adam.step();
+
+        let priorities = info
+            .prio
+            .iter()
+            .zip(&values)
+            .map(|(p, v)| {
+                hippo_replay::priority(
+                    *v,
+                    p.v_target,
+                    p.adv_h,
+                    p.adv_rl,
+                    p.intervened,
+                    prio.gap_beta,
+                    prio.epsilon,
+                )
+            })
+            .collect();
+        let lag_max = info.lags.iter().copied().max().unwrap_or(0);
+        let lag_mean = if b > 0 {
+            info.lags.iter().sum::<u64>() as f64 / b as f64
+        } else {
+            0.0
+        };
+        self.counters.updates += 1;
+        self.counters.samples += b as u64;
+        self.counters.human_samples += info.human as u64;
+        self.counters.dropped_lag += loss.stats.dropped_lag as u64;
+        self.counters.future_version += info.future_version as u64;
+        Ok(UpdateReport {
+            stats: loss.stats,
+            grad_norm,
+            priorities,
+            lag_mean,
+            lag_max,
+            human_fraction: if b > 0 {
+                info.human as f64 / b as f64
+            } else {
+                0.0
+            },
+            batch: b,
+            skipped: false,
+        })
+    }
+}

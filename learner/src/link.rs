@@ -1,0 +1,241 @@
+//! The learner's two connections: to the replay server (sample requests, batches, priorities) and
+//! to the actors (weights broadcast). The training loop is written against the traits, so it runs
+//! over proto's shared-memory transport in the binary and over an in-process replay server or a
+//! fake in tests.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use hippo_proto::transport::{Received, Transport, TransportError, WeightsPublisher};
+use hippo_proto::{
+    BatchStatus, MAX_BATCH, PriorityItem, PriorityUpdate, SampleRequest, SampledBatch,
+    SampledTransition,
+};
+use hippo_replay::client::{ClientError, Draw, ReplayClient};
+use thiserror::Error;
+
+/// A link failure. `fatal` ones end the training loop; the others are counted and retried.
+#[derive(Debug, Error)]
+pub enum LinkError {
+    #[error("termination requested")]
+    Terminated,
+    #[error("transport: {0}")]
+    Transport(#[from] TransportError),
+    #[error("{0}")]
+    Other(String),
+}
+
+impl LinkError {
+    pub fn is_fatal(&self) -> bool {
+        match self {
+            LinkError::Terminated => true,
+            LinkError::Transport(e) => e.is_fatal(),
+            LinkError::Other(_) => false,
+        }
+    }
+
+    /// Short label for metrics.
+    pub fn cause(&self) -> &'static str {
+        match self {
+            LinkError::Terminated => "terminated",
+            LinkError::Transport(TransportError::SendTimeout { .. }) => "send_timeout",
+            LinkError::Transport(TransportError::Rejected { .. }) => "rejected",
+            LinkError::Transport(_) => "transport",
+            LinkError::Other(_) => "other",
+        }
+    }
+}
+
+fn from_transport(e: TransportError) -> LinkError {
+    match e {
+        TransportError::TerminationRequested => LinkError::Terminated,
+        other => LinkError::Transport(other),
+    }
+}
+
+/// The replay server's answer to one request.
+pub enum Answer<'a> {
+    /// A validated minibatch.
+    Batch(&'a [SampledTransition]),
+    /// The replay's rate limiter did not serve within its timeout (too little data, or the
+    /// samples-per-insert ratio is ahead of the inserts).
+    RateLimited,
+    /// The replay refused the request (a learner bug: the request failed validation there).
+    BadRequest,
+    /// No answer within the learner's timeout (replay absent, dead or overloaded).
+    NoAnswer,
+}
+
+/// Learner -> replay.
+pub trait ReplayLink {
+    /// Sends `req` and waits up to `timeout` for the answer with the same `request_id`.
+    fn sample(&mut self, req: &SampleRequest, timeout: Duration) -> Result<Answer<'_>, LinkError>;
+    /// Sends new priorities (at most `MAX_BATCH` items per message; more are split).
+    fn send_priorities(&mut self, items: &[PriorityItem]) -> Result<(), LinkError>;
+    /// Transitions the replay server served in answers that came too late to be used.
+    fn late_samples(&self) -> u64 {
+        0
+    }
+}
+
+/// Learner -> actors.
+pub trait WeightsSink {
+    fn publish(&mut self, version: u64, payload: &[u8]) -> Result<(), LinkError>;
+}
+
+/// Fills `msg` with `items` (<= MAX_BATCH).
+fn fill_update(msg: &mut PriorityUpdate, items: &[PriorityItem]) {
+    msg.protocol = hippo_proto::PROTOCOL_VERSION;
+    msg.len = items.len() as u32;
+    msg.items[..items.len()].copy_from_slice(items);
+}
+
+/// The replay server in the same process (tests, single-process runs).
+pub struct InProcessReplay {
+    server: Arc<hippo_replay::ReplayServer>,
+    batch: Box<SampledBatch>,
+    update: Box<PriorityUpdate>,
+}
+
+impl InProcessReplay {
+    pub fn new(server: Arc<hippo_replay::ReplayServer>) -> Self {
+        InProcessReplay {
+            server,
+            batch: boxed_zeroed(),
+            update: boxed_zeroed(),
+        }
+    }
+
+    pub fn server(&self) -> &Arc<hippo_replay::ReplayServer> {
+        &self.server
+    }
+}
+
+/// A heap-allocated all-zero wire message (these are megabytes: never on the stack).
+pub use hippo_replay::pod::boxed_zeroed;
+
+impl ReplayLink for InProcessReplay {
+    fn sample(&mut self, req: &SampleRequest, _timeout: Duration) -> Result<Answer<'_>, LinkError> {
+        // The server's own wait (its `sample_timeout_s`) bounds this call.
+        match self.server.sample(req, &mut self.batch) {
+            BatchStatus::Ok => Ok(Answer::Batch(self.batch.valid_items())),
+            BatchStatus::RateLimited => Ok(Answer::RateLimited),
+            BatchStatus::BadRequest => Ok(Answer::BadRequest),
+        }
+    }
+
+    fn send_priorities(&mut self, items: &[PriorityItem]) -> Result<(), LinkError> {
+        for chunk in items.chunks(MAX_BATCH) {
+            fill_update(&mut self.update, chunk);
+            self.server
+                .update_priorities(&self.update)
+                .map_err(|e| LinkError::Other(format!("priority update refused: {e}")))?;
+        }
+        Ok(())
+    }
+}
+
+/// The replay server over proto's shared-memory transport, through replay's own client
+/// (`hippo_replay::client::ReplayClient`: request / answer matched by its own request ids, late
+/// answers to abandoned requests skipped). The request id in the trainer's `SampleRequest` is
+/// not used; batch size, learner version and beta_IS are.
+///
+/// Without a replay server, one `sample` call takes up to the transport's `send_deadline_ms`
+/// (the request is retried while nobody subscribes) and then answers `NoAnswer`.
+pub struct TransportReplay {
+    client: ReplayClient,
+    held: Option<Received<SampledBatch>>,
+    priority_timeout: Duration,
+}
+
+impl TransportReplay {
+    /// `priority_timeout` bounds the retries of one priority send.
+    pub fn new(t: &Transport, priority_timeout: Duration) -> Result<Self, LinkError> {
+        let client = ReplayClient::new(t).map_err(from_client)?;
+        Ok(TransportReplay {
+            client,
+            held: None,
+            priority_timeout,
+        })
+    }
+}
+
+fn from_client(e: ClientError) -> LinkError {
+    match e {
+        ClientError::Transport(t) => from_transport(t),
+        other => LinkError::Other(other.to_string()),
+    }
+}
+
+impl ReplayLink for TransportReplay {
+    fn sample(&mut self, req: &SampleRequest, timeout: Duration) -> Result<Answer<'_>, LinkError> {
+        // Release the previous batch's shared-memory slot before waiting for the next.
+        self.held = None;
+        match self
+            .client
+            .sample(req.batch, req.learner_version, req.beta_is, timeout)
+        {
+            Ok(Draw::Batch(b)) => {
+                let held = self.held.insert(b);
+                Ok(Answer::Batch(held.valid_items()))
+            }
+            Ok(Draw::RateLimited) => Ok(Answer::RateLimited),
+            Ok(Draw::NoAnswer) => Ok(Answer::NoAnswer),
+            Err(ClientError::BadRequest { .. } | ClientError::UnknownStatus(_)) => {
+                Ok(Answer::BadRequest)
+            }
+            Err(e) => Err(from_client(e)),
+        }
+    }
+
+    fn late_samples(&self) -> u64 {
+        self.client.late_samples()
+    }
+
+    fn send_priorities(&mut self, items: &[PriorityItem]) -> Result<(), LinkError> {
+        self.client
+            .send_priorities(
+                items.iter().map(|i| (i.key, i.priority)),
+                self.priority_timeout,
+            )
+            .map_err(from_client)?;
+        Ok(())
+    }
+}
+
+/// Weights over proto's broadcast service.
+pub struct TransportWeights {
+    port: WeightsPublisher,
+}
+
+impl TransportWeights {
+    pub fn new(t: &Transport, initial_max_len: usize) -> Result<Self, LinkError> {
+        Ok(TransportWeights {
+            port: t
+                .weights_publisher(initial_max_len)
+                .map_err(from_transport)?,
+        })
+    }
+}
+
+impl WeightsSink for TransportWeights {
+    fn publish(&mut self, version: u64, payload: &[u8]) -> Result<(), LinkError> {
+        self.port
+            .publish(version, payload)
+            .map_err(from_transport)?;
+        Ok(())
+    }
+}
+
+/// Keeps what was published (tests).
+#[derive(Debug, Default)]
+pub struct RecordingWeights {
+    pub published: Vec<(u64, Vec<u8>)>,
+}
+
+impl WeightsSink for RecordingWeights {
+    fn publish(&mut self, version: u64, payload: &[u8]) -> Result<(), LinkError> {
+        self.published.push((version, payload.to_vec()));
+        Ok(())
+    }
+}

@@ -1,0 +1,95 @@
+//! The architecture description. It travels inside every weights broadcast and checkpoint, so an
+//! actor or a resumed learner builds exactly the network the bytes were written for.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ModelError;
+
+/// Conv layers of the encoder: (kernel, stride) each, Nature-DQN style (paper: "CNN encoder";
+/// the 3rd layer strides 2 to keep the linear layer small at 128x128: 6x6x64 = 2,304 inputs).
+pub const CONV_LAYERS: [(i64, i64); 3] = [(8, 4), (4, 2), (3, 2)];
+
+/// `[learner.model]`: network shape. Changing any field changes the architecture: weights and
+/// checkpoints of another shape are refused with the differing keys named.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    /// Side of the square RGB input, pixels. Must be `hippo_proto::OBS_SIDE` (128) for real runs;
+    /// tests use smaller images (at least 36 so the three convs have an output). Default 128.
+    pub obs_side: usize,
+    /// Output channels of the three conv layers. Default [32, 64, 64].
+    pub conv_channels: [i64; 3],
+    /// CNN feature width (paper: 128). Default 128.
+    pub feature_dim: i64,
+    /// Width of the shared ReLU layer on the 132-d state before the heads; 0 puts the heads
+    /// directly on the state. Default 128.
+    pub hidden_dim: i64,
+    /// Initial value of the state-independent log standard deviation of the pre-tanh Gaussian
+    /// (natural log, dimensionless). Default -0.5 (sigma ~ 0.61).
+    pub log_std_init: f32,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig {
+            obs_side: hippo_proto::OBS_SIDE,
+            conv_channels: [32, 64, 64],
+            feature_dim: 128,
+            hidden_dim: 128,
+            log_std_init: -0.5,
+        }
+    }
+}
+
+impl ModelConfig {
+    /// A small network for tests about formulas and learning on synthetic tasks.
+    pub fn tiny() -> Self {
+        ModelConfig {
+            obs_side: 36,
+            conv_channels: [4, 8, 8],
+            feature_dim: 16,
+            hidden_dim: 32,
+            log_std_init: -0.5,
+        }
+    }
+
+    /// Spatial side after each conv layer.
+    pub fn conv_sides(&self) -> Result<[i64; 3], ModelError> {
+        let mut side = self.obs_side as i64;
+        let mut out = [0; 3];
+        for (i, (k, s)) in CONV_LAYERS.iter().enumerate() {
+            if side < *k {
+                return Err(ModelError::Config(format!(
+                    "obs_side {} is too small: conv layer {} (kernel {k}) sees {side} px",
+                    self.obs_side,
+                    i + 1
+                )));
+            }
+            side = (side - k) / s + 1;
+            out[i] = side;
+        }
+        Ok(out)
+    }
+
+    /// Range checks.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        self.conv_sides()?;
+        if self.conv_channels.iter().any(|c| *c <= 0)
+            || self.feature_dim <= 0
+            || self.hidden_dim < 0
+        {
+            return Err(ModelError::Config(
+                "conv_channels and feature_dim must be > 0, hidden_dim >= 0".into(),
+            ));
+        }
+        if !self.log_std_init.is_finite() {
+            return Err(ModelError::Config("log_std_init must be finite".into()));
+        }
+        Ok(())
+    }
+
+    /// Bytes of one observation at this size (RGB interleaved, row-major).
+    pub fn obs_bytes(&self) -> usize {
+        self.obs_side * self.obs_side * hippo_proto::OBS_CHANNELS
+    }
+}

@@ -1,0 +1,219 @@
+//! The actor-critic network: CNN encoder on the image, concatenated with the target vector
+//! (paper: 128 + 4 = 132-d state), an optional shared ReLU layer, and three heads.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use tch::nn::{self, Module};
+use tch::{Device, Kind, Tensor};
+
+use super::config::{CONV_LAYERS, ModelConfig};
+use crate::error::ModelError;
+use hippo_proto::{NUM_BENDS, TARGET_DIM, TRANSLATION_DIM};
+
+/// Bounds of the log standard deviation used in the forward pass (the parameter itself is free):
+/// keeps sigma in [e^-5, e^2] so log-probabilities stay finite.
+pub const LOG_STD_MIN: f64 = -5.0;
+pub const LOG_STD_MAX: f64 = 2.0;
+
+/// What the network outputs for a batch of B states: the parameters of the policy's
+/// distributions and the value.
+#[derive(Debug)]
+pub struct PolicyOutput {
+    /// Mean of the pre-tanh Gaussian over the translation, [B, 3].
+    pub mean: Tensor,
+    /// Log standard deviation of that Gaussian, [3] (state independent, clamped).
+    pub log_std: Tensor,
+    /// Unnormalised log-probabilities of the bends, [B, 5].
+    pub logits: Tensor,
+    /// V(s), [B].
+    pub value: Tensor,
+}
+
+/// The network and its parameters.
+///
+/// Parameters live in a tch `VarStore`; they are (re)initialised from a ChaCha RNG seeded by the
+/// caller rather than from libtorch's global generator, so two networks built with the same seed
+/// are bit-identical whatever else runs in the process (tests run in parallel threads).
+pub struct PolicyNet {
+    cfg: ModelConfig,
+    vs: nn::VarStore,
+    convs: Vec<nn::Conv2D>,
+    fc: nn::Linear,
+    hidden: Option<nn::Linear>,
+    mean_head: nn::Linear,
+    bend_head: nn::Linear,
+    value_head: nn::Linear,
+    log_std: Tensor,
+}
+
+impl PolicyNet {
+    /// Builds the network on `device` with parameters drawn from `seed`.
+    pub fn new(cfg: &ModelConfig, device: Device, seed: u64) -> Result<PolicyNet, ModelError> {
+        cfg.validate()?;
+        let sides = cfg.conv_sides()?;
+        let vs = nn::VarStore::new(device);
+        let root = vs.root();
+        let mut convs = Vec::with_capacity(3);
+        let mut in_ch = hippo_proto::OBS_CHANNELS as i64;
+        for (i, ((k, s), out_ch)) in CONV_LAYERS.iter().zip(cfg.conv_channels).enumerate() {
+            let c = nn::ConvConfig {
+                stride: *s,
+                ..Default::default()
+            };
+            convs.push(nn::conv2d(
+                &root / format!("conv{}", i + 1),
+                in_ch,
+                out_ch,
+                *k,
+                c,
+            ));
+            in_ch = out_ch;
+        }
+        let flat = in_ch * sides[2] * sides[2];
+        let fc = nn::linear(&root / "fc", flat, cfg.feature_dim, Default::default());
+        let state_dim = cfg.feature_dim + TARGET_DIM as i64;
+        let (hidden, head_in) = if cfg.hidden_dim > 0 {
+            let h = nn::linear(
+                &root / "hidden",
+                state_dim,
+                cfg.hidden_dim,
+                Default::default(),
+            );
+            (Some(h), cfg.hidden_dim)
+        } else {
+            (None, state_dim)
+        };
+        let lin = |name: &str, out: i64| nn::linear(&root / name, head_in, out, Default::default());
+        let mean_head = lin("mean", TRANSLATION_DIM as i64);
+        let bend_head = lin("bend", NUM_BENDS as i64);
+        let value_head = lin("value", 1);
+        let log_std = root.var(
+            "log_std",
+            &[TRANSLATION_DIM as i64],
+            nn::Init::Const(cfg.log_std_init as f64),
+        );
+        let net = PolicyNet {
+            cfg: cfg.clone(),
+            vs,
+            convs,
+            fc,
+            hidden,
+            mean_head,
+            bend_head,
+            value_head,
+            log_std,
+        };
+        net.init_params(seed);
+        Ok(net)
+    }
+
+    /// Uniform fan-in initialisation U(-g sqrt(3 / fan_in), +g sqrt(3 / fan_in)) with gain g:
+    /// sqrt(2) for ReLU layers, 0.01 for the policy heads (a near-uniform initial policy, as
+    /// PPO implementations do), 1 for the value head; biases 0; log_std at its configured value.
+    fn init_params(&self, seed: u64) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let _guard = tch::no_grad_guard();
+        for (name, mut t) in self.sorted_variables() {
+            let dims = t.size();
+            if name == "log_std" {
+                let _ = t.fill_(self.cfg.log_std_init as f64);
+                continue;
+            }
+            if name.ends_with(".bias") {
+                let _ = t.zero_();
+                continue;
+            }
+            let gain = if name.starts_with("mean.") || name.starts_with("bend.") {
+                0.01
+            } else if name.starts_with("value.") {
+                1.0
+            } else {
+                std::f64::consts::SQRT_2
+            };
+            let fan_in: i64 = dims.iter().skip(1).product();
+            let bound = gain * (3.0 / fan_in.max(1) as f64).sqrt();
+            let n: i64 = dims.iter().product();
+            let vals: Vec<f32> = (0..n)
+                .map(|_| ((rng.random::<f64>() * 2.0 - 1.0) * bound) as f32)
+                .collect();
+            let src = Tensor::from_slice(&vals)
+                .view(dims.as_slice())
+                .to_device(t.device());
+            t.copy_(&src);
+        }
+    }
+
+    /// The architecture this network was built with.
+    pub fn config(&self) -> &ModelConfig {
+        &self.cfg
+    }
+
+    pub fn device(&self) -> Device {
+        self.vs.device()
+    }
+
+    pub fn var_store(&self) -> &nn::VarStore {
+        &self.vs
+    }
+
+    /// Every parameter with its name, sorted by name: the one order used by the weights format,
+    /// checkpoints and the optimizer.
+    pub fn sorted_variables(&self) -> Vec<(String, Tensor)> {
+        let mut v: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    }
+
+    /// Number of scalar parameters.
+    pub fn num_params(&self) -> usize {
+        self.vs
+            .trainable_variables()
+            .iter()
+            .map(|t| t.numel())
+            .sum()
+    }
+
+    /// Forward pass. `obs` is u8 [B, H, W, 3] exactly as on the wire (RGB interleaved), `target`
+    /// f32 [B, 4]. The permute to NCHW is a view, which libtorch treats as channels-last memory.
+    pub fn forward(&self, obs: &Tensor, target: &Tensor) -> PolicyOutput {
+        let x = obs.permute([0, 3, 1, 2]).to_kind(Kind::Float) * (1.0 / 255.0);
+        let mut x = x;
+        for c in &self.convs {
+            x = c.forward(&x).relu();
+        }
+        let feat = self.fc.forward(&x.flatten(1, -1)).relu();
+        let state = Tensor::cat(&[feat, target.shallow_clone()], 1);
+        let h = match &self.hidden {
+            Some(l) => l.forward(&state).relu(),
+            None => state,
+        };
+        PolicyOutput {
+            mean: self.mean_head.forward(&h),
+            log_std: self.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX),
+            logits: self.bend_head.forward(&h),
+            value: self.value_head.forward(&h).squeeze_dim(1),
+        }
+    }
+
+    /// Checks a batch's shapes before [`forward`](Self::forward) (which assumes them).
+    pub fn check_input(&self, obs: &Tensor, target: &Tensor) -> Result<(), ModelError> {
+        let s = self.cfg.obs_side as i64;
+        let os = obs.size();
+        let b = os.first().copied().unwrap_or(0);
+        if os.len() != 4 || os[1] != s || os[2] != s || os[3] != 3 || obs.kind() != Kind::Uint8 {
+            return Err(ModelError::Input(format!(
+                "obs must be u8 [B, {s}, {s}, 3], got {:?} {:?}",
+                obs.kind(),
+                os
+            )));
+        }
+        if target.size() != [b, TARGET_DIM as i64] || target.kind() != Kind::Float {
+            return Err(ModelError::Input(format!(
+                "target must be f32 [{b}, {TARGET_DIM}], got {:?} {:?}",
+                target.kind(),
+                target.size()
+            )));
+        }
+        Ok(())
+    }
+}

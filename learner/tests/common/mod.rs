@@ -1,0 +1,86 @@
+//! Helpers shared by the learner's integration tests.
+#![allow(dead_code)]
+
+use hippo_learner::batch::{BatchInfo, Columns, Row, TrainBatch};
+use hippo_learner::model::PolicyOutput;
+use tch::{Device, Kind, Tensor};
+
+pub fn t1(v: &[f64]) -> Tensor {
+    let v: Vec<f32> = v.iter().map(|x| *x as f32).collect();
+    Tensor::from_slice(&v)
+}
+
+pub fn t2(v: &[[f64; 3]]) -> Tensor {
+    let flat: Vec<f32> = v.iter().flatten().map(|x| *x as f32).collect();
+    Tensor::from_slice(&flat).view([v.len() as i64, 3])
+}
+
+pub fn t2k(v: &[[f64; 5]]) -> Tensor {
+    let flat: Vec<f32> = v.iter().flatten().map(|x| *x as f32).collect();
+    Tensor::from_slice(&flat).view([v.len() as i64, 5])
+}
+
+pub fn vals(t: &Tensor) -> Vec<f64> {
+    let t = t.to_kind(Kind::Double).contiguous().view([-1]);
+    Vec::<f64>::try_from(&t).unwrap()
+}
+
+pub fn val(t: &Tensor) -> f64 {
+    t.double_value(&[])
+}
+
+/// A batch of `rows` with a dummy 1x1 image per row (the loss never looks at images).
+pub fn batch_of(rows: &[Row]) -> (TrainBatch, BatchInfo) {
+    let mut c = Columns::with_capacity(rows.len());
+    for r in rows {
+        c.push(*r).unwrap();
+    }
+    let obs = Tensor::zeros([rows.len() as i64, 1, 1, 3], (Kind::Uint8, Device::Cpu));
+    c.into_batch(obs, Device::Cpu).unwrap()
+}
+
+/// Leaf tensors for the network outputs, with gradients.
+pub fn outputs(
+    mean: &[[f64; 3]],
+    log_std: [f64; 3],
+    logits: &[[f64; 5]],
+    value: &[f64],
+) -> PolicyOutput {
+    PolicyOutput {
+        mean: t2(mean).set_requires_grad(true),
+        log_std: t1(&log_std).set_requires_grad(true),
+        logits: t2k(logits).set_requires_grad(true),
+        value: t1(value).set_requires_grad(true),
+    }
+}
+
+// --- hand formulas in f64, independent of the tensor code ---------------------------------
+
+pub const LN_2PI: f64 = 1.8378770664093453;
+
+pub fn log_softmax(l: &[f64; 5]) -> [f64; 5] {
+    let m = l.iter().cloned().fold(f64::MIN, f64::max);
+    let z: f64 = l.iter().map(|x| (x - m).exp()).sum::<f64>().ln() + m;
+    l.map(|x| x - z)
+}
+
+/// log N(u; m, s) + bend log-prob, with the tanh correction.
+pub fn joint_logp(u: [f64; 3], m: [f64; 3], ls: [f64; 3], logits: &[f64; 5], bend: usize) -> f64 {
+    let mut lp = 0.0;
+    for d in 0..3 {
+        let s = ls[d].exp();
+        let z = (u[d] - m[d]) / s;
+        lp += -0.5 * z * z - ls[d] - 0.5 * LN_2PI;
+        lp -= (1.0 - u[d].tanh().powi(2)).ln();
+    }
+    lp + log_softmax(logits)[bend]
+}
+
+pub fn cat_entropy(l: &[f64; 5]) -> f64 {
+    let lp = log_softmax(l);
+    -lp.iter().map(|x| x.exp() * x).sum::<f64>()
+}
+
+pub fn gauss_entropy(ls: [f64; 3]) -> f64 {
+    ls.iter().map(|l| 0.5 + 0.5 * LN_2PI + l).sum()
+}

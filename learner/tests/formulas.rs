@@ -1,0 +1,546 @@
+//! Distribution formulas and every loss term against values computed by hand (f64, written out
+//! independently of the tensor code) on tiny inputs; gradient masks and switches.
+
+mod common;
+
+use common::*;
+use hippo_learner::batch::Row;
+use hippo_learner::loss::{LossConfig, explained_variance, hi_ppo_loss, omega};
+use hippo_learner::model::dist;
+use tch::{Kind, Tensor};
+
+fn close(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol * (1.0 + b.abs())
+}
+
+macro_rules! assert_close {
+    ($a:expr, $b:expr) => {
+        assert_close!($a, $b, 2e-5)
+    };
+    ($a:expr, $b:expr, $tol:expr) => {{
+        let (a, b) = ($a as f64, $b as f64);
+        assert!(close(a, b, $tol), "{} = {a}, expected {b}", stringify!($a));
+    }};
+}
+
+// --- distributions ----------------------------------------------------------------------------
+
+#[test]
+fn tanh_gaussian_log_prob_matches_hand_value() {
+    // u = 0.5, mean 0.2, sigma 0.5 (one dimension):
+    // log N = -0.5 * 0.6^2 - ln 0.5 - 0.5 ln 2pi = -0.405791;
+    // log(1 - tanh(0.5)^2) = ln(0.786448) = -0.240229; log pi(a) = -0.405791 + 0.240229.
+    let u = Tensor::from_slice(&[0.5f32]).view([1, 1]);
+    let m = Tensor::from_slice(&[0.2f32]).view([1, 1]);
+    let ls = Tensor::from_slice(&[0.5f32.ln()]);
+    assert_close!(
+        val(&dist::gaussian_log_prob(&u, &m, &ls).squeeze()),
+        -0.405791,
+        1e-5
+    );
+    assert_close!(
+        val(&dist::tanh_gaussian_log_prob(&u, &m, &ls).squeeze()),
+        -0.165562,
+        1e-5
+    );
+}
+
+#[test]
+fn tanh_jacobian_is_stable_for_large_u() {
+    // log(1 - tanh(u)^2) = ln 4 - 2|u| - 2 ln(1 + e^{-2|u|}) ~ ln 4 - 40 at u = +-20.
+    let u = Tensor::from_slice(&[20.0f32, -20.0, 0.0]);
+    let j = vals(&dist::log_tanh_jacobian(&u));
+    assert_close!(j[0], 4f64.ln() - 40.0, 1e-6);
+    assert_close!(j[1], 4f64.ln() - 40.0, 1e-6);
+    assert_close!(j[2], 0.0, 1e-7);
+}
+
+#[test]
+fn squashed_density_integrates_to_one() {
+    // The density of a = tanh(u) over (-1, 1) integrates to 1 only with the Jacobian term.
+    let n = 200_000i64;
+    let h = 2.0 / n as f64;
+    let a = Tensor::arange(n, (Kind::Double, tch::Device::Cpu)) * h + (-1.0 + h / 2.0);
+    let u = a.atanh().to_kind(Kind::Float).view([n, 1]);
+    let m = Tensor::from_slice(&[0.7f32]).view([1, 1]);
+    let ls = Tensor::from_slice(&[0.8f32.ln()]);
+    let p = dist::tanh_gaussian_log_prob(&u, &m, &ls)
+        .to_kind(Kind::Double)
+        .exp();
+    let integral = val(&p.sum(Kind::Double)) * h;
+    assert!((integral - 1.0).abs() < 1e-3, "integral {integral}");
+    let without = dist::gaussian_log_prob(&u, &m, &ls)
+        .to_kind(Kind::Double)
+        .exp();
+    let wrong = val(&without.sum(Kind::Double)) * h;
+    assert!(
+        (wrong - 1.0).abs() > 0.1,
+        "the uncorrected density must not integrate to 1: {wrong}"
+    );
+}
+
+#[test]
+fn gaussian_kl_and_entropy_match_closed_forms() {
+    // KL(N(0,1) || N(1,2)) = ln 2 + (1 + 1) / 8 - 1/2 = 0.443147.
+    let kl = dist::gaussian_kl(
+        &Tensor::from_slice(&[0.0f32]).view([1, 1]),
+        &Tensor::from_slice(&[0.0f32]),
+        &Tensor::from_slice(&[1.0f32]).view([1, 1]),
+        &Tensor::from_slice(&[2f32.ln()]),
+    );
+    assert_close!(val(&kl.squeeze()), 0.443147, 1e-5);
+    // Summed over dimensions; zero for identical distributions.
+    let m = t2(&[[0.3, -0.1, 0.2]]);
+    let ls = t1(&[-0.5, 0.0, 0.4]);
+    assert_close!(
+        val(&dist::gaussian_kl(&m, &ls, &m, &ls).squeeze()),
+        0.0,
+        1e-7
+    );
+    assert_close!(
+        val(&dist::gaussian_entropy(&ls)),
+        gauss_entropy([-0.5, 0.0, 0.4]),
+        1e-6
+    );
+    // Entropy of N(0, 1) in one dimension: 0.5 ln(2 pi e) = 1.418939.
+    assert_close!(
+        val(&dist::gaussian_entropy(&Tensor::from_slice(&[0.0f32]))),
+        1.418939,
+        1e-6
+    );
+}
+
+#[test]
+fn categorical_log_prob_entropy_kl_match_hand_values() {
+    // logits ln[1, 2, 3, 4, 10]: p = [.05, .1, .15, .2, .5].
+    let p = [0.05, 0.1, 0.15, 0.2, 0.5];
+    let logits = t2k(&[[1f64.ln(), 2f64.ln(), 3f64.ln(), 4f64.ln(), 10f64.ln()]]);
+    let idx = Tensor::from_slice(&[4i64, 0]);
+    let two = Tensor::cat(&[&logits, &logits], 0);
+    let lp = vals(&dist::categorical_log_prob(&two, &idx));
+    assert_close!(lp[0], 0.5f64.ln(), 1e-6);
+    assert_close!(lp[1], 0.05f64.ln(), 1e-6);
+    let h: f64 = -p.iter().map(|x| x * f64::ln(*x)).sum::<f64>();
+    assert_close!(val(&dist::categorical_entropy(&logits).squeeze()), h, 1e-6);
+    // Smoothed one-hot on bend 4 with eps 0.1: q = [.02, .02, .02, .02, .92].
+    let log_q = dist::smoothed_one_hot_log(&Tensor::from_slice(&[4i64]), 5, 0.1);
+    let q = vals(&log_q.exp());
+    for (j, qj) in q.iter().enumerate() {
+        assert_close!(*qj, if j == 4 { 0.92 } else { 0.02 }, 1e-6);
+    }
+    let qv = [0.02, 0.02, 0.02, 0.02, 0.92];
+    let kl: f64 = p.iter().zip(&qv).map(|(a, b)| a * (a / b).ln()).sum();
+    assert_close!(
+        val(&dist::categorical_kl(&logits, &log_q).squeeze()),
+        kl,
+        1e-5
+    );
+}
+
+// --- the loss --------------------------------------------------------------------------------
+
+const MEAN: [[f64; 3]; 4] = [
+    [0.1, 0.2, -0.3],
+    [0.0, -0.5, 0.4],
+    [0.2, 0.1, 0.0],
+    [-0.3, 0.3, 0.6],
+];
+const LOG_STD: [f64; 3] = [-0.5, -0.2, 0.1];
+const LOGITS: [[f64; 5]; 4] = [
+    [0.1, 0.5, -0.2, 0.3, 0.0],
+    [0.0, 0.2, 0.4, -0.1, 0.3],
+    [1.0, 0.0, -1.0, 0.5, 0.2],
+    [0.3, -0.3, 0.0, 0.1, 0.2],
+];
+const VALUE: [f64; 4] = [0.5, -0.2, 1.0, 0.3];
+const W: [f64; 4] = [1.0, 0.5, 0.8, 0.6];
+const U0: [f64; 3] = [0.3, -0.2, 0.5];
+const U1: [f64; 3] = [-0.4, 0.1, 0.0];
+const HUMAN2: [f64; 3] = [0.5, -0.9, 1.0];
+const HUMAN3: [f64; 3] = [-0.2, 0.0, 0.3];
+
+fn f3(a: [f64; 3]) -> [f32; 3] {
+    a.map(|x| x as f32)
+}
+
+/// Rows 0, 1: agent steps whose behaviour log-probabilities make the ratios `r0`, `r1`;
+/// rows 2, 3: human steps (their stored policy log-probability is garbage on purpose).
+fn rows(r0: f64, r1: f64, a0: f64, a1: f64) -> Vec<Row> {
+    let lp0 = joint_logp(U0, MEAN[0], LOG_STD, &LOGITS[0], 1);
+    let lp1 = joint_logp(U1, MEAN[1], LOG_STD, &LOGITS[1], 4);
+    vec![
+        Row {
+            policy_raw: f3(U0),
+            policy_bend: 1,
+            behaviour_logp: (lp0 - r0.ln()) as f32,
+            adv_rl: a0 as f32,
+            ret: 1.0,
+            v_target: 1.0,
+            is_weight: W[0] as f32,
+            behaviour_value: 0.0,
+            human_bend: 4,
+            ..Default::default()
+        },
+        Row {
+            policy_raw: f3(U1),
+            policy_bend: 4,
+            behaviour_logp: (lp1 - r1.ln()) as f32,
+            adv_rl: a1 as f32,
+            ret: 0.0,
+            is_weight: W[1] as f32,
+            behaviour_value: 0.0,
+            human_bend: 4,
+            ..Default::default()
+        },
+        Row {
+            policy_raw: [2.0, -2.0, 1.0],
+            policy_bend: 3,
+            behaviour_logp: -100.0,
+            human_translation: f3(HUMAN2),
+            human_bend: 2,
+            intervened: true,
+            adv_rl: 0.5,
+            adv_h: 2.0,
+            ret: 0.5,
+            is_weight: W[2] as f32,
+            behaviour_value: 0.0,
+            ..Default::default()
+        },
+        Row {
+            policy_raw: [0.0, 0.0, 0.0],
+            policy_bend: 0,
+            behaviour_logp: 50.0,
+            human_translation: f3(HUMAN3),
+            human_bend: 0,
+            intervened: true,
+            adv_rl: 0.5,
+            adv_h: -1.0,
+            ret: 0.1,
+            is_weight: W[3] as f32,
+            behaviour_value: 0.4,
+            ..Default::default()
+        },
+    ]
+}
+
+fn cfg() -> LossConfig {
+    LossConfig {
+        normalize_advantages: false,
+        ..LossConfig::default()
+    }
+}
+
+fn out() -> hippo_learner::model::PolicyOutput {
+    outputs(&MEAN, LOG_STD, &LOGITS, &VALUE)
+}
+
+/// BCS similarity of a human row, by hand.
+fn sim(i: usize, human: [f64; 3], bend: usize) -> f64 {
+    let sq: f64 = (0..3).map(|d| (MEAN[i][d].tanh() - human[d]).powi(2)).sum();
+    log_softmax(&LOGITS[i])[bend] - sq
+}
+
+/// KL(pi_theta || pi_H) of a human row, by hand.
+fn kl_h(i: usize, human: [f64; 3], bend: usize, c: &LossConfig) -> f64 {
+    let mut k = 0.0;
+    for d in 0..3 {
+        let mu_h = human[d]
+            .clamp(-c.human_action_clamp, c.human_action_clamp)
+            .atanh();
+        let (s1, s2) = (LOG_STD[d].exp(), c.human_sigma);
+        k += (s2 / s1).ln() + (s1 * s1 + (MEAN[i][d] - mu_h).powi(2)) / (2.0 * s2 * s2) - 0.5;
+    }
+    let lp = log_softmax(&LOGITS[i]);
+    for (j, l) in lp.iter().enumerate() {
+        let q = if j == bend {
+            1.0 - c.bend_smoothing
+        } else {
+            0.0
+        } + c.bend_smoothing / 5.0;
+        k += l.exp() * (l - q.ln());
+    }
+    k
+}
+
+#[test]
+fn every_term_matches_hand_computation() {
+    let c = cfg();
+    let (b, _) = batch_of(&rows(1.5, 0.5, 1.0, -1.0));
+    let l = hi_ppo_loss(&out(), &b, &c);
+
+    // PPO (agent rows only): row 0 r = 1.5, A = 1 -> min(1.5, 1.2) = 1.2;
+    // row 1 r = 0.5, A = -1 -> min(-0.5, -0.8) = -0.8. Weighted mean over 2 agent rows.
+    let ppo = (W[0] * 1.2 + W[1] * -0.8) / 2.0;
+    assert_close!(val(&l.terms.ppo), ppo);
+
+    // Clipped value loss, V_b = [0, 0, 0, 0.4], R = [1, 0, 0.5, 0.1], eps_v = 0.2:
+    // row 0: max(0.25, (0.2 - 1)^2 = 0.64) / 2 = 0.32; row 1: 0.02; row 2: max(0.25, 0.09) / 2
+    // = 0.125; row 3: 0.02 -> weighted mean over all 4.
+    let value = (W[0] * 0.32 + W[1] * 0.02 + W[2] * 0.125 + W[3] * 0.02) / 4.0;
+    assert_close!(val(&l.terms.value), value);
+
+    let ent: f64 = (0..4)
+        .map(|i| W[i] * (cat_entropy(&LOGITS[i]) + gauss_entropy(LOG_STD)))
+        .sum::<f64>()
+        / 4.0;
+    assert_close!(val(&l.terms.entropy), ent);
+
+    // BCS on the two human rows.
+    let bcs = (W[2] * sim(2, HUMAN2, 2) + W[3] * sim(3, HUMAN3, 0)) / 2.0;
+    assert_close!(val(&l.terms.bcs), bcs);
+
+    // omega: gaps max(0, 2 - 0.5) = 1.5 and max(0, -1 - 0.5) = 0; sum |A^H| = 3 ->
+    // omega = [0.5, 0]. The KL term is the omega-weighted sum.
+    let kl = W[2] * 0.5 * kl_h(2, HUMAN2, 2, &c);
+    assert_close!(val(&l.terms.kl), kl, 5e-5);
+    assert_close!(l.stats.omega_sum, 0.5);
+
+    let total =
+        -ppo + c.value_coef * value - c.entropy_coef * ent - c.bcs_alpha * bcs + c.kl_lambda * kl;
+    assert_close!(val(&l.total), total, 5e-5);
+    assert_close!(l.stats.loss, total, 5e-5);
+
+    // Diagnostics: (r - 1) - ln r averaged over agent rows; both ratios are clipped.
+    let k3 = ((0.5 - 1.5f64.ln()) + (-0.5 - 0.5f64.ln())) / 2.0;
+    assert_close!(l.stats.approx_kl, k3, 1e-4);
+    assert_close!(l.stats.clip_fraction, 1.0);
+    assert_eq!(
+        (
+            l.stats.agent_steps,
+            l.stats.human_steps,
+            l.stats.dropped_lag
+        ),
+        (2, 2, 0)
+    );
+}
+
+#[test]
+fn dual_clip_caps_the_ratio_for_negative_advantages() {
+    // r = 5, A = -1: PPO alone gives min(-5, -1.2) = -5; the cap 3 gives max(-5, -3) = -3.
+    // r = 1, A = 0.5 is unaffected.
+    let c = cfg();
+    let (b, _) = batch_of(&rows(1.0, 5.0, 0.5, -1.0));
+    let l = hi_ppo_loss(&out(), &b, &c);
+    assert_close!(val(&l.terms.ppo), (W[0] * 0.5 + W[1] * -3.0) / 2.0);
+    assert_close!(l.stats.ratio_capped_fraction, 0.5);
+    let no_cap = LossConfig {
+        ratio_cap: f64::INFINITY,
+        ..cfg()
+    };
+    let l = hi_ppo_loss(&out(), &b, &no_cap);
+    assert_close!(val(&l.terms.ppo), (W[0] * 0.5 + W[1] * -5.0) / 2.0);
+}
+
+#[test]
+fn advantages_are_normalised_over_agent_steps_only() {
+    // Agent advantages [3, 1]: mean 2, population std 1 -> [1, -1]. The human rows' A^RL (0.5)
+    // must not enter the statistics: the result equals the un-normalised case with [1, -1].
+    let (b, _) = batch_of(&rows(1.5, 0.5, 3.0, 1.0));
+    let norm = LossConfig {
+        normalize_advantages: true,
+        ..cfg()
+    };
+    let got = val(&hi_ppo_loss(&out(), &b, &norm).terms.ppo);
+    let (b2, _) = batch_of(&rows(1.5, 0.5, 1.0, -1.0));
+    let want = val(&hi_ppo_loss(&out(), &b2, &cfg()).terms.ppo);
+    assert_close!(got, want, 1e-5);
+}
+
+#[test]
+fn human_steps_contribute_nothing_to_the_ppo_term() {
+    // Ratio 1 on the agent rows so their gradient is not clipped away.
+    let (b, _) = batch_of(&rows(1.0, 1.0, 1.0, -1.0));
+    let o = out();
+    let l = hi_ppo_loss(&o, &b, &cfg());
+    let g = Tensor::run_backward(&[&l.terms.ppo], &[&o.mean, &o.logits], false, false);
+    for t in &g {
+        let rows: Vec<Vec<f64>> = (0..4).map(|i| vals(&t.get(i))).collect();
+        assert!(rows[0].iter().any(|x| *x != 0.0) && rows[1].iter().any(|x| *x != 0.0));
+        assert!(
+            rows[2].iter().chain(&rows[3]).all(|x| *x == 0.0),
+            "human rows: {rows:?}"
+        );
+    }
+    // The stored behaviour log-probabilities of human rows are garbage (-100, 50) on purpose:
+    // changing them changes nothing.
+    let mut r = rows(1.0, 1.0, 1.0, -1.0);
+    r[2].behaviour_logp = 7.0;
+    r[3].behaviour_logp = -7.0;
+    let (b2, _) = batch_of(&r);
+    assert_eq!(val(&hi_ppo_loss(&out(), &b2, &cfg()).total), val(&l.total));
+}
+
+/// d total / d (human-row means) and d total / d (human translations).
+fn human_grads(bcs: bool, kl: bool) -> (Vec<f64>, Vec<f64>) {
+    let c = LossConfig { bcs, kl, ..cfg() };
+    let (mut b, _) = batch_of(&rows(1.0, 1.0, 1.0, -1.0));
+    b.human_translation = b.human_translation.set_requires_grad(true);
+    let o = out();
+    let l = hi_ppo_loss(&o, &b, &c);
+    let g = Tensor::run_backward(&[&l.total], &[&o.mean, &b.human_translation], false, false);
+    // An undefined gradient means the input is not in the graph at all: exactly zero.
+    let dense = |t: &Tensor, like: &Tensor| {
+        if t.defined() {
+            t.shallow_clone()
+        } else {
+            like.zeros_like()
+        }
+    };
+    let gm = dense(&g[0], &o.mean);
+    let gh = dense(&g[1], &b.human_translation);
+    let mean_rows: Vec<f64> = [2, 3].iter().flat_map(|i| vals(&gm.get(*i))).collect();
+    (mean_rows, vals(&gh))
+}
+
+#[test]
+fn switching_a_term_off_makes_its_gradient_exactly_zero() {
+    // Only BCS and KL read human actions and human-row means (PPO masks human rows, value and
+    // entropy do not depend on the mean), so with both off these gradients are exactly zero...
+    let (m, h) = human_grads(false, false);
+    assert!(m.iter().chain(&h).all(|x| *x == 0.0), "{m:?} {h:?}");
+    // ...and each switch alone brings its gradient back.
+    let (m, h) = human_grads(true, false);
+    assert!(m.iter().any(|x| *x != 0.0) && h.iter().any(|x| *x != 0.0));
+    let (m, h) = human_grads(false, true);
+    assert!(m.iter().any(|x| *x != 0.0) && h.iter().any(|x| *x != 0.0));
+    // Off also means the term is reported as 0.
+    let (b, _) = batch_of(&rows(1.0, 1.0, 1.0, -1.0));
+    let l = hi_ppo_loss(
+        &out(),
+        &b,
+        &LossConfig {
+            bcs: false,
+            kl: false,
+            ..cfg()
+        },
+    );
+    assert_eq!((val(&l.terms.bcs), val(&l.terms.kl)), (0.0, 0.0));
+    // Entropy coefficient 0: the log-std gradient is PPO's alone.
+    let o = out();
+    let l0 = hi_ppo_loss(
+        &o,
+        &b,
+        &LossConfig {
+            bcs: false,
+            kl: false,
+            entropy_coef: 0.0,
+            ..cfg()
+        },
+    );
+    let g0 = Tensor::run_backward(&[&l0.total], &[&o.log_std], false, false);
+    let o2 = out();
+    let lp = hi_ppo_loss(
+        &o2,
+        &b,
+        &LossConfig {
+            bcs: false,
+            kl: false,
+            ..cfg()
+        },
+    );
+    let gp = Tensor::run_backward(&[&(-&lp.terms.ppo)], &[&o2.log_std], false, false);
+    assert_eq!(vals(&g0[0]), vals(&gp[0]));
+}
+
+#[test]
+fn samples_past_the_lag_limit_are_dropped_from_every_term() {
+    let c = cfg();
+    let mut r = rows(1.0, 1.0, 1.0, -1.0);
+    let (b_ref, _) = batch_of(&r[..3]);
+    let o_ref = outputs(&MEAN[..3], LOG_STD, &LOGITS[..3], &VALUE[..3]);
+    let want = val(&hi_ppo_loss(&o_ref, &b_ref, &c).total);
+    r[3].lag = c.max_policy_lag + 1;
+    let (b, info) = batch_of(&r);
+    assert_eq!(info.lags[3], c.max_policy_lag + 1);
+    let o = out();
+    let l = hi_ppo_loss(&o, &b, &c);
+    assert_eq!(l.stats.dropped_lag, 1);
+    assert_close!(val(&l.total), want, 1e-6);
+    let g = Tensor::run_backward(&[&l.total], &[&o.mean, &o.logits, &o.value], false, false);
+    for t in &g {
+        assert!(vals(&t.get(3)).iter().all(|x| *x == 0.0));
+    }
+    // A lag exactly at the limit is kept.
+    r[3].lag = c.max_policy_lag;
+    let (b, _) = batch_of(&r);
+    assert_eq!(hi_ppo_loss(&out(), &b, &c).stats.dropped_lag, 0);
+}
+
+#[test]
+fn per_off_ignores_importance_weights() {
+    let mut r = rows(1.2, 0.9, 1.0, -1.0);
+    let (b, _) = batch_of(&r);
+    let off = val(&hi_ppo_loss(
+        &out(),
+        &b,
+        &LossConfig {
+            per: false,
+            ..cfg()
+        },
+    )
+    .total);
+    for x in &mut r {
+        x.is_weight = 1.0;
+    }
+    let (b1, _) = batch_of(&r);
+    let ones = val(&hi_ppo_loss(&out(), &b1, &cfg()).total);
+    assert_eq!(off, ones);
+    let on = val(&hi_ppo_loss(&out(), &b, &cfg()).total);
+    assert_ne!(on, ones);
+}
+
+#[test]
+fn omega_is_guarded_and_normalised_by_absolute_human_advantages() {
+    let human = t1(&[1.0, 1.0, 0.0]);
+    // sum |A^H| over human rows = |1| + |-3| = 4 (the agent row's 10 is ignored).
+    let w = vals(&omega(
+        &t1(&[1.0, -3.0, 10.0]),
+        &t1(&[-1.0, -4.0, 0.0]),
+        &human,
+        1e-6,
+    ));
+    assert_close!(w[0], 2.0 / 4.0, 1e-6);
+    assert_close!(w[1], 1.0 / 4.0, 1e-6);
+    assert_eq!(w[2], 0.0);
+    // All A^H zero: the denominator is floored and each weight capped at 1, never inf / NaN.
+    let w = vals(&omega(
+        &t1(&[0.0, 0.0, 0.0]),
+        &t1(&[-0.5, 0.5, 0.0]),
+        &human,
+        1e-6,
+    ));
+    assert_eq!(w, vec![1.0, 0.0, 0.0]);
+}
+
+#[test]
+fn explained_variance_matches_hand_value() {
+    // V = [1, 2, 3], R = [1, 2, 4]: Var(R - V) = 2/9, Var(R) = 14/9 -> 1 - 1/7.
+    let ev = explained_variance(
+        &t1(&[1.0, 2.0, 3.0]),
+        &t1(&[1.0, 2.0, 4.0]),
+        &t1(&[1.0, 1.0, 1.0]),
+    );
+    assert_close!(ev, 6.0 / 7.0, 1e-6);
+    // Masked rows do not count; constant returns explain nothing.
+    let ev = explained_variance(
+        &t1(&[1.0, 2.0, 9.0]),
+        &t1(&[1.0, 1.0, 4.0]),
+        &t1(&[1.0, 1.0, 0.0]),
+    );
+    assert_eq!(ev, 0.0);
+}
+
+#[test]
+fn a_batch_without_agent_or_human_steps_gives_finite_zero_terms() {
+    let r = rows(1.0, 1.0, 1.0, -1.0);
+    let (b, _) = batch_of(&r[2..]);
+    let o = outputs(&MEAN[2..], LOG_STD, &LOGITS[2..], &VALUE[2..]);
+    let l = hi_ppo_loss(&o, &b, &cfg());
+    assert_eq!(val(&l.terms.ppo), 0.0);
+    assert!(val(&l.total).is_finite());
+    let (b, _) = batch_of(&r[..2]);
+    let o = outputs(&MEAN[..2], LOG_STD, &LOGITS[..2], &VALUE[..2]);
+    let l = hi_ppo_loss(&o, &b, &cfg());
+    assert_eq!((val(&l.terms.bcs), val(&l.terms.kl)), (0.0, 0.0));
+    assert!(val(&l.total).is_finite());
+}

@@ -1,0 +1,238 @@
+//! The `hippo-learner` binary as a process: with no replay server it counts and logs timeouts
+//! and never hangs; SIGTERM writes a checkpoint and exits 0 leaving no shared memory behind;
+//! `--resume` continues from a checkpoint and refuses a mismatched one, naming the key.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use hippo_learner::LearnerConfig;
+use hippo_learner::checkpoint::{self, CheckpointConfig};
+use hippo_learner::learner::Learner;
+use hippo_proto::config::AlgoConfig;
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hippo-learner-proc-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn write_config(d: &Path, run_id: &str, hidden_dim: i64, metrics_port: u16) -> PathBuf {
+    let text = format!(
+        r#"
+[run]
+run_id = "{run_id}"
+
+[algo]
+max_policy_lag = 8
+
+[transport]
+send_deadline_ms = 300
+
+[learner]
+batch_size = 16
+sample_timeout_s = 0.3
+metrics_port = {metrics_port}
+checkpoint_path = "{ck}"
+log_path = "{log}"
+
+[learner.model]
+obs_side = 128
+conv_channels = [4, 8, 8]
+feature_dim = 16
+hidden_dim = {hidden_dim}
+log_std_init = -0.5
+"#,
+        ck = d.join("ck.hck").display(),
+        log = d.join("train.jsonl").display(),
+    );
+    let p = d.join("run.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Starts the binary; stderr lines arrive on the channel.
+fn spawn(args: &[&str]) -> (Child, mpsc::Receiver<String>) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hippo-learner"))
+        .args(args)
+        .env("RUST_LOG", "info")
+        .env("NO_COLOR", "1")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let err = child.stderr.take().unwrap();
+    let (tx, rx) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(err).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    (child, rx)
+}
+
+/// Waits for a stderr line containing `needle`; returns every line seen.
+fn wait_for(rx: &mpsc::Receiver<String>, needle: &str, within: Duration) -> Vec<String> {
+    let end = Instant::now() + within;
+    let mut seen = vec![];
+    while Instant::now() < end {
+        if let Ok(l) = rx.recv_timeout(Duration::from_millis(100)) {
+            let hit = l.contains(needle);
+            seen.push(l);
+            if hit {
+                return seen;
+            }
+        }
+    }
+    panic!(
+        "no line with {needle:?} within {within:?}; saw:\n{}",
+        seen.join("\n")
+    );
+}
+
+fn sigterm_and_wait(child: &mut Child, within: Duration) -> std::process::ExitStatus {
+    // SAFETY: plain kill(2) on our own child's pid.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGTERM);
+    }
+    let end = Instant::now() + within;
+    loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            return st;
+        }
+        if Instant::now() > end {
+            let _ = child.kill();
+            panic!("no exit within {within:?} of SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn scrape(port: u16) -> String {
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.write_all(b"GET /metrics HTTP/1.0\r\nHost: x\r\n\r\n")
+        .unwrap();
+    let mut body = String::new();
+    s.read_to_string(&mut body).unwrap();
+    body
+}
+
+#[test]
+fn without_a_replay_it_waits_counts_and_exits_cleanly_on_sigterm() {
+    let d = dir("noreplay");
+    let run_id = format!("lrn-proc-{}", std::process::id());
+    let port = free_port();
+    let cfg = write_config(&d, &run_id, 32, port);
+    let (mut child, rx) = spawn(&["--config", cfg.to_str().unwrap(), "--plain-ppo", "--bcs"]);
+    let seen = wait_for(&rx, "learner starting", Duration::from_secs(60));
+    let start = seen.last().unwrap();
+    assert!(
+        start.contains("eem=false") && start.contains("bcs=true") && start.contains("kl=false"),
+        "{start}"
+    );
+    wait_for(
+        &rx,
+        "no batch from the replay server yet",
+        Duration::from_secs(20),
+    );
+    let metrics = scrape(port);
+    let failures = metrics
+        .lines()
+        .find(|l| l.starts_with("hippo_learner_sample_failures_total{cause=\"no_answer\"}"))
+        .unwrap_or_else(|| panic!("no failure counter in:\n{metrics}"));
+    let n: f64 = failures.rsplit(' ').next().unwrap().parse().unwrap();
+    assert!(n >= 1.0, "{failures}");
+    assert!(
+        metrics.contains("hippo_learner_weights_published_total 1"),
+        "{metrics}"
+    );
+    let st = sigterm_and_wait(&mut child, Duration::from_secs(10));
+    assert!(st.success(), "exit status {st:?}");
+    let ck = checkpoint::load(&d.join("ck.hck")).unwrap();
+    assert_eq!(ck.counters.updates, 0);
+    assert!(!ck.config.algo.eem && ck.config.algo.bcs && !ck.config.algo.per);
+    let left = hippo_proto::transport::leftovers(&run_id);
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+#[test]
+fn resume_continues_and_a_mismatched_checkpoint_is_refused_by_name() {
+    let d = dir("resume");
+    let run_id = format!("lrn-res-{}", std::process::id());
+    let cfg_path = write_config(&d, &run_id, 32, 0);
+    // The checkpoint the binary will resume: same sections as the file, 0 updates, version 0,
+    // but a distinctive counter.
+    let table = hippo_proto::config::load_table(&cfg_path).unwrap();
+    let learner: LearnerConfig = hippo_proto::config::section(&table, "learner").unwrap();
+    let algo: AlgoConfig = hippo_proto::config::section(&table, "algo").unwrap();
+    let mut l = Learner::new(
+        &learner.model,
+        tch::Device::Cpu,
+        learner.seed,
+        learner.adam_config(),
+        learner.loss_config(&algo),
+        learner.max_grad_norm,
+    )
+    .unwrap();
+    l.counters.updates = 7;
+    l.counters.samples = 7 * 16;
+    let ck_path = d.join("start.hck");
+    checkpoint::save(&ck_path, &l, &CheckpointConfig { algo, learner }).unwrap();
+
+    let (mut child, rx) = spawn(&[
+        "--config",
+        cfg_path.to_str().unwrap(),
+        "--resume",
+        ck_path.to_str().unwrap(),
+    ]);
+    let seen = wait_for(&rx, "learner starting", Duration::from_secs(60));
+    assert!(
+        seen.iter()
+            .any(|l| l.contains("resumed from checkpoint") && l.contains("version=7")),
+        "{seen:?}"
+    );
+    let st = sigterm_and_wait(&mut child, Duration::from_secs(10));
+    let rest: Vec<String> = rx.iter().collect();
+    assert!(
+        st.success(),
+        "exit status {st:?}; stderr after the start:\n{}",
+        rest.join("\n")
+    );
+    assert_eq!(
+        checkpoint::load(&d.join("ck.hck"))
+            .unwrap()
+            .counters
+            .updates,
+        7
+    );
+
+    // Another architecture in the config: refused at start, the key named, non-zero exit.
+    let bad = write_config(&d, &run_id, 64, 0);
+    let (mut child, rx) = spawn(&[
+        "--config",
+        bad.to_str().unwrap(),
+        "--resume",
+        ck_path.to_str().unwrap(),
+    ]);
+    let st = child.wait().unwrap();
+    let text: Vec<String> = rx.iter().collect();
+    assert!(!st.success());
+    let text = text.join("\n");
+    assert!(
+        text.contains("learner.model.hidden_dim: here 64, file 32"),
+        "{text}"
+    );
+}

@@ -1,0 +1,433 @@
+//! The training loop against a scripted fake replay and against the real replay server
+//! (`hippo_replay::ReplayServer`, in process): waits and timeouts are counted and never hang,
+//! priorities go back keyed by transition, weights go out with increasing versions, checkpoints
+//! and the JSON-lines log are written.
+
+use std::collections::VecDeque;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use hippo_learner::LearnerConfig;
+use hippo_learner::checkpoint::{self, CheckpointConfig};
+use hippo_learner::learner::Learner;
+use hippo_learner::link::{
+    Answer, InProcessReplay, LinkError, RecordingWeights, ReplayLink, boxed_zeroed,
+};
+use hippo_learner::metrics::LearnerMetrics;
+use hippo_learner::model::{ModelConfig, ObsBatch, Policy, set_threads};
+use hippo_learner::trainer::{StopReason, TrainError, Trainer};
+use hippo_proto::config::AlgoConfig;
+use hippo_proto::{
+    CHUNK_LEN, Chunk, OBS_BYTES, PROTOCOL_VERSION, PriorityItem, SampleRequest, SampledTransition,
+    TransitionKey, flags,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// 128x128 inputs (the wire size) with a small network.
+fn small_model() -> ModelConfig {
+    ModelConfig {
+        obs_side: 128,
+        conv_channels: [4, 8, 8],
+        feature_dim: 16,
+        hidden_dim: 32,
+        log_std_init: -0.5,
+    }
+}
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "hippo-learner-trainer-{}-{name}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn config(d: &std::path::Path, algo: AlgoConfig) -> CheckpointConfig {
+    let learner = LearnerConfig {
+        model: small_model(),
+        batch_size: 16,
+        checkpoint_every: 2,
+        checkpoint_path: d.join("ck.hck"),
+        log_path: d.join("train.jsonl"),
+        sample_timeout_s: 0.5,
+        metrics_port: 0,
+        ..Default::default()
+    };
+    CheckpointConfig { algo, learner }
+}
+
+fn trainer<R: ReplayLink>(c: &CheckpointConfig, replay: R) -> Trainer<R, RecordingWeights> {
+    set_threads(1);
+    let l = Learner::new(
+        &c.learner.model,
+        tch::Device::Cpu,
+        0,
+        c.learner.adam_config(),
+        c.learner.loss_config(&c.algo),
+        c.learner.max_grad_norm,
+    )
+    .unwrap();
+    let m = LearnerMetrics::register(&prometheus::Registry::new()).unwrap();
+    Trainer::new(l, replay, RecordingWeights::default(), c.clone(), m).unwrap()
+}
+
+enum Step {
+    NoAnswer,
+    RateLimited,
+    Batch,
+    BadRequest,
+}
+
+/// Answers from a script; records requests and priorities.
+struct Scripted {
+    script: VecDeque<Step>,
+    items: Vec<SampledTransition>,
+    requests: Vec<SampleRequest>,
+    priorities: Vec<Vec<PriorityItem>>,
+    delay: Duration,
+    batches_served: u64,
+}
+
+impl Scripted {
+    fn new(script: Vec<Step>) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let items = (0..16)
+            .map(|i| {
+                let mut t = *boxed_zeroed::<SampledTransition>();
+                rng.fill(&mut t.step.rgb[..]);
+                t.key = TransitionKey {
+                    slot: 100 + i,
+                    generation: 7,
+                };
+                t.step.policy_bend = (i % 5) as u8;
+                t.step.policy_logp = -4.0;
+                if i % 4 == 0 {
+                    t.step.flags = flags::INTERVENTION;
+                    t.adv_h = 1.5;
+                }
+                t.adv_rl = 0.1 * i as f32 - 0.5;
+                t.v_target = 0.3;
+                t.ret = 0.3;
+                t.is_weight = 1.0;
+                t
+            })
+            .collect();
+        Scripted {
+            script: script.into(),
+            items,
+            requests: vec![],
+            priorities: vec![],
+            delay: Duration::ZERO,
+            batches_served: 0,
+        }
+    }
+}
+
+impl ReplayLink for Scripted {
+    fn sample(&mut self, req: &SampleRequest, _t: Duration) -> Result<Answer<'_>, LinkError> {
+        self.requests.push(*req);
+        std::thread::sleep(self.delay);
+        match self.script.pop_front().unwrap_or(Step::NoAnswer) {
+            Step::NoAnswer => Ok(Answer::NoAnswer),
+            Step::RateLimited => Ok(Answer::RateLimited),
+            Step::BadRequest => Ok(Answer::BadRequest),
+            Step::Batch => {
+                self.batches_served += 1;
+                for it in &mut self.items {
+                    it.policy_version = req.learner_version;
+                }
+                Ok(Answer::Batch(&self.items[..req.batch as usize]))
+            }
+        }
+    }
+
+    fn send_priorities(&mut self, items: &[PriorityItem]) -> Result<(), LinkError> {
+        self.priorities.push(items.to_vec());
+        Ok(())
+    }
+}
+
+#[test]
+fn the_loop_counts_waits_and_sends_priorities_weights_checkpoints_and_log_lines() {
+    let d = dir("loop");
+    let mut c = config(&d, AlgoConfig::default());
+    c.learner.max_updates = 3;
+    let script = vec![
+        Step::NoAnswer,
+        Step::RateLimited,
+        Step::Batch,
+        Step::Batch,
+        Step::RateLimited,
+        Step::Batch,
+    ];
+    let mut t = trainer(&c, Scripted::new(script));
+    let (reason, s) = t.run(|| false).unwrap();
+    assert_eq!(reason, StopReason::MaxUpdates);
+    assert_eq!(
+        (s.updates, s.rate_limited, s.no_answer, s.link_errors),
+        (3, 2, 1, 0)
+    );
+    // Weights: once at start, then after every update, versions 0, 1, 2, 3.
+    let versions: Vec<u64> = t.weights.published.iter().map(|(v, _)| *v).collect();
+    assert_eq!(versions, vec![0, 1, 2, 3]);
+    assert_eq!(s.weights_published, 4);
+    // Requests carry the version being trained and increasing ids; beta_IS is annealed.
+    let r = &t.replay.requests;
+    assert_eq!(
+        r.iter().map(|q| q.learner_version).collect::<Vec<_>>(),
+        vec![0, 0, 0, 1, 2, 2]
+    );
+    assert!(r.windows(2).all(|w| w[1].request_id > w[0].request_id));
+    assert!(
+        r.iter()
+            .all(|q| q.batch == 16 && q.protocol == PROTOCOL_VERSION)
+    );
+    assert!(r[0].beta_is == c.learner.beta_is_start && r[5].beta_is > r[0].beta_is);
+    // One priority message per update, keyed by the batch's transitions, all rho >= eps > 0,
+    // and the human items carry at least beta * (A^H - A^RL).
+    assert_eq!(t.replay.priorities.len(), 3);
+    for p in &t.replay.priorities {
+        let keys: Vec<TransitionKey> = p.iter().map(|i| i.key).collect();
+        let want: Vec<TransitionKey> = t.replay.items.iter().map(|i| i.key).collect();
+        assert_eq!(keys, want);
+        for (it, src) in p.iter().zip(&t.replay.items) {
+            assert!(it.priority >= c.algo.per_epsilon);
+            if src.step.intervened() {
+                let gap = (src.adv_h - src.adv_rl).max(0.0);
+                assert!(it.priority >= c.algo.per_gap_beta * gap + c.algo.per_epsilon - 1e-6);
+            }
+        }
+    }
+    // Checkpoints at update 2 and at exit; the file resumes to version 3.
+    assert_eq!(s.checkpoints, 2);
+    let ck = checkpoint::load(&c.learner.checkpoint_path).unwrap();
+    assert_eq!(ck.counters.updates, 3);
+    assert_eq!(ck.counters.samples, 48);
+    assert_eq!(ck.counters.human_samples, 12);
+    // The log: one JSON object per update with the reported figures.
+    let log = std::fs::read_to_string(&c.learner.log_path).unwrap();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 3);
+    for (i, l) in lines.iter().enumerate() {
+        assert_eq!(l["update"], i as u64 + 1);
+        assert_eq!(l["version"], i as u64 + 1);
+        assert_eq!(l["batch"], 16);
+        assert_eq!(l["human_fraction"], 0.25);
+        for k in [
+            "loss",
+            "ppo_objective",
+            "value_loss",
+            "entropy",
+            "bcs_similarity",
+            "kl_imitation",
+            "approx_kl",
+            "clip_fraction",
+            "explained_variance",
+            "grad_norm",
+            "lag_mean",
+            "samples_per_s",
+            "updates_per_s",
+        ] {
+            assert!(l[k].as_f64().is_some_and(f64::is_finite), "{k} in {l}");
+        }
+    }
+    // Metrics agree with the summary.
+    assert_eq!(t.metrics.updates.get(), 3);
+    assert_eq!(
+        t.metrics
+            .sample_failures
+            .with_label_values(&["rate_limited"])
+            .get(),
+        2
+    );
+    assert_eq!(
+        t.metrics
+            .sample_failures
+            .with_label_values(&["no_answer"])
+            .get(),
+        1
+    );
+    assert_eq!(t.metrics.policy_version.get(), 3);
+    assert_eq!(t.metrics.lag.get_sample_count(), 48);
+}
+
+#[test]
+fn a_stop_request_ends_the_loop_with_a_checkpoint() {
+    let d = dir("stop");
+    let c = config(&d, AlgoConfig::default());
+    let mut t = trainer(&c, Scripted::new((0..10).map(|_| Step::Batch).collect()));
+    let mut calls = 0;
+    let (reason, s) = t
+        .run(|| {
+            calls += 1;
+            calls > 3
+        })
+        .unwrap();
+    assert_eq!(reason, StopReason::Requested);
+    assert_eq!(s.updates, 3);
+    assert_eq!(
+        checkpoint::load(&c.learner.checkpoint_path)
+            .unwrap()
+            .counters
+            .updates,
+        3
+    );
+}
+
+#[test]
+fn a_silent_replay_is_a_clear_error_not_a_hang() {
+    let d = dir("silent");
+    let mut c = config(&d, AlgoConfig::default());
+    c.learner.give_up_after_s = 0.3;
+    let mut replay = Scripted::new(vec![]);
+    replay.delay = Duration::from_millis(50);
+    let mut t = trainer(&c, replay);
+    let start = Instant::now();
+    match t.run(|| false) {
+        Err(TrainError::ReplaySilent { waited_s, detail }) => {
+            assert!(waited_s >= 0.3 && start.elapsed() < Duration::from_secs(5));
+            assert!(detail.contains("requests without an answer"), "{detail}");
+        }
+        other => panic!("expected ReplaySilent, got {other:?}"),
+    }
+    let mut t = trainer(&c, Scripted::new(vec![Step::BadRequest]));
+    assert!(matches!(t.run(|| false), Err(TrainError::BadRequest)));
+}
+
+/// Chunks acted by `policy` on random images, a quarter of the steps under a takeover.
+fn chunks(policy: &mut Policy, n: usize, seed: u64) -> Vec<Box<Chunk>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut out = Vec::new();
+    for k in 0..n {
+        let mut c = boxed_zeroed::<Chunk>();
+        let rgb: Vec<u8> = (0..CHUNK_LEN * OBS_BYTES).map(|_| rng.random()).collect();
+        let target: Vec<[f32; 4]> = (0..CHUNK_LEN)
+            .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+            .collect();
+        let a = policy
+            .act(&ObsBatch {
+                rgb: &rgb,
+                target: &target,
+            })
+            .unwrap();
+        for i in 0..CHUNK_LEN {
+            let s = &mut c.steps[i];
+            s.rgb
+                .copy_from_slice(&rgb[i * OBS_BYTES..(i + 1) * OBS_BYTES]);
+            s.target = target[i];
+            s.policy_translation_raw = a.raw[i];
+            s.policy_bend = a.bend[i];
+            s.policy_logp = a.logp[i];
+            s.value = a.value[i];
+            s.reward = rng.random_range(-0.5..1.0);
+            let human = (4..8).contains(&i);
+            if human {
+                s.flags = flags::INTERVENTION | if i == 4 { flags::RPA_ONSET } else { 0 };
+                s.human_translation = [0.5, 0.0, -0.5];
+                s.human_bend = 2;
+                s.exec_translation = s.human_translation;
+                s.exec_bend = 2;
+            } else {
+                s.human_bend = 4;
+                s.exec_translation = a.action[i];
+                s.exec_bend = a.bend[i];
+            }
+        }
+        c.header = hippo_proto::ChunkHeader {
+            protocol: PROTOCOL_VERSION,
+            actor_id: 1,
+            env_id: (k % 4) as u32,
+            len: CHUNK_LEN as u32,
+            episode_id: k as u64,
+            first_step: 0,
+            policy_version: 0,
+            seq: k as u64,
+            incarnation: 42,
+        };
+        c.bootstrap_value = 0.1;
+        out.push(c);
+    }
+    out
+}
+
+fn replay_server(algo: &AlgoConfig) -> Arc<hippo_replay::ReplayServer> {
+    let cfg = hippo_replay::ReplayConfig {
+        capacity_transitions: 1024,
+        min_size_to_sample: 256,
+        samples_per_insert: 0.0,
+        sample_timeout_s: 0.1,
+        metrics_port: 0,
+        ..Default::default()
+    };
+    Arc::new(hippo_replay::ReplayServer::with_store(cfg, algo.clone()).unwrap())
+}
+
+#[test]
+fn trains_against_the_real_replay_server() {
+    let d = dir("replay");
+    let algo = AlgoConfig::default();
+    let mut c = config(&d, algo.clone());
+    c.learner.max_updates = 4;
+    let server = replay_server(&algo);
+    let mut actor = Policy::new(&small_model(), tch::Device::Cpu, 0, 3).unwrap();
+    for ch in chunks(&mut actor, 20, 1) {
+        server.insert(&ch).unwrap();
+    }
+    assert_eq!(server.len(), 320);
+    let mut t = trainer(&c, InProcessReplay::new(server.clone()));
+    let (reason, s) = t.run(|| false).unwrap();
+    assert_eq!((reason, s.updates), (StopReason::MaxUpdates, 4));
+    let counts = server.counts();
+    assert_eq!(counts.batches_ok, 4);
+    assert_eq!(counts.sampled_transitions, 64);
+    assert_eq!(counts.priority_updates_applied, 64);
+    assert_eq!(counts.priority_updates_stale, 0);
+    assert!(counts.rejected.is_empty(), "{:?}", counts.rejected);
+    // Data acted at version 0, trained at versions 0..3: lags 0..3 were seen.
+    assert_eq!(t.metrics.lag.get_sample_count(), 64);
+    assert_eq!(t.learner.counters.samples, 64);
+    assert!(t.learner.counters.human_samples > 0 && t.learner.counters.human_samples < 64);
+}
+
+#[test]
+fn lag_eviction_starves_the_learner_into_a_clear_error() {
+    // max_policy_lag 2: once the learner reaches version 3 the replay evicts everything acted
+    // at version 0, answers RateLimited, and the learner gives up after give_up_after_s.
+    let d = dir("lag");
+    let algo = AlgoConfig {
+        max_policy_lag: 2,
+        ..AlgoConfig::default()
+    };
+    let mut c = config(&d, algo.clone());
+    c.learner.give_up_after_s = 0.5;
+    let server = replay_server(&algo);
+    let mut actor = Policy::new(&small_model(), tch::Device::Cpu, 0, 3).unwrap();
+    for ch in chunks(&mut actor, 20, 2) {
+        server.insert(&ch).unwrap();
+    }
+    let mut t = trainer(&c, InProcessReplay::new(server.clone()));
+    match t.run(|| false) {
+        Err(TrainError::ReplaySilent { detail, .. }) => {
+            assert!(detail.contains("rate-limited"), "{detail}")
+        }
+        other => panic!("expected ReplaySilent, got {other:?}"),
+    }
+    assert_eq!(t.learner.counters.updates, 3);
+    let counts = server.counts();
+    assert_eq!(counts.evicted_lag, 320);
+    assert!(counts.batches_rate_limited >= 1);
+    assert!(
+        t.metrics
+            .sample_failures
+            .with_label_values(&["rate_limited"])
+            .get()
+            >= 1
+    );
+}

@@ -1,0 +1,18 @@
+//! Per-process Prometheus metrics: one [`prometheus::Registry`] per process, served as text
+//! format at `http://<host>:<port>/metrics` by [`MetricsServer`].
+
+mod http;
+mod server;
+
+pub use server::{MetricsError, MetricsServer};
+
+/// The registry's metrics in Prometheus text format 0.0.4.
+pub fn encode(registry: &prometheus::Registry) -> String {
+    let mut out = String::new();
+    // Encoding only fails on metric families that cannot be produced by the prometheus
+    // crate's own collectors; an empty page is the honest answer then.
+    if let Err(e) = prometheus::TextEncoder::new().encode_utf8(&registry.gather(), &mut out) {
+        tracing::warn!("metrics encoding failed: {e}");
+    }
+    out
+}

@@ -1,0 +1,60 @@
+//! What a run leaves behind in the file system, and removing what dead processes left.
+
+use std::path::{Path, PathBuf};
+
+use super::naming;
+use super::{Transport, TransportError};
+use crate::config::RunConfig;
+
+/// Where iceoryx2 puts shared memory.
+pub const SHM_DIR: &str = "/dev/shm";
+
+/// iceoryx2 keeps this one small file per prefix after every clean exit.
+pub const ALWAYS_KEPT_SUFFIX: &str = "global_mgmt";
+
+/// Files and sockets of run `run_id` in `/dev/shm` and iceoryx2's root (`/tmp/iceoryx2`),
+/// except the per-prefix `...global_mgmt` file. Empty after a clean shutdown of every process.
+pub fn leftovers(run_id: &str) -> Vec<PathBuf> {
+    let prefix = naming::prefix(run_id);
+    let root = iceoryx2::config::Config::default()
+        .global
+        .root_path()
+        .to_string();
+    let mut found = Vec::new();
+    for dir in [Path::new(SHM_DIR), Path::new(&root)] {
+        collect(dir, &prefix, &mut found, 0);
+    }
+    found.sort();
+    found
+}
+
+fn collect(dir: &Path, prefix: &str, found: &mut Vec<PathBuf>, depth: usize) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let is_dir = entry.file_type().map(|t| t.is_dir()).unwrap_or(false);
+        if is_dir {
+            if depth < 4 {
+                collect(&path, prefix, found, depth + 1);
+            }
+        } else if name.starts_with(prefix) && !name.ends_with(ALWAYS_KEPT_SUFFIX) {
+            found.push(path);
+        }
+    }
+}
+
+/// Removes what dead processes of run `run_id` left (a temporary node cleans up dead nodes);
+/// returns how many dead nodes were cleaned.
+pub fn cleanup_dead(run_id: &str) -> Result<u64, TransportError> {
+    let run = RunConfig {
+        run_id: run_id.to_string(),
+        ..Default::default()
+    };
+    let metrics = super::TransportMetrics::unregistered()
+        .map_err(|e| TransportError::ice("metrics", "cleanup", e))?;
+    let t = Transport::new(&run, "cleanup", Default::default(), metrics)?;
+    Ok(t.cleanup_dead_nodes())
+}

@@ -1,0 +1,115 @@
+//! The transport's counters, registered in the process's Prometheus registry.
+
+use prometheus::{IntCounter, IntCounterVec, Opts, Registry};
+
+/// Counters of every port of a process. Cheap to clone (handles to the same counters).
+#[derive(Clone)]
+pub struct TransportMetrics {
+    sent: IntCounterVec,
+    delivered: IntCounterVec,
+    send_timeouts: IntCounterVec,
+    send_retries: IntCounterVec,
+    rejected: IntCounterVec,
+    dead_nodes_cleaned: IntCounter,
+    protocol_mismatch: IntCounterVec,
+}
+
+impl TransportMetrics {
+    /// Creates the counters and registers them in `registry` (once per registry).
+    pub fn register(registry: &Registry) -> Result<Self, prometheus::Error> {
+        let m = Self::unregistered()?;
+        registry.register(Box::new(m.sent.clone()))?;
+        registry.register(Box::new(m.delivered.clone()))?;
+        registry.register(Box::new(m.send_timeouts.clone()))?;
+        registry.register(Box::new(m.send_retries.clone()))?;
+        registry.register(Box::new(m.rejected.clone()))?;
+        registry.register(Box::new(m.dead_nodes_cleaned.clone()))?;
+        registry.register(Box::new(m.protocol_mismatch.clone()))?;
+        Ok(m)
+    }
+
+    /// Counters that live in no registry (tools and tests that serve no metrics).
+    pub fn unregistered() -> Result<Self, prometheus::Error> {
+        let vec = |name: &str, help: &str, labels: &[&str]| {
+            IntCounterVec::new(Opts::new(name, help), labels)
+        };
+        Ok(TransportMetrics {
+            sent: vec(
+                "hippo_transport_sent_total",
+                "Messages a publisher of this process delivered to at least one subscriber.",
+                &["service"],
+            )?,
+            delivered: vec(
+                "hippo_transport_delivered_total",
+                "Messages a subscriber of this process received and accepted (validated).",
+                &["service"],
+            )?,
+            send_timeouts: vec(
+                "hippo_transport_send_timeouts_total",
+                "Sends that gave up at the deadline (why: no_subscriber or backpressure).",
+                &["service", "why"],
+            )?,
+            send_retries: vec(
+                "hippo_transport_send_retries_total",
+                "Sends retried because iceoryx2 reported no recipient (Ok(0)).",
+                &["service"],
+            )?,
+            rejected: vec(
+                "hippo_rejected_total",
+                "Received messages dropped because validate() refused them, by cause.",
+                &["service", "cause"],
+            )?,
+            dead_nodes_cleaned: IntCounter::new(
+                "hippo_transport_dead_nodes_cleaned_total",
+                "Resources of dead iceoryx2 nodes (crashed processes) this process removed.",
+            )?,
+            protocol_mismatch: vec(
+                "hippo_transport_protocol_mismatch_total",
+                "Peers of this run found speaking another protocol version.",
+                &["service"],
+            )?,
+        })
+    }
+
+    pub(crate) fn sent(&self, service: &str) -> IntCounter {
+        self.sent.with_label_values(&[service])
+    }
+    pub(crate) fn delivered(&self, service: &str) -> IntCounter {
+        self.delivered.with_label_values(&[service])
+    }
+    pub(crate) fn retries(&self, service: &str) -> IntCounter {
+        self.send_retries.with_label_values(&[service])
+    }
+    pub(crate) fn timeout(&self, service: &str, why: &str) {
+        self.send_timeouts.with_label_values(&[service, why]).inc();
+    }
+    pub(crate) fn reject(&self, service: &str, cause: &str) {
+        self.rejected.with_label_values(&[service, cause]).inc();
+    }
+    pub(crate) fn dead_nodes_cleaned(&self, n: u64) {
+        self.dead_nodes_cleaned.inc_by(n);
+    }
+    pub(crate) fn protocol_mismatch(&self, service: &str) {
+        self.protocol_mismatch.with_label_values(&[service]).inc();
+    }
+
+    /// Current value of `hippo_rejected_total{service, cause}` (for tests and reports).
+    pub fn rejected_count(&self, service: &str, cause: &str) -> u64 {
+        self.rejected.with_label_values(&[service, cause]).get()
+    }
+    /// Current value of `hippo_transport_send_timeouts_total{service}` summed over causes.
+    pub fn timeout_count(&self, service: &str) -> u64 {
+        ["no_subscriber", "backpressure"]
+            .iter()
+            .map(|why| self.send_timeouts.with_label_values(&[service, why]).get())
+            .sum()
+    }
+    /// Current value of `hippo_transport_sent_total{service}`.
+    pub fn sent_count(&self, service: &str) -> u64 {
+        self.sent(service).get()
+    }
+    /// Current value of `hippo_transport_delivered_total{service}`.
+    pub fn delivered_count(&self, service: &str) -> u64 {
+        self.delivered(service).get()
+    }
+}

@@ -1,0 +1,47 @@
+//! `[transport]`: the tunables of the shared-memory transport, one section for every process.
+
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+/// Transport settings. Every field has a default that suits the system on a 2-core machine.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TransportOptions {
+    /// How long a blocking `send` keeps trying before it gives up with
+    /// [`TransportError::SendTimeout`](super::TransportError::SendTimeout): it covers both "no
+    /// subscriber connected yet" (`Ok(0)`, retried) and back-pressure from a full subscriber
+    /// buffer. Milliseconds. Default 5000.
+    pub send_deadline_ms: u64,
+    /// How often a port runs its maintenance (dead-node cleanup, scan for peers of another
+    /// protocol version) while it is being used. Milliseconds. Default 1000.
+    pub maintenance_interval_ms: u64,
+    /// How long a blocking receive polls (yielding the core between polls) before it sleeps on
+    /// the event listener.
+    /// Microseconds. 0 (default) never spins: receivers sleep until notified, which costs a
+    /// wake-up (tens of microseconds) but no CPU. A few tens of microseconds buy sub-microsecond
+    /// latency for request/reply traffic at the price of that much CPU per idle wait.
+    pub receive_spin_us: u64,
+}
+
+impl Default for TransportOptions {
+    fn default() -> Self {
+        TransportOptions {
+            send_deadline_ms: 5000,
+            maintenance_interval_ms: 1000,
+            receive_spin_us: 0,
+        }
+    }
+}
+
+impl TransportOptions {
+    pub fn send_deadline(&self) -> Duration {
+        Duration::from_millis(self.send_deadline_ms)
+    }
+    pub fn maintenance_interval(&self) -> Duration {
+        Duration::from_millis(self.maintenance_interval_ms.max(1))
+    }
+    pub fn receive_spin(&self) -> Duration {
+        Duration::from_micros(self.receive_spin_us)
+    }
+}

@@ -1,0 +1,214 @@
+//! Typed subscriber: blocking receive with a timeout through the event listener (no polling
+//! loop), validation of every message, rejects counted by cause.
+
+use std::ops::Deref;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::sample::Sample;
+use prometheus::IntCounter;
+
+use super::context::{Inner, Maintenance};
+use super::message::Message;
+use super::publisher::PortOptions;
+use super::service::{Opened, open_typed};
+use super::spec::ServiceSpec;
+use super::wait::Waitable;
+use super::{Ipc, Transport, TransportError};
+
+/// Longest single sleep of a blocking receive: bounds how late a SIGTERM or a due maintenance
+/// is noticed.
+pub(crate) const WAIT_SLICE: Duration = Duration::from_millis(250);
+/// The first part of a receive spin polls without yielding (a reply that comes within a few
+/// microseconds is caught without a system call).
+const HARD_SPIN: Duration = Duration::from_micros(5);
+
+/// Receives `T` from its service.
+pub struct Subscriber<T: Message> {
+    port: iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>,
+    listener: Listener<Ipc>,
+    opened: Opened<T, ()>,
+    inner: Arc<Inner>,
+    maintenance: Maintenance,
+    delivered: IntCounter,
+    spin: Duration,
+    spec: &'static ServiceSpec,
+}
+
+/// A received, validated message, still in shared memory (zero-copy). Dropping it returns the
+/// slot; hold at most [`ServiceSpec::subscriber_max_borrowed`] at once.
+pub struct Received<T: Message> {
+    sample: Sample<Ipc, T, ()>,
+}
+
+impl<T: Message> Deref for Received<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        self.sample.payload()
+    }
+}
+
+impl Transport {
+    /// A subscriber of `T` on its home service ([`Message::SERVICE`]).
+    pub fn subscriber<T: Message>(&self) -> Result<Subscriber<T>, TransportError> {
+        Subscriber::create(self, T::SERVICE, &PortOptions::default())
+    }
+
+    /// A subscriber of `T` on `spec` with per-port options.
+    pub fn subscriber_with<T: Message>(
+        &self,
+        spec: &'static ServiceSpec,
+        options: &PortOptions,
+    ) -> Result<Subscriber<T>, TransportError> {
+        Subscriber::create(self, spec, options)
+    }
+}
+
+impl<T: Message> Subscriber<T> {
+    fn create(
+        t: &Transport,
+        spec: &'static ServiceSpec,
+        options: &PortOptions,
+    ) -> Result<Self, TransportError> {
+        let inner = t.inner.clone();
+        let opened = open_typed::<T>(&inner, spec)?;
+        let port = opened
+            .data
+            .subscriber_builder()
+            .buffer_size(spec.subscriber_buffer)
+            .create()
+            .map_err(|e| TransportError::ice("subscriber create", &opened.name, e))?;
+        let listener = opened
+            .event
+            .listener_builder()
+            .create()
+            .map_err(|e| TransportError::ice("listener create", &opened.name, e))?;
+        let maintenance = Maintenance::new(spec, &inner);
+        let delivered = inner.metrics.delivered(spec.base);
+        let spin = options.receive_spin.unwrap_or(inner.options.receive_spin());
+        Ok(Subscriber {
+            port,
+            listener,
+            opened,
+            inner,
+            maintenance,
+            delivered,
+            spin,
+            spec,
+        })
+    }
+
+    /// The full service name (`hippo/v1/transitions`).
+    pub fn service_name(&self) -> &str {
+        &self.opened.name
+    }
+
+    /// The next message if one is queued. A message failing `validate()` is dropped, counted
+    /// in `hippo_rejected_total{service, cause}` and reported as [`TransportError::Rejected`]
+    /// (not fatal: call again).
+    pub fn try_receive(&mut self) -> Result<Option<Received<T>>, TransportError> {
+        self.maintenance.tick(&self.inner);
+        match self.port.receive() {
+            Ok(Some(sample)) => match sample.payload().check() {
+                Ok(()) => {
+                    self.delivered.inc();
+                    Ok(Some(Received { sample }))
+                }
+                Err(cause) => {
+                    self.inner.metrics.reject(self.spec.base, cause.cause());
+                    Err(TransportError::Rejected {
+                        service: self.opened.name.clone(),
+                        cause,
+                    })
+                }
+            },
+            Ok(None) => Ok(None),
+            Err(e) => Err(TransportError::ice("receive", &self.opened.name, e)),
+        }
+    }
+
+    /// Waits up to `timeout` for the next message; `Ok(None)` when none came. Sleeps on the
+    /// event listener (after an optional short spin, see `receive_spin_us`), waking up at least
+    /// every 250 ms for maintenance and SIGTERM.
+    pub fn receive(&mut self, timeout: Duration) -> Result<Option<Received<T>>, TransportError> {
+        if let Some(msg) = self.try_receive()? {
+            return Ok(Some(msg));
+        }
+        let start = Instant::now();
+        let deadline = start.checked_add(timeout);
+        if !self.spin.is_zero()
+            && let Some(msg) = self.spin_receive(start, self.spin.min(timeout))?
+        {
+            return Ok(Some(msg));
+        }
+        loop {
+            if self.inner.termination_requested() {
+                return Err(TransportError::TerminationRequested);
+            }
+            self.maintenance.run_if_due(&self.inner);
+            let now = Instant::now();
+            let left = match deadline {
+                Some(d) if d <= now => return Ok(None),
+                Some(d) => d - now,
+                None => Duration::MAX,
+            };
+            self.wait_event(left.min(WAIT_SLICE))?;
+            if let Some(msg) = self.try_receive()? {
+                return Ok(Some(msg));
+            }
+        }
+    }
+
+    /// Polls for up to `budget`: without pause for the first few microseconds, then yielding
+    /// the core between polls (on a loaded 2-core machine the sender may need exactly this
+    /// core). The clock is read only every few polls.
+    fn spin_receive(
+        &mut self,
+        start: Instant,
+        budget: Duration,
+    ) -> Result<Option<Received<T>>, TransportError> {
+        let (end, hard_end) = (start + budget, start + HARD_SPIN.min(budget));
+        let mut hard = true;
+        let mut polls = 0u32;
+        loop {
+            if let Some(msg) = self.try_receive()? {
+                return Ok(Some(msg));
+            }
+            polls = polls.wrapping_add(1);
+            if polls.is_multiple_of(8) {
+                let now = Instant::now();
+                if now >= end {
+                    return Ok(None);
+                }
+                hard = now < hard_end;
+            }
+            if hard {
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
+        }
+    }
+
+    fn wait_event(&self, timeout: Duration) -> Result<(), TransportError> {
+        // Events only say "look again"; their ids carry nothing.
+        match self.listener.timed_wait(|_| {}, timeout) {
+            Ok(_) => Ok(()),
+            Err(e) => {
+                // An interrupted wait (a signal) is a wake-up like any other.
+                tracing::trace!("listener wait on {}: {e:?}", self.opened.name);
+                Ok(())
+            }
+        }
+    }
+}
+
+impl<T: Message> Waitable for Subscriber<T> {
+    fn listener(&self) -> &Listener<Ipc> {
+        &self.listener
+    }
+    fn has_pending(&self) -> bool {
+        self.port.has_samples().unwrap_or(true)
+    }
+}

@@ -1,0 +1,172 @@
+//! Parsing of the shared config sections: defaults, overrides, typos and bad values.
+
+use hippo_proto::config::*;
+use hippo_proto::transport::TransportOptions;
+
+#[test]
+fn absent_sections_are_defaults() {
+    let t = parse_table("").unwrap();
+    assert_eq!(
+        section::<RunConfig>(&t, "run").unwrap(),
+        RunConfig::default()
+    );
+    assert_eq!(
+        section::<AlgoConfig>(&t, "algo").unwrap(),
+        AlgoConfig::default()
+    );
+    assert_eq!(
+        section::<TransportOptions>(&t, "transport").unwrap(),
+        TransportOptions::default()
+    );
+    let d = RunConfig::default();
+    assert_eq!(
+        (d.run_id.as_str(), d.metrics_host.as_str()),
+        ("hippo", "127.0.0.1")
+    );
+    let tr = TransportOptions::default();
+    assert_eq!(
+        (
+            tr.send_deadline_ms,
+            tr.maintenance_interval_ms,
+            tr.receive_spin_us
+        ),
+        (5000, 1000, 0)
+    );
+}
+
+#[test]
+fn values_override_defaults_field_by_field() {
+    let t = parse_table(
+        "[run]\nrun_id = \"exp-7\"\n[algo]\ngamma = 0.9\nrpa_mode = \"every_step\"\nper = false\n[transport]\nsend_deadline_ms = 250\n",
+    )
+    .unwrap();
+    let run: RunConfig = section(&t, "run").unwrap();
+    assert_eq!(run.run_id, "exp-7");
+    assert_eq!(run.metrics_host, "127.0.0.1");
+    run.validate().unwrap();
+    let algo: AlgoConfig = section(&t, "algo").unwrap();
+    assert_eq!(algo.gamma, 0.9);
+    assert_eq!(algo.rpa_mode, RpaMode::EveryStep);
+    assert!(!algo.per && algo.eem && algo.kl);
+    assert_eq!(algo.n_step, 5);
+    algo.validate().unwrap();
+    let tr: TransportOptions = section(&t, "transport").unwrap();
+    assert_eq!(tr.send_deadline_ms, 250);
+    assert_eq!(tr.send_deadline(), std::time::Duration::from_millis(250));
+}
+
+#[test]
+fn typos_and_wrong_types_are_errors() {
+    let t = parse_table("[run]\nrun_idd = \"x\"\n").unwrap();
+    match section::<RunConfig>(&t, "run") {
+        Err(ConfigError::Section { section, message }) => {
+            assert_eq!(section, "run");
+            assert!(message.contains("run_idd"), "{message}");
+        }
+        other => panic!("expected a section error, got {other:?}"),
+    }
+    let t = parse_table("[algo]\ngamma = \"high\"\n").unwrap();
+    assert!(matches!(
+        section::<AlgoConfig>(&t, "algo"),
+        Err(ConfigError::Section { .. })
+    ));
+    let t = parse_table("[algo]\nrpa_mode = \"sometimes\"\n").unwrap();
+    assert!(matches!(
+        section::<AlgoConfig>(&t, "algo"),
+        Err(ConfigError::Section { .. })
+    ));
+    let t = parse_table("[transport]\nsend_deadline = 5\n").unwrap();
+    assert!(matches!(
+        section::<TransportOptions>(&t, "transport"),
+        Err(ConfigError::Section { .. })
+    ));
+    assert!(matches!(
+        parse_table("[run\nrun_id = 1"),
+        Err(ConfigError::Parse { .. })
+    ));
+}
+
+#[test]
+fn out_of_range_values_are_refused() {
+    let bad = |f: fn(&mut AlgoConfig)| {
+        let mut a = AlgoConfig::default();
+        f(&mut a);
+        a.validate().unwrap_err()
+    };
+    assert!(matches!(
+        bad(|a| a.gamma = 1.5),
+        ConfigError::Invalid {
+            key: "algo.gamma",
+            ..
+        }
+    ));
+    assert!(matches!(
+        bad(|a| a.gae_lambda = -0.1),
+        ConfigError::Invalid {
+            key: "algo.gae_lambda",
+            ..
+        }
+    ));
+    assert!(matches!(
+        bad(|a| a.per_epsilon = 0.0),
+        ConfigError::Invalid {
+            key: "algo.per_epsilon",
+            ..
+        }
+    ));
+    assert!(matches!(
+        bad(|a| a.per_alpha = 3.0),
+        ConfigError::Invalid {
+            key: "algo.per_alpha",
+            ..
+        }
+    ));
+    assert!(matches!(
+        bad(|a| a.n_step = 0),
+        ConfigError::Invalid {
+            key: "algo.n_step",
+            ..
+        }
+    ));
+    assert!(matches!(
+        bad(|a| a.per_gap_beta = -1.0),
+        ConfigError::Invalid { .. }
+    ));
+    AlgoConfig::plain_ppo().validate().unwrap();
+    for id in ["", "a b", "dots.are.bad", &"x".repeat(33)] {
+        let r = RunConfig {
+            run_id: id.to_string(),
+            ..Default::default()
+        };
+        assert!(
+            matches!(
+                r.validate(),
+                Err(ConfigError::Invalid {
+                    key: "run.run_id",
+                    ..
+                })
+            ),
+            "{id:?}"
+        );
+    }
+}
+
+#[test]
+fn files_are_read_and_missing_ones_reported() {
+    let dir = std::env::temp_dir().join(format!("hippo-config-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("run.toml");
+    std::fs::write(&path, "[run]\nrun_id = \"from-file\"\n").unwrap();
+    let t = load_table(&path).unwrap();
+    assert_eq!(section::<RunConfig>(&t, "run").unwrap().run_id, "from-file");
+    std::fs::write(&path, "not toml = = 1").unwrap();
+    match load_table(&path) {
+        Err(ConfigError::Parse { path: p, .. }) => assert!(p.ends_with("run.toml")),
+        other => panic!("expected a parse error, got {other:?}"),
+    }
+    assert!(matches!(
+        load_table(&dir.join("absent.toml")),
+        Err(ConfigError::Read { .. })
+    ));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

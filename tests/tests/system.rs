@@ -1,0 +1,291 @@
+//! The whole system through `hippo-launch` in reduced (CI) mode, real processes throughout:
+//! actors -> replay -> learner -> weights back, Prometheus scraping every process, faults and
+//! bad input.
+
+use std::time::Duration;
+
+use hippo_tests::run::{LaunchedRun, alive, eventually, kill, scrape_totals};
+use hippo_tests::unique_run_id;
+use serde_json::Value;
+
+const MIN: Duration = Duration::from_secs(60);
+
+fn num(v: &Value, key: &str) -> f64 {
+    v.get(key)
+        .and_then(Value::as_f64)
+        .unwrap_or_else(|| panic!("no number {key} in {v}"))
+}
+
+/// Asks the run's Prometheus server's HTTP query API.
+fn prom_query(port: u16, query: &str) -> Option<Value> {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
+    let q: String = query
+        .bytes()
+        .map(|b| match b {
+            b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'_' => (b as char).to_string(),
+            _ => format!("%{b:02X}"),
+        })
+        .collect();
+    write!(
+        s,
+        "GET /api/v1/query?query={q} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n"
+    )
+    .ok()?;
+    let mut resp = String::new();
+    s.read_to_string(&mut resp).ok()?;
+    let (_, body) = resp.split_once("\r\n\r\n")?;
+    // Prometheus answers with chunked encoding at times: take the JSON object inside.
+    let start = body.find('{')?;
+    let end = body.rfind('}')?;
+    serde_json::from_str(&body[start..=end]).ok()
+}
+
+/// The jobs (process names) that have a series `metric` in Prometheus.
+fn jobs_with(port: u16, metric: &str) -> Vec<String> {
+    let Some(v) = prom_query(port, metric) else {
+        return Vec::new();
+    };
+    let mut jobs: Vec<String> = v["data"]["result"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|r| r["metric"]["job"].as_str().map(String::from))
+                .collect()
+        })
+        .unwrap_or_default();
+    jobs.sort();
+    jobs.dedup();
+    jobs
+}
+
+#[test]
+fn pipeline_counts_agree_at_every_hop_and_prometheus_scrapes_every_process() {
+    let id = unique_run_id("pipe");
+    let mut run = LaunchedRun::start(&id, &["--duration-s", "100", "--no-eval"]);
+    let prom = run.wait_line(MIN, "prometheus address", |l| l.starts_with("prometheus:"));
+    let prom_port: Option<u16> = prom
+        .split("http://")
+        .nth(1)
+        .and_then(|u| u.split_whitespace().next())
+        .and_then(|hp| hp.rsplit(':').next())
+        .and_then(|p| p.trim_end_matches('/').parse().ok());
+
+    // Prometheus (when installed) scrapes every process and serves the project's series.
+    if let Some(port) = prom_port {
+        let want = |metric: &str, jobs: &[&str]| {
+            eventually(
+                2 * MIN,
+                &format!("{metric} for {jobs:?} in prometheus"),
+                || {
+                    let got = jobs_with(port, metric);
+                    jobs.iter()
+                        .all(|j| got.iter().any(|g| g == j))
+                        .then_some(())
+                },
+            )
+        };
+        want("up", &["replay", "learner", "actor0", "actor1"]);
+        want("hippo_actor_env_steps_total", &["actor0", "actor1"]);
+        want("hippo_replay_inserted_transitions_total", &["replay"]);
+        want("hippo_learner_updates_total", &["learner"]);
+    } else {
+        assert!(
+            run.stdout().iter().any(|l| l.contains("not installed")),
+            "prometheus line: {prom}"
+        );
+        panic!("prometheus is not installed: deploy/setup.sh must install it");
+    }
+
+    let status = run.wait_exit(4 * MIN);
+    assert!(
+        status.success(),
+        "launcher failed: {status}\n{}\n{}",
+        run.stdout().join("\n"),
+        run.stderr()
+    );
+    let out = run.stdout().join("\n");
+    assert!(out.contains("nothing of the run left in /dev/shm"), "{out}");
+
+    // Hop 1: actors -> replay. Every chunk an actor saw delivered was received exactly once.
+    let replay = run.summary_of("replay");
+    let counts = &replay["counts"];
+    let mut sent_total = 0.0;
+    for a in 0..2 {
+        let s = run.summary_of(&format!("actor{a}"));
+        let sent = num(&s, "chunks_sent");
+        assert!(sent > 0.0, "actor{a} sent nothing: {s}");
+        assert!(
+            num(&s, "last_version") >= 1.0,
+            "weights never reached actor{a}: {s}"
+        );
+        sent_total += sent;
+        let streams = replay["streams"].as_array().expect("streams");
+        let st = streams
+            .iter()
+            .find(|st| st["actor_id"].as_u64() == Some(a))
+            .expect("stream of actor");
+        assert_eq!(num(st, "accepted"), sent, "actor{a}: stored != sent");
+        assert_eq!(num(st, "duplicates"), 0.0);
+        assert_eq!(num(st, "missing"), 0.0);
+    }
+    assert_eq!(num(counts, "received_chunks"), sent_total);
+    assert_eq!(num(counts, "stored_chunks"), sent_total);
+    assert!(
+        counts["rejected"].as_object().is_some_and(|m| m.is_empty()),
+        "{counts}"
+    );
+
+    // Hop 2: replay -> learner. Every transition served was trained on (or counted as late).
+    let learner = run.summary_of("learner");
+    let served = num(counts, "sampled_transitions");
+    assert!(served > 0.0, "learner got nothing: {replay}");
+    assert_eq!(
+        num(&learner, "samples") + num(&learner, "skipped_samples") + num(&learner, "late_samples"),
+        served,
+        "{learner}"
+    );
+    // Hop 3: learner -> replay priorities: one per trained transition.
+    assert_eq!(num(&learner, "link_errors"), 0.0, "{learner}");
+    assert_eq!(
+        num(counts, "priority_updates_applied") + num(counts, "priority_updates_stale"),
+        num(&learner, "samples")
+    );
+
+    // Losses finite, checkpoint written.
+    let log = std::fs::read_to_string(run.dir().join("train.jsonl")).expect("train log");
+    let mut lines = 0;
+    for l in log.lines() {
+        let v: Value = serde_json::from_str(l).expect("json line");
+        for (k, x) in v.as_object().expect("object") {
+            if let Some(f) = x.as_f64() {
+                assert!(f.is_finite(), "{k} = {f} in {l}");
+            }
+        }
+        lines += 1;
+    }
+    assert!(lines as f64 >= num(&learner, "updates") && lines > 0);
+    assert!(run.dir().join("checkpoints/latest.ckpt").exists());
+}
+
+#[test]
+fn faults_killed_processes_come_back_and_training_goes_on() {
+    let id = unique_run_id("fault");
+    let mut run = LaunchedRun::start(&id, &["--duration-s", "0", "--no-eval"]);
+    run.wait_line(MIN, "learner start", |l| l.starts_with("learner "));
+    let lport = run.metrics_port("learner").expect("learner port");
+    let rport = run.metrics_port("replay").expect("replay port");
+    let a0port = run.metrics_port("actor0").expect("actor0 port");
+    let metric = |port: u16, name: &str| scrape_totals(port).and_then(|m| m.get(name).copied());
+    let version_at_least = |v: f64, what: &str| {
+        eventually(3 * MIN, what, || {
+            metric(lport, "hippo_learner_policy_version").filter(|x| *x >= v)
+        })
+    };
+    version_at_least(3.0, "learner version 3");
+
+    // SIGKILL an actor: the launcher restarts it and it acts again.
+    let a0 = run.pid("actor0").expect("actor0 pid");
+    kill(a0, libc::SIGKILL);
+    run.wait_line(MIN, "actor0 restart", |l| l.starts_with("actor0 exited"));
+    eventually(2 * MIN, "restarted actor0 steps", || {
+        (run.pid("actor0").is_some_and(|p| p != a0)
+            && metric(a0port, "hippo_actor_env_steps_total")? > 0.0)
+            .then_some(())
+    });
+
+    // SIGKILL the learner: restarted with --resume, versions continue from the checkpoint.
+    let ck = run.dir().join("checkpoints/latest.ckpt");
+    eventually(2 * MIN, "a checkpoint", || ck.exists().then_some(()));
+    let before = metric(lport, "hippo_learner_policy_version").expect("version");
+    let lpid = run.pid("learner").expect("learner pid");
+    kill(lpid, libc::SIGKILL);
+    run.wait_line(MIN, "learner restart", |l| l.starts_with("learner exited"));
+    let after = eventually(2 * MIN, "resumed learner version", || {
+        let p = run.pid("learner")?;
+        (p != lpid).then_some(())?;
+        metric(lport, "hippo_learner_policy_version")
+    });
+    assert!(
+        after >= 1.0,
+        "a resumed learner starts from its checkpoint's version, got {after}"
+    );
+    let log = std::fs::read_to_string(run.dir().join("learner.log")).expect("learner log");
+    assert!(
+        log.contains("resumed"),
+        "learner log does not show a resume:\n{log}"
+    );
+    version_at_least(after + 2.0, "versions continue after resume");
+    let _ = before;
+
+    // SIGKILL the replay server: actors and learner live on; all resume when it is back.
+    let actor_pids: Vec<i32> = (0..2)
+        .map(|a| run.pid(&format!("actor{a}")).expect("pid"))
+        .collect();
+    let lpid = run.pid("learner").expect("learner pid");
+    let rpid = run.pid("replay").expect("replay pid");
+    kill(rpid, libc::SIGKILL);
+    run.wait_line(MIN, "replay restart", |l| l.starts_with("replay exited"));
+    eventually(MIN, "new replay", || {
+        run.pid("replay").filter(|p| *p != rpid)
+    });
+    eventually(2 * MIN, "transitions into the new replay server", || {
+        metric(rport, "hippo_replay_inserted_transitions_total").filter(|x| *x > 0.0)
+    });
+    let v = metric(lport, "hippo_learner_policy_version").expect("version");
+    version_at_least(v + 2.0, "learner updates from the new replay server");
+    for p in actor_pids.iter().chain([&lpid]) {
+        assert!(alive(*p), "pid {p} died with the replay server");
+    }
+    assert_eq!(run.count_lines(|l| l.starts_with("learner exited")), 1);
+    assert_eq!(run.count_lines(|l| l.starts_with("actor1 exited")), 0);
+
+    // A clean stop leaves nothing in shared memory.
+    run.signal(libc::SIGTERM);
+    let status = run.wait_exit(2 * MIN);
+    assert!(status.success(), "{status}\n{}", run.stdout().join("\n"));
+    let out = run.stdout().join("\n");
+    assert!(out.contains("nothing of the run left in /dev/shm"), "{out}");
+    assert!(hippo_proto::transport::leftovers(&id).is_empty());
+}
+
+#[test]
+fn bad_input_is_refused_before_anything_starts() {
+    let cases: [(&str, Vec<String>, &str); 3] = [
+        ("badcfg", vec!["--set".into(), "algo.gamma=7.0".into()], "gamma"),
+        (
+            "nocolon",
+            vec![
+                "--set".into(),
+                "sim.colon={ kind = \"mesh_files\", mesh = \"/nonexistent/colon.vtk\", path = \"/nonexistent/p.jsn\", landmarks = \"/nonexistent/l.json\", min_radius_m = 0.015 }".into(),
+            ],
+            "nonexistent",
+        ),
+        ("badckpt", vec!["--resume".into(), "CORRUPT".into()], "checkpoint"),
+    ];
+    for (tag, args, needle) in cases {
+        let id = unique_run_id(tag);
+        let mut args = args;
+        if args[0] == "--resume" {
+            let p = std::env::temp_dir().join(format!("{id}.ckpt"));
+            std::fs::write(&p, b"HIPPOCKP this is not a checkpoint").expect("write");
+            args[1] = p.display().to_string();
+        }
+        let argv: Vec<&str> = args.iter().map(String::as_str).collect();
+        let mut run = LaunchedRun::start(&id, &argv);
+        let status = run.wait_exit(2 * MIN);
+        assert!(!status.success(), "{tag}: launcher accepted bad input");
+        let err = run.stderr();
+        assert!(
+            err.to_lowercase().contains(needle),
+            "{tag}: unclear error:\n{err}"
+        );
+        assert!(
+            !run.stdout().iter().any(|l| l.contains(" pid ")),
+            "{tag}: something was started"
+        );
+        assert!(!run.dir().exists(), "{tag}: run folder left behind");
+        assert!(hippo_proto::transport::leftovers(&id).is_empty());
+    }
+}
