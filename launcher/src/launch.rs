@@ -194,6 +194,7 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
                     m.spec = plan::learner(&req.bin_dir, &run, m.spec.metrics_port.unwrap_or(0), Some(&run.latest_checkpoint()));
                 }
                 m.start()?;
+                println!("{:<10} pid {:>7}  restarted", m.spec.name, m.pid().unwrap_or(0));
             }
         }
         if req.bench && start_snap.is_none() && now.duration_since(t0) >= warmup {

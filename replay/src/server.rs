@@ -98,7 +98,10 @@ pub struct Counts {
     pub rejected: BTreeMap<String, u64>,
     pub evicted_fifo: u64,
     pub evicted_lag: u64,
+    /// Transitions of chunks already past the lag limit when they arrived (not stored).
     pub evicted_lag_at_insert: u64,
+    /// The chunks those came in: received = stored + these + rejected.
+    pub too_old_chunks: u64,
     pub sampled_transitions: u64,
     pub batches_ok: u64,
     pub batches_rate_limited: u64,
@@ -370,6 +373,7 @@ impl ReplayServer {
         // Checked after the wait: the learner may have moved on meanwhile.
         if self.lag_too_large(g.learner_version, h.policy_version) {
             g.counts.evicted_lag_at_insert += n as u64;
+            g.counts.too_old_chunks += 1;
             self.metrics
                 .evicted
                 .with_label_values(&["lag_at_insert"])

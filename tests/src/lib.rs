@@ -16,5 +16,5 @@ pub fn unique_run_id(tag: &str) -> String {
     let id = format!("t{}-{}-{tag}", std::process::id(), n);
     id.chars().take(32).collect()
 }
-pub mod run;
 pub mod defaults;
+pub mod run;

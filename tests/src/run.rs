@@ -64,7 +64,7 @@ impl LaunchedRun {
                 runs_dir.display().to_string()
             ))
             .args(args)
-            .env("RUST_LOG", "warn")
+            .env("RUST_LOG", "info")
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());

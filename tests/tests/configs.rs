@@ -7,7 +7,8 @@ use hippo_tests::run::workspace;
 fn read(name: &str) -> toml::Table {
     let p = workspace().join("deploy/configs").join(name);
     let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-    text.parse().unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+    text.parse()
+        .unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
 #[test]
@@ -23,7 +24,10 @@ fn default_toml_matches_the_code() {
         );
     }
     for section in file.keys() {
-        assert!(code.contains_key(section), "default.toml has an unknown section [{section}]");
+        assert!(
+            code.contains_key(section),
+            "default.toml has an unknown section [{section}]"
+        );
     }
 }
 
@@ -50,6 +54,9 @@ fn ci_toml_sections_are_accepted_by_their_types() {
     full.replay.validate().unwrap();
     // A typo is an error, not a silent default.
     let mut bad = t.clone();
-    bad.get_mut("actor").and_then(|a| a.as_table_mut()).unwrap().insert("envz".into(), 3.into());
+    bad.get_mut("actor")
+        .and_then(|a| a.as_table_mut())
+        .unwrap()
+        .insert("envz".into(), 3.into());
     assert!(hippo_proto::config::section::<hippo_actor::ActorConfig>(&bad, "actor").is_err());
 }

@@ -131,7 +131,11 @@ fn pipeline_counts_agree_at_every_hop_and_prometheus_scrapes_every_process() {
         assert_eq!(num(st, "missing"), 0.0);
     }
     assert_eq!(num(counts, "received_chunks"), sent_total);
-    assert_eq!(num(counts, "stored_chunks"), sent_total);
+    // Chunks that arrived already past the lag limit are counted, not stored.
+    assert_eq!(
+        num(counts, "stored_chunks") + num(counts, "too_old_chunks"),
+        sent_total
+    );
     assert!(
         counts["rejected"].as_object().is_some_and(|m| m.is_empty()),
         "{counts}"
@@ -202,22 +206,23 @@ fn faults_killed_processes_come_back_and_training_goes_on() {
     let lpid = run.pid("learner").expect("learner pid");
     kill(lpid, libc::SIGKILL);
     run.wait_line(MIN, "learner restart", |l| l.starts_with("learner exited"));
+    // The restarted learner serves its metrics once it has loaded the checkpoint: its version
+    // continues from there (>= 1: a checkpoint is written every 20 updates in CI mode).
     let after = eventually(2 * MIN, "resumed learner version", || {
         let p = run.pid("learner")?;
         (p != lpid).then_some(())?;
-        metric(lport, "hippo_learner_policy_version")
+        metric(lport, "hippo_learner_policy_version").filter(|v| *v >= 1.0)
     });
-    assert!(
-        after >= 1.0,
-        "a resumed learner starts from its checkpoint's version, got {after}"
-    );
     let log = std::fs::read_to_string(run.dir().join("learner.log")).expect("learner log");
     assert!(
-        log.contains("resumed"),
+        log.contains("resumed from checkpoint"),
         "learner log does not show a resume:\n{log}"
     );
+    // Checkpoints come every 20 updates (ci.toml) and one existed before the kill: a fresh
+    // learner would start again at 0.
+    assert!(after >= 20.0, "resumed at version {after}: not from the checkpoint");
+    assert!(after <= before + 3.0, "resumed at {after}, beyond the {before} it had reached");
     version_at_least(after + 2.0, "versions continue after resume");
-    let _ = before;
 
     // SIGKILL the replay server: actors and learner live on; all resume when it is back.
     let actor_pids: Vec<i32> = (0..2)
