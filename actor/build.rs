@@ -11,7 +11,9 @@ fn main() {
     println!("cargo:rerun-if-env-changed=LIBTORCH");
     println!("cargo:rerun-if-changed=build.rs");
     let Some(root) = std::env::var_os("LIBTORCH") else {
-        println!("cargo:warning=LIBTORCH is not set: no rpath emitted (set LD_LIBRARY_PATH to run)");
+        println!(
+            "cargo:warning=LIBTORCH is not set: no rpath emitted (set LD_LIBRARY_PATH to run)"
+        );
         return;
     };
     let root = PathBuf::from(root);

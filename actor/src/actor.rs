@@ -7,11 +7,15 @@ use std::time::{Duration, Instant};
 
 use hippo_learner::model::policy::{ObsBatch, Policy};
 use hippo_proto::config::{AlgoConfig, RunConfig};
-use hippo_proto::transport::{PortOptions, Publisher, Transport, TransportError, TransportOptions, spec};
+use hippo_proto::transport::{
+    PortOptions, Publisher, Transport, TransportError, TransportOptions, spec,
+};
 use hippo_proto::{Chunk, StepRecord};
 use hippo_sim::endoscope::Action;
 use hippo_sim::env::EnvConfig;
-use hippo_sim::supervisor::{NoSupervisor, ScriptedSupervisor, Supervisor, SupervisorConfig, SupervisorView};
+use hippo_sim::supervisor::{
+    NoSupervisor, ScriptedSupervisor, Supervisor, SupervisorConfig, SupervisorView,
+};
 use hippo_sim::vecenv::VecEnv;
 
 use crate::chunker::{Chunker, Origin, boxed_chunk};
@@ -86,16 +90,26 @@ struct Lane {
 }
 
 /// Runs the actor until SIGTERM / Ctrl-C (or `max_steps_per_env`).
-pub fn run(setup: &ActorSetup, transport: &Transport, metrics: &ActorMetrics) -> Result<ActorSummary, ActorError> {
+pub fn run(
+    setup: &ActorSetup,
+    transport: &Transport,
+    metrics: &ActorMetrics,
+) -> Result<ActorSummary, ActorError> {
     let cfg = &setup.actor;
     let n = cfg.envs as usize;
     let incarnation = incarnation_id();
     let mut publ = transport.publisher_with::<Chunk>(
         &spec::TRANSITIONS,
-        &PortOptions { send_deadline: Some(Duration::from_millis(cfg.send_deadline_ms)), receive_spin: None },
+        &PortOptions {
+            send_deadline: Some(Duration::from_millis(cfg.send_deadline_ms)),
+            receive_spin: None,
+        },
     )?;
     let mut weights = transport.weights_subscriber()?;
-    tracing::info!(actor = setup.actor_id, "waiting for the learner's first weights");
+    tracing::info!(
+        actor = setup.actor_id,
+        "waiting for the learner's first weights"
+    );
     let first = weights
         .wait_latest(Duration::from_secs_f64(cfg.first_weights_timeout_s))?
         .ok_or(ActorError::NoWeights(cfg.first_weights_timeout_s))?;
@@ -105,7 +119,11 @@ pub fn run(setup: &ActorSetup, transport: &Transport, metrics: &ActorMetrics) ->
     drop(first);
     metrics.policy_version.set(version as i64);
     metrics.weights_loaded.inc();
-    tracing::info!(actor = setup.actor_id, version, "weights loaded; stepping {n} envs");
+    tracing::info!(
+        actor = setup.actor_id,
+        version,
+        "weights loaded; stepping {n} envs"
+    );
 
     let mut venv = VecEnv::new(setup.env.clone(), n)?;
     let mut lanes: Vec<Lane> = (0..n)
@@ -116,7 +134,11 @@ pub fn run(setup: &ActorSetup, transport: &Transport, metrics: &ActorMetrics) ->
                 Box::new(NoSupervisor)
             };
             Lane {
-                chunker: Chunker::new(Origin { actor_id: setup.actor_id, env_id: i as u32, incarnation }),
+                chunker: Chunker::new(Origin {
+                    actor_id: setup.actor_id,
+                    env_id: i as u32,
+                    incarnation,
+                }),
                 track: InterventionTrack::default(),
                 record: Box::new(boxed_chunk().steps[0]),
                 awaiting_bootstrap: false,
@@ -128,7 +150,9 @@ pub fn run(setup: &ActorSetup, transport: &Transport, metrics: &ActorMetrics) ->
             }
         })
         .collect();
-    let seeds: Vec<u64> = (0..n).map(|i| episode_seed(cfg.seed, setup.actor_id, i as u32, 0)).collect();
+    let seeds: Vec<u64> = (0..n)
+        .map(|i| episode_seed(cfg.seed, setup.actor_id, i as u32, 0))
+        .collect();
     venv.reset(&seeds)?;
     for l in &mut lanes {
         l.supervisor.on_reset();
@@ -140,7 +164,10 @@ pub fn run(setup: &ActorSetup, transport: &Transport, metrics: &ActorMetrics) ->
                 .create(true)
                 .append(true)
                 .open(p)
-                .map_err(|source| ActorError::Io { path: p.display().to_string(), source })?,
+                .map_err(|source| ActorError::Io {
+                    path: p.display().to_string(),
+                    source,
+                })?,
         ),
         None => None,
     };
@@ -149,12 +176,20 @@ pub fn run(setup: &ActorSetup, transport: &Transport, metrics: &ActorMetrics) ->
     let mut seq: u64 = 0;
     let mut rgb = Vec::with_capacity(n * hippo_proto::OBS_BYTES);
     let mut targets = Vec::with_capacity(n);
-    let mut actions = vec![Action { translation: [0.0; 3], bend: hippo_proto::BEND_NONE }; n];
+    let mut actions = vec![
+        Action {
+            translation: [0.0; 3],
+            bend: hippo_proto::BEND_NONE
+        };
+        n
+    ];
     let mut human: Vec<Option<Action>> = vec![None; n];
     let mut human_flags = vec![false; n];
     let mut steps_per_env: u64 = 0;
 
-    while !transport.termination_requested() && setup.max_steps_per_env.is_none_or(|m| steps_per_env < m) {
+    while !transport.termination_requested()
+        && setup.max_steps_per_env.is_none_or(|m| steps_per_env < m)
+    {
         // New weights between steps, never blocking.
         match weights.try_latest() {
             Ok(Some(w)) if w.version() != version => match policy.load_weights(w.bytes()) {
@@ -164,13 +199,19 @@ pub fn run(setup: &ActorSetup, transport: &Transport, metrics: &ActorMetrics) ->
                     metrics.weights_loaded.inc();
                 }
                 Err(e) => {
-                    metrics.weights_rejected.with_label_values(&["decode"]).inc();
+                    metrics
+                        .weights_rejected
+                        .with_label_values(&["decode"])
+                        .inc();
                     tracing::warn!(error = %e, "refused weights version {}", w.version());
                 }
             },
             Ok(_) => {}
             Err(e) if !e.is_fatal() => {
-                metrics.weights_rejected.with_label_values(&["transport"]).inc();
+                metrics
+                    .weights_rejected
+                    .with_label_values(&["transport"])
+                    .inc();
                 tracing::warn!(error = %e, "weights broadcast refused");
             }
             Err(TransportError::TerminationRequested) => break,
@@ -184,15 +225,27 @@ pub fn run(setup: &ActorSetup, transport: &Transport, metrics: &ActorMetrics) ->
             targets.push(e.observation().target);
         }
         let t_inf = Instant::now();
-        let out = policy.act(&ObsBatch { rgb: &rgb, target: &targets })?;
-        metrics.inference_seconds.observe(t_inf.elapsed().as_secs_f64());
+        let out = policy.act(&ObsBatch {
+            rgb: &rgb,
+            target: &targets,
+        })?;
+        metrics
+            .inference_seconds
+            .observe(t_inf.elapsed().as_secs_f64());
 
         for (i, lane) in lanes.iter_mut().enumerate() {
             // A full chunk gets V(s_{t+1}) now; a chunk acted by an older policy is closed before
             // the new policy acts, so one chunk always has one policy version.
             if lane.awaiting_bootstrap || lane.chunker.version_changed(version) {
                 lane.awaiting_bootstrap = false;
-                close_chunk(lane, out.value[i], &mut seq, &mut outbox, metrics, &mut summary);
+                close_chunk(
+                    lane,
+                    out.value[i],
+                    &mut seq,
+                    &mut outbox,
+                    metrics,
+                    &mut summary,
+                );
             }
             let choice = PolicyChoice {
                 raw: out.raw[i],
@@ -204,8 +257,16 @@ pub fn run(setup: &ActorSetup, transport: &Transport, metrics: &ActorMetrics) ->
             let env = &venv.envs()[i];
             let obs = env.observation();
             fill_before(&mut lane.record, &obs.rgb, obs.target, &choice);
-            let last = if lane.has_last { Some(&env.last_step().info) } else { None };
-            let view = SupervisorView { privileged: env.privileged(), last, target: obs.target };
+            let last = if lane.has_last {
+                Some(&env.last_step().info)
+            } else {
+                None
+            };
+            let view = SupervisorView {
+                privileged: env.privileged(),
+                last,
+                target: obs.target,
+            };
             human[i] = lane.supervisor.intervene(&view);
             human_flags[i] = human[i].is_some();
             actions[i] = human[i].unwrap_or_else(|| choice.action());
@@ -216,7 +277,9 @@ pub fn run(setup: &ActorSetup, transport: &Transport, metrics: &ActorMetrics) ->
 
         let mut truncated = Vec::new();
         for (i, lane) in lanes.iter_mut().enumerate() {
-            let Some(step) = venv.last_step(i) else { continue };
+            let Some(step) = venv.last_step(i) else {
+                continue;
+            };
             lane.has_last = true;
             let onset = lane.track.step(human_flags[i]);
             fill_after(&mut lane.record, human[i].as_ref(), onset, step);
@@ -250,16 +313,31 @@ pub fn run(setup: &ActorSetup, transport: &Transport, metrics: &ActorMetrics) ->
                 rgb.extend_from_slice(&o.rgb);
                 targets.push(o.target);
             }
-            let v = policy.act_greedy(&ObsBatch { rgb: &rgb, target: &targets })?;
+            let v = policy.act_greedy(&ObsBatch {
+                rgb: &rgb,
+                target: &targets,
+            })?;
             for (k, &i) in truncated.iter().enumerate() {
-                close_chunk(&mut lanes[i], v.value[k], &mut seq, &mut outbox, metrics, &mut summary);
+                close_chunk(
+                    &mut lanes[i],
+                    v.value[k],
+                    &mut seq,
+                    &mut outbox,
+                    metrics,
+                    &mut summary,
+                );
             }
         }
-        let progress: f64 = (0..n).filter_map(|i| venv.last_step(i)).map(|s| s.info.progress).sum();
+        let progress: f64 = (0..n)
+            .filter_map(|i| venv.last_step(i))
+            .map(|s| s.info.progress)
+            .sum();
         metrics.mean_progress.set(progress / n as f64);
         // Episode ends: statistics, reset.
         for i in 0..n {
-            let ended = venv.last_step(i).is_some_and(|s| s.terminated || s.truncated);
+            let ended = venv
+                .last_step(i)
+                .is_some_and(|s| s.terminated || s.truncated);
             if !ended {
                 continue;
             }
@@ -281,7 +359,10 @@ pub fn run(setup: &ActorSetup, transport: &Transport, metrics: &ActorMetrics) ->
         }
 
         // Send; a full outbox stops the envs until the replay server takes chunks again.
-        let mut sink = PublisherSink { publ: &mut publ, metrics };
+        let mut sink = PublisherSink {
+            publ: &mut publ,
+            metrics,
+        };
         match drain(&mut outbox, &mut sink, transport) {
             Err(TransportError::TerminationRequested) => break,
             other => other?,
@@ -290,7 +371,10 @@ pub fn run(setup: &ActorSetup, transport: &Transport, metrics: &ActorMetrics) ->
     }
 
     // Last chance for what is queued; what cannot go within a few deadlines is reported.
-    let mut sink = PublisherSink { publ: &mut publ, metrics };
+    let mut sink = PublisherSink {
+        publ: &mut publ,
+        metrics,
+    };
     for _ in 0..5 {
         if outbox.is_empty() {
             break;
@@ -300,13 +384,18 @@ pub fn run(setup: &ActorSetup, transport: &Transport, metrics: &ActorMetrics) ->
         }
     }
     summary.chunks_sent = metrics.chunks_sent.get();
-    summary.chunks_unsent = outbox.len() as u64 + lanes.iter().filter(|l| !l.chunker.is_empty()).count() as u64;
+    summary.chunks_unsent =
+        outbox.len() as u64 + lanes.iter().filter(|l| !l.chunker.is_empty()).count() as u64;
     summary.last_version = version;
     Ok(summary)
 }
 
 /// Sends what the outbox holds; while it is full, keeps trying (the envs wait: back-pressure).
-fn drain(outbox: &mut Outbox, sink: &mut PublisherSink<'_>, transport: &Transport) -> Result<(), TransportError> {
+fn drain(
+    outbox: &mut Outbox,
+    sink: &mut PublisherSink<'_>,
+    transport: &Transport,
+) -> Result<(), TransportError> {
     outbox.flush(sink)?;
     while outbox.is_full() && !transport.termination_requested() {
         outbox.flush(sink)?;
@@ -342,7 +431,9 @@ fn record_episode(
     metrics.episodes.inc();
     metrics.episode_return.observe(lane.episode_return);
     metrics.last_return.set(lane.episode_return);
-    let Some(ep) = step.episode.as_ref() else { return };
+    let Some(ep) = step.episode.as_ref() else {
+        return;
+    };
     if ep.success {
         metrics.successes.inc();
     }

@@ -42,7 +42,14 @@ pub struct Chunker {
 
 impl Chunker {
     pub fn new(origin: Origin) -> Self {
-        Chunker { origin, chunk: boxed_chunk(), len: 0, episode_id: 0, step_in_episode: 0, policy_version: 0 }
+        Chunker {
+            origin,
+            chunk: boxed_chunk(),
+            len: 0,
+            episode_id: 0,
+            step_in_episode: 0,
+            policy_version: 0,
+        }
     }
 
     /// Steps held.
@@ -126,7 +133,11 @@ mod tests {
 
     #[test]
     fn full_chunks_then_episode_end_chunk() {
-        let mut c = Chunker::new(Origin { actor_id: 1, env_id: 2, incarnation: 9 });
+        let mut c = Chunker::new(Origin {
+            actor_id: 1,
+            env_id: 2,
+            incarnation: 9,
+        });
         let mut out = Vec::new();
         let mut seq = 0;
         for i in 0..40u8 {
@@ -138,7 +149,10 @@ mod tests {
         }
         assert!(c.is_empty());
         assert_eq!(out.len(), 3);
-        assert_eq!(out.iter().map(|c| c.header.len).collect::<Vec<_>>(), vec![16, 16, 8]);
+        assert_eq!(
+            out.iter().map(|c| c.header.len).collect::<Vec<_>>(),
+            vec![16, 16, 8]
+        );
         assert_eq!(out[1].header.first_step, 16);
         assert_eq!(out[2].header.first_step, 32);
         assert_eq!(out[2].steps[7].rgb[0], 39);
@@ -153,7 +167,11 @@ mod tests {
 
     #[test]
     fn termination_zeroes_bootstrap_and_restarts_the_step_index() {
-        let mut c = Chunker::new(Origin { actor_id: 0, env_id: 0, incarnation: 1 });
+        let mut c = Chunker::new(Origin {
+            actor_id: 0,
+            env_id: 0,
+            incarnation: 1,
+        });
         assert!(!c.push(&step(0, 0), 1));
         assert!(c.push(&step(1, flags::TERMINATED), 1));
         let ch = c.finish(7.0, 0).unwrap();
@@ -161,13 +179,24 @@ mod tests {
         assert_eq!(ch.header.len, 2);
         c.push(&step(2, 0), 2);
         let ch2 = c.finish(1.0, 1).unwrap();
-        assert_eq!((ch2.header.episode_id, ch2.header.first_step, ch2.header.policy_version), (1, 0, 2));
+        assert_eq!(
+            (
+                ch2.header.episode_id,
+                ch2.header.first_step,
+                ch2.header.policy_version
+            ),
+            (1, 0, 2)
+        );
         assert!(c.finish(0.0, 2).is_none());
     }
 
     #[test]
     fn version_change_is_detected_mid_chunk() {
-        let mut c = Chunker::new(Origin { actor_id: 0, env_id: 0, incarnation: 1 });
+        let mut c = Chunker::new(Origin {
+            actor_id: 0,
+            env_id: 0,
+            incarnation: 1,
+        });
         assert!(!c.version_changed(5));
         c.push(&step(0, 0), 4);
         assert!(c.version_changed(5));

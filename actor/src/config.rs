@@ -43,18 +43,27 @@ impl Default for ActorConfig {
 
 impl ActorConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let bad = |key: &'static str, v: String, why| Err(ConfigError::Invalid { key, value: v, why });
+        let bad =
+            |key: &'static str, v: String, why| Err(ConfigError::Invalid { key, value: v, why });
         if self.envs == 0 || self.envs > 64 {
             return bad("actor.envs", self.envs.to_string(), "must be 1..=64");
         }
         if self.torch_threads == 0 || self.sim_threads == 0 {
-            return bad("actor.torch_threads", self.torch_threads.to_string(), "threads must be >= 1");
+            return bad(
+                "actor.torch_threads",
+                self.torch_threads.to_string(),
+                "threads must be >= 1",
+            );
         }
         if self.send_buffer_chunks == 0 {
             return bad("actor.send_buffer_chunks", "0".into(), "must be >= 1");
         }
         if !(self.first_weights_timeout_s > 0.0) {
-            return bad("actor.first_weights_timeout_s", self.first_weights_timeout_s.to_string(), "must be > 0");
+            return bad(
+                "actor.first_weights_timeout_s",
+                self.first_weights_timeout_s.to_string(),
+                "must be > 0",
+            );
         }
         Ok(())
     }

@@ -21,5 +21,8 @@ pub enum ActorError {
     #[error("metrics: {0}")]
     Metrics(#[from] prometheus::Error),
     #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
 }

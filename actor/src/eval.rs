@@ -27,7 +27,12 @@ pub struct EvalReport {
 }
 
 /// Runs `episodes` greedy episodes (mean translation, most likely bend), no takeovers.
-pub fn evaluate(policy: &Policy, env_cfg: &EnvConfig, episodes: u32, seed: u64) -> Result<EvalReport, ActorError> {
+pub fn evaluate(
+    policy: &Policy,
+    env_cfg: &EnvConfig,
+    episodes: u32,
+    seed: u64,
+) -> Result<EvalReport, ActorError> {
     let mut env = Env::new(env_cfg.clone())?;
     let mut out = Vec::new();
     for k in 0..episodes {
@@ -36,18 +41,32 @@ pub fn evaluate(policy: &Policy, env_cfg: &EnvConfig, episodes: u32, seed: u64) 
         let mut ret = 0.0;
         loop {
             let obs = env.observation();
-            let a = policy.act_greedy(&ObsBatch { rgb: &obs.rgb, target: &[obs.target] })?;
-            let action = Action { translation: a.action[0], bend: a.bend[0] };
+            let a = policy.act_greedy(&ObsBatch {
+                rgb: &obs.rgb,
+                target: &[obs.target],
+            })?;
+            let action = Action {
+                translation: a.action[0],
+                bend: a.bend[0],
+            };
             let step = env.step(&action, false)?;
             ret += step.reward as f64;
             if step.terminated || step.truncated {
                 let metrics = step.episode.unwrap_or_else(|| env.episode_metrics());
-                out.push(EvalEpisode { seed: s, return_: ret, metrics });
+                out.push(EvalEpisode {
+                    seed: s,
+                    return_: ret,
+                    metrics,
+                });
                 break;
             }
         }
     }
-    Ok(EvalReport { colon: format!("{:?}", env_cfg.colon), policy: "greedy", episodes: out })
+    Ok(EvalReport {
+        colon: format!("{:?}", env_cfg.colon),
+        policy: "greedy",
+        episodes: out,
+    })
 }
 
 /// The per-segment table: ATE mean (std) in mm, Security, Jerk in mm/s^3, collisions, over all
@@ -57,7 +76,10 @@ pub fn table(report: &EvalReport) -> String {
         "{:<11} {:>8} {:>16} {:>9} {:>12} {:>10}\n",
         "segment", "episodes", "ATE mm (std)", "S", "Jerk mm/s^3", "collisions"
     );
-    let rows = Segment::ALL.iter().enumerate().map(|(k, seg)| (format!("{seg:?}"), Some(k)));
+    let rows = Segment::ALL
+        .iter()
+        .enumerate()
+        .map(|(k, seg)| (format!("{seg:?}"), Some(k)));
     for (name, idx) in rows.chain(std::iter::once(("total".to_string(), None))) {
         let ms: Vec<_> = report
             .episodes
@@ -73,7 +95,9 @@ pub fn table(report: &EvalReport) -> String {
             continue;
         }
         let n = ms.len() as f64;
-        let mean = |f: &dyn Fn(&hippo_sim::metrics::SegmentMetrics) -> f64| ms.iter().map(f).sum::<f64>() / n;
+        let mean = |f: &dyn Fn(&hippo_sim::metrics::SegmentMetrics) -> f64| {
+            ms.iter().map(f).sum::<f64>() / n
+        };
         s.push_str(&format!(
             "{name:<11} {:>8} {:>8.2} ({:>5.2}) {:>9.3} {:>12.2} {:>10.1}\n",
             ms.len(),
@@ -85,7 +109,12 @@ pub fn table(report: &EvalReport) -> String {
         ));
     }
     let ok = report.episodes.iter().filter(|e| e.metrics.success).count();
-    let prog = report.episodes.iter().map(|e| e.metrics.progress).sum::<f64>() / report.episodes.len().max(1) as f64;
+    let prog = report
+        .episodes
+        .iter()
+        .map(|e| e.metrics.progress)
+        .sum::<f64>()
+        / report.episodes.len().max(1) as f64;
     s.push_str(&format!(
         "success {ok}/{} episodes, mean progress {:.1}%\n",
         report.episodes.len(),

@@ -29,8 +29,14 @@ mod tests {
         let mut t = InterventionTrack::default();
         let m = [false, true, true, false, true, false, false, true];
         let onsets: Vec<bool> = m.iter().map(|&x| t.step(x)).collect();
-        assert_eq!(onsets, vec![false, true, false, false, true, false, false, true]);
+        assert_eq!(
+            onsets,
+            vec![false, true, false, false, true, false, false, true]
+        );
         t.reset();
-        assert!(t.step(true), "first step of an episode under takeover is an onset");
+        assert!(
+            t.step(true),
+            "first step of an episode under takeover is an onset"
+        );
     }
 }

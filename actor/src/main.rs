@@ -15,7 +15,10 @@ use hippo_sim::env::{ColonSpec, EnvConfig};
 use hippo_sim::supervisor::SupervisorConfig;
 
 #[derive(Debug, Parser)]
-#[command(version, about = "hippo actor: envs + policy inference + takeovers -> replay server")]
+#[command(
+    version,
+    about = "hippo actor: envs + policy inference + takeovers -> replay server"
+)]
 struct Cli {
     /// The run's TOML config (sections [run], [algo], [actor], [sim], [supervisor], [transport]).
     #[arg(long)]
@@ -94,7 +97,9 @@ fn load(cli: &Cli) -> Result<Sections> {
 
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
         .init();
     let cli = Cli::parse();
     let mut s = load(&cli)?;
@@ -102,11 +107,18 @@ fn main() -> Result<()> {
         return run_eval(&cli, &mut s);
     }
     if cli.actor_id as usize >= hippo_proto::transport::spec::MAX_ACTORS {
-        bail!("--actor-id {} is out of range 0..{}", cli.actor_id, hippo_proto::transport::spec::MAX_ACTORS);
+        bail!(
+            "--actor-id {} is out of range 0..{}",
+            cli.actor_id,
+            hippo_proto::transport::spec::MAX_ACTORS
+        );
     }
     if cli.check {
         // Building the colon checks mesh files and geometry without starting anything.
-        s.sim.colon.build().with_context(|| format!("colon {:?}", s.sim.colon))?;
+        s.sim
+            .colon
+            .build()
+            .with_context(|| format!("colon {:?}", s.sim.colon))?;
         println!("config ok");
         return Ok(());
     }
@@ -120,7 +132,12 @@ fn main() -> Result<()> {
     let tmetrics = TransportMetrics::register(&registry)?;
     let server = MetricsServer::start(registry.clone(), &s.run.metrics_host, cli.metrics_port)?;
     tracing::info!("metrics on http://{}/metrics", server.local_addr());
-    let transport = Transport::new(&s.run, &format!("actor{}", cli.actor_id), s.transport.clone(), tmetrics)?;
+    let transport = Transport::new(
+        &s.run,
+        &format!("actor{}", cli.actor_id),
+        s.transport.clone(),
+        tmetrics,
+    )?;
     let setup = ActorSetup {
         actor_id: cli.actor_id,
         run: s.run,
@@ -135,26 +152,34 @@ fn main() -> Result<()> {
     let summary = match actor::run(&setup, &transport, &metrics) {
         Ok(s) => s,
         // Stopped before the first weights came: a clean stop, nothing to report.
-        Err(hippo_actor::ActorError::Transport(hippo_proto::transport::TransportError::TerminationRequested)) => {
+        Err(hippo_actor::ActorError::Transport(
+            hippo_proto::transport::TransportError::TerminationRequested,
+        )) => {
             tracing::info!("stopped before acting");
             return Ok(());
         }
         Err(e) => return Err(e.into()),
     };
-    println!("{}", serde_json::json!({
-        "actor_id": setup.actor_id,
-        "env_steps": summary.env_steps,
-        "episodes": summary.episodes,
-        "chunks_made": summary.chunks_made,
-        "chunks_sent": summary.chunks_sent,
-        "chunks_unsent": summary.chunks_unsent,
-        "last_version": summary.last_version,
-    }));
+    println!(
+        "{}",
+        serde_json::json!({
+            "actor_id": setup.actor_id,
+            "env_steps": summary.env_steps,
+            "episodes": summary.episodes,
+            "chunks_made": summary.chunks_made,
+            "chunks_sent": summary.chunks_sent,
+            "chunks_unsent": summary.chunks_unsent,
+            "last_version": summary.last_version,
+        })
+    );
     Ok(())
 }
 
 fn run_eval(cli: &Cli, s: &mut Sections) -> Result<()> {
-    let ckpt = cli.checkpoint.as_ref().context("--eval needs --checkpoint PATH")?;
+    let ckpt = cli
+        .checkpoint
+        .as_ref()
+        .context("--eval needs --checkpoint PATH")?;
     if !(1..=3).contains(&cli.colon) {
         bail!("--colon must be 1, 2 or 3 (got {})", cli.colon);
     }
@@ -168,9 +193,15 @@ fn run_eval(cli: &Cli, s: &mut Sections) -> Result<()> {
     hippo_learner::model::set_threads(s.actor.torch_threads as usize);
     let policy = hippo_learner::model::policy::Policy::from_weights(&weights, tch::Device::Cpu, 0)?;
     let report = eval::evaluate(&policy, &s.sim, cli.episodes, s.actor.seed)?;
-    print!("evaluation on colon {} ({} episodes, greedy policy):\n{}", cli.colon, cli.episodes, eval::table(&report));
+    print!(
+        "evaluation on colon {} ({} episodes, greedy policy):\n{}",
+        cli.colon,
+        cli.episodes,
+        eval::table(&report)
+    );
     if let Some(p) = &cli.report {
-        std::fs::write(p, serde_json::to_string_pretty(&report)?).with_context(|| format!("writing {}", p.display()))?;
+        std::fs::write(p, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())
 }

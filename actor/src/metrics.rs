@@ -1,6 +1,8 @@
 //! The actor's Prometheus series. Names starting `hippo_actor_` are read by `hippo-launch`.
 
-use prometheus::{Counter, Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry};
+use prometheus::{
+    Counter, Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
+};
 
 /// Every series one actor exports.
 pub struct ActorMetrics {
@@ -41,51 +43,128 @@ impl ActorMetrics {
             r.register(Box::new(m.clone()))?;
             Ok(m)
         }
-        fn hist(r: &Registry, n: &str, h: &str, b: Vec<f64>) -> Result<Histogram, prometheus::Error> {
+        fn hist(
+            r: &Registry,
+            n: &str,
+            h: &str,
+            b: Vec<f64>,
+        ) -> Result<Histogram, prometheus::Error> {
             let m = Histogram::with_opts(HistogramOpts::new(n, h).buckets(b))?;
             r.register(Box::new(m.clone()))?;
             Ok(m)
         }
-        let outbox_len = IntGauge::new("hippo_actor_outbox_chunks", "Chunks waiting for the replay server")?;
+        let outbox_len = IntGauge::new(
+            "hippo_actor_outbox_chunks",
+            "Chunks waiting for the replay server",
+        )?;
         r.register(Box::new(outbox_len.clone()))?;
-        let policy_version = IntGauge::new("hippo_actor_policy_version", "Weights version acting now")?;
+        let policy_version =
+            IntGauge::new("hippo_actor_policy_version", "Weights version acting now")?;
         r.register(Box::new(policy_version.clone()))?;
         let weights_rejected = IntCounterVec::new(
-            Opts::new("hippo_actor_weights_rejected_total", "Weights broadcasts refused, by cause"),
+            Opts::new(
+                "hippo_actor_weights_rejected_total",
+                "Weights broadcasts refused, by cause",
+            ),
             &["cause"],
         )?;
         r.register(Box::new(weights_rejected.clone()))?;
         Ok(ActorMetrics {
             env_steps: c(r, "hippo_actor_env_steps_total", "Env steps taken")?,
             reward: {
-                let m = Counter::new("hippo_actor_reward_total", "Sum of base rewards r_t (eq. 1) over all steps")?;
+                let m = Counter::new(
+                    "hippo_actor_reward_total",
+                    "Sum of base rewards r_t (eq. 1) over all steps",
+                )?;
                 r.register(Box::new(m.clone()))?;
                 m
             },
-            mean_progress: g(r, "hippo_actor_mean_progress", "Mean arc-length progress of the running episodes")?,
+            mean_progress: g(
+                r,
+                "hippo_actor_mean_progress",
+                "Mean arc-length progress of the running episodes",
+            )?,
             episodes: c(r, "hippo_actor_episodes_total", "Episodes finished")?,
-            successes: c(r, "hippo_actor_successes_total", "Episodes that reached the cecum")?,
-            intervention_steps: c(r, "hippo_actor_intervention_steps_total", "Steps under a takeover (M_t = 1)")?,
+            successes: c(
+                r,
+                "hippo_actor_successes_total",
+                "Episodes that reached the cecum",
+            )?,
+            intervention_steps: c(
+                r,
+                "hippo_actor_intervention_steps_total",
+                "Steps under a takeover (M_t = 1)",
+            )?,
             takeovers: c(r, "hippo_actor_takeovers_total", "Takeover onsets")?,
-            chunks_sent: c(r, "hippo_actor_chunks_sent_total", "Chunks delivered to the replay server")?,
+            chunks_sent: c(
+                r,
+                "hippo_actor_chunks_sent_total",
+                "Chunks delivered to the replay server",
+            )?,
             chunks_made: c(r, "hippo_actor_chunks_made_total", "Chunks completed")?,
-            send_waits: c(r, "hippo_actor_send_waits_total", "Sends that hit the deadline (replay slow or away)")?,
+            send_waits: c(
+                r,
+                "hippo_actor_send_waits_total",
+                "Sends that hit the deadline (replay slow or away)",
+            )?,
             outbox_len,
             policy_version,
-            weights_loaded: c(r, "hippo_actor_weights_loaded_total", "Weights versions loaded")?,
+            weights_loaded: c(
+                r,
+                "hippo_actor_weights_loaded_total",
+                "Weights versions loaded",
+            )?,
             weights_rejected,
-            episode_return: hist(r, "hippo_actor_episode_return", "Undiscounted episode return (base reward)",
-                vec![-100.0, -50.0, -20.0, -10.0, 0.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0])?,
-            episode_progress: hist(r, "hippo_actor_episode_progress", "Arc-length fraction reached",
-                vec![0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0])?,
-            last_return: g(r, "hippo_actor_last_episode_return", "Return of the last finished episode")?,
-            last_ate_mm: g(r, "hippo_actor_last_episode_ate_mm", "ATE of the last finished episode, mm")?,
-            last_security: g(r, "hippo_actor_last_episode_security", "Security coefficient S of the last episode")?,
-            last_jerk_mm_s3: g(r, "hippo_actor_last_episode_jerk_mm_s3", "Jerk index of the last episode, mm/s^3")?,
-            last_collisions: g(r, "hippo_actor_last_episode_collisions", "Collisions in the last episode")?,
-            last_progress: g(r, "hippo_actor_last_episode_progress", "Progress of the last episode")?,
-            inference_seconds: hist(r, "hippo_actor_inference_seconds", "Batched policy forward pass",
-                vec![0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1])?,
+            episode_return: hist(
+                r,
+                "hippo_actor_episode_return",
+                "Undiscounted episode return (base reward)",
+                vec![
+                    -100.0, -50.0, -20.0, -10.0, 0.0, 10.0, 20.0, 50.0, 100.0, 200.0, 500.0,
+                ],
+            )?,
+            episode_progress: hist(
+                r,
+                "hippo_actor_episode_progress",
+                "Arc-length fraction reached",
+                vec![0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0],
+            )?,
+            last_return: g(
+                r,
+                "hippo_actor_last_episode_return",
+                "Return of the last finished episode",
+            )?,
+            last_ate_mm: g(
+                r,
+                "hippo_actor_last_episode_ate_mm",
+                "ATE of the last finished episode, mm",
+            )?,
+            last_security: g(
+                r,
+                "hippo_actor_last_episode_security",
+                "Security coefficient S of the last episode",
+            )?,
+            last_jerk_mm_s3: g(
+                r,
+                "hippo_actor_last_episode_jerk_mm_s3",
+                "Jerk index of the last episode, mm/s^3",
+            )?,
+            last_collisions: g(
+                r,
+                "hippo_actor_last_episode_collisions",
+                "Collisions in the last episode",
+            )?,
+            last_progress: g(
+                r,
+                "hippo_actor_last_episode_progress",
+                "Progress of the last episode",
+            )?,
+            inference_seconds: hist(
+                r,
+                "hippo_actor_inference_seconds",
+                "Batched policy forward pass",
+                vec![0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1],
+            )?,
         })
     }
 }

@@ -29,7 +29,10 @@ pub struct Flush {
 
 impl Outbox {
     pub fn new(capacity: usize) -> Self {
-        Outbox { queue: VecDeque::with_capacity(capacity), capacity: capacity.max(1) }
+        Outbox {
+            queue: VecDeque::with_capacity(capacity),
+            capacity: capacity.max(1),
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -50,7 +53,10 @@ impl Outbox {
     }
 
     /// Sends queued chunks in order until the queue is empty or a send times out.
-    pub fn flush(&mut self, sink: &mut dyn ChunkSink) -> Result<Flush, hippo_proto::transport::TransportError> {
+    pub fn flush(
+        &mut self,
+        sink: &mut dyn ChunkSink,
+    ) -> Result<Flush, hippo_proto::transport::TransportError> {
         let mut f = Flush::default();
         while let Some(front) = self.queue.front() {
             if sink.send(front)? {
@@ -90,7 +96,10 @@ mod tests {
     #[test]
     fn keeps_order_across_outages_and_loses_nothing() {
         let mut o = Outbox::new(3);
-        let mut sink = Fake { budget: 1, got: vec![] };
+        let mut sink = Fake {
+            budget: 1,
+            got: vec![],
+        };
         for seq in 0..3 {
             let mut c = boxed_chunk();
             c.header.seq = seq;
@@ -98,11 +107,23 @@ mod tests {
         }
         assert!(o.is_full());
         let f = o.flush(&mut sink).unwrap();
-        assert_eq!(f, Flush { sent: 1, timed_out: true });
+        assert_eq!(
+            f,
+            Flush {
+                sent: 1,
+                timed_out: true
+            }
+        );
         assert_eq!(o.len(), 2);
         sink.budget = 10;
         let f = o.flush(&mut sink).unwrap();
-        assert_eq!(f, Flush { sent: 2, timed_out: false });
+        assert_eq!(
+            f,
+            Flush {
+                sent: 2,
+                timed_out: false
+            }
+        );
         assert_eq!(sink.got, vec![0, 1, 2]);
         assert!(o.is_empty());
     }

@@ -21,7 +21,10 @@ pub struct PolicyChoice {
 impl PolicyChoice {
     /// The action the agent would execute.
     pub fn action(&self) -> Action {
-        Action { translation: self.translation, bend: self.bend }
+        Action {
+            translation: self.translation,
+            bend: self.bend,
+        }
     }
 }
 

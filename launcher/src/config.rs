@@ -54,13 +54,21 @@ impl LaunchConfig {
     /// Range checks serde cannot express.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad = |key: &'static str, value: f64, why| {
-            Err(ConfigError::Invalid { key, value: value.to_string(), why })
+            Err(ConfigError::Invalid {
+                key,
+                value: value.to_string(),
+                why,
+            })
         };
         if !(self.duration_s >= 0.0 && self.duration_s.is_finite()) {
             return bad("launch.duration_s", self.duration_s, "must be >= 0");
         }
         if !(self.progress_interval_s > 0.0) {
-            return bad("launch.progress_interval_s", self.progress_interval_s, "must be > 0");
+            return bad(
+                "launch.progress_interval_s",
+                self.progress_interval_s,
+                "must be > 0",
+            );
         }
         if !(self.restart_backoff_initial_s > 0.0
             && self.restart_backoff_max_s >= self.restart_backoff_initial_s)
@@ -75,10 +83,18 @@ impl LaunchConfig {
             return bad("launch.stop_timeout_s", self.stop_timeout_s, "must be > 0");
         }
         if self.actors > 16 {
-            return bad("launch.actors", self.actors as f64, "at most 16 (the transport's publisher limit)");
+            return bad(
+                "launch.actors",
+                self.actors as f64,
+                "at most 16 (the transport's publisher limit)",
+            );
         }
         if !(1..=3).contains(&self.eval_colon) {
-            return bad("launch.eval_colon", self.eval_colon as f64, "must be 1, 2 or 3");
+            return bad(
+                "launch.eval_colon",
+                self.eval_colon as f64,
+                "must be 1, 2 or 3",
+            );
         }
         Ok(())
     }
@@ -88,7 +104,10 @@ impl LaunchConfig {
         if self.actors > 0 {
             self.actors
         } else {
-            std::thread::available_parallelism().map(|n| n.get() as u32).unwrap_or(1).clamp(1, 16)
+            std::thread::available_parallelism()
+                .map(|n| n.get() as u32)
+                .unwrap_or(1)
+                .clamp(1, 16)
         }
     }
 }
@@ -113,7 +132,9 @@ pub fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), ConfigE
     let value = parse_value(raw.trim());
     let mut cur = table;
     for k in &keys[..keys.len() - 1] {
-        let entry = cur.entry(k.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let entry = cur
+            .entry(k.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
         cur = entry.as_table_mut().ok_or(ConfigError::Invalid {
             key: "--set",
             value: spec.to_string(),
@@ -127,7 +148,9 @@ pub fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), ConfigE
 fn parse_value(raw: &str) -> toml::Value {
     let doc = format!("v = {raw}");
     match doc.parse::<toml::Table>() {
-        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.to_string())),
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or_else(|| toml::Value::String(raw.to_string())),
         Err(_) => toml::Value::String(raw.to_string()),
     }
 }
@@ -152,9 +175,15 @@ mod tests {
     #[test]
     fn defaults_validate_and_bad_values_do_not() {
         LaunchConfig::default().validate().unwrap();
-        let c = LaunchConfig { duration_s: -1.0, ..Default::default() };
+        let c = LaunchConfig {
+            duration_s: -1.0,
+            ..Default::default()
+        };
         assert!(c.validate().is_err());
-        let c = LaunchConfig { eval_colon: 7, ..Default::default() };
+        let c = LaunchConfig {
+            eval_colon: 7,
+            ..Default::default()
+        };
         assert!(c.validate().is_err());
     }
 }

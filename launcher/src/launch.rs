@@ -23,15 +23,25 @@ pub enum LaunchError {
     #[error("run folder {0} already exists; pick another run id")]
     RunExists(String),
     #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{name} refused the configuration (exit {code:?}):\n{output}")]
-    CheckFailed { name: String, code: Option<i32>, output: String },
+    CheckFailed {
+        name: String,
+        code: Option<i32>,
+        output: String,
+    },
     #[error("the run stopped because {0}")]
     Aborted(String),
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> LaunchError + '_ {
-    move |source| LaunchError::Io { path: path.display().to_string(), source }
+    move |source| LaunchError::Io {
+        path: path.display().to_string(),
+        source,
+    }
 }
 
 /// What the caller asked for on the command line.
@@ -60,7 +70,9 @@ pub struct RunOutcome {
 }
 
 /// Loads the config, applies the overrides and checks every section the launcher owns.
-pub fn effective_config(req: &LaunchRequest) -> Result<(toml::Table, LaunchConfig, RunConfig), LaunchError> {
+pub fn effective_config(
+    req: &LaunchRequest,
+) -> Result<(toml::Table, LaunchConfig, RunConfig), LaunchError> {
     let mut table = config::load_table(&req.config_path)?;
     for o in &req.overrides {
         apply_override(&mut table, o)?;
@@ -77,19 +89,28 @@ fn check(spec: &ProcSpec) -> Result<(), LaunchError> {
     let out = Command::new(&spec.program)
         .args(plan::check_args(spec))
         .output()
-        .map_err(|source| LaunchError::Io { path: spec.program.display().to_string(), source })?;
+        .map_err(|source| LaunchError::Io {
+            path: spec.program.display().to_string(),
+            source,
+        })?;
     if out.status.success() {
         return Ok(());
     }
     let mut output = String::from_utf8_lossy(&out.stderr).to_string();
     output.push_str(&String::from_utf8_lossy(&out.stdout));
-    Err(LaunchError::CheckFailed { name: spec.name.clone(), code: out.status.code(), output })
+    Err(LaunchError::CheckFailed {
+        name: spec.name.clone(),
+        code: out.status.code(),
+        output,
+    })
 }
 
 /// Shared-memory files of the run left in `/dev/shm` (iceoryx2 keeps one `global_mgmt` file per
 /// prefix after a clean exit; that one is not counted).
 pub fn shm_leftovers(run_id: &str) -> Vec<String> {
-    let Ok(rd) = std::fs::read_dir("/dev/shm") else { return Vec::new() };
+    let Ok(rd) = std::fs::read_dir("/dev/shm") else {
+        return Vec::new();
+    };
     rd.filter_map(|e| e.ok())
         .map(|e| e.file_name().to_string_lossy().to_string())
         .filter(|n| n.contains(run_id) && !n.ends_with("global_mgmt"))
@@ -99,11 +120,14 @@ pub fn shm_leftovers(run_id: &str) -> Vec<String> {
 fn scrape_all(host: &str, procs: &[Managed]) -> Snapshot {
     let mut snap = Snapshot::default();
     for m in procs {
-        let Some(port) = m.spec.metrics_port else { continue };
+        let Some(port) = m.spec.metrics_port else {
+            continue;
+        };
         if !m.running() {
             continue;
         }
-        match scrape::fetch(host, port, Duration::from_millis(500)).and_then(|t| scrape::parse(&t)) {
+        match scrape::fetch(host, port, Duration::from_millis(500)).and_then(|t| scrape::parse(&t))
+        {
             Ok(samples) => snap.add(&scrape::totals(&samples)),
             Err(e) => tracing::debug!(name = %m.spec.name, error = %e, "scrape failed"),
         }
@@ -115,24 +139,35 @@ fn scrape_all(host: &str, procs: &[Managed]) -> Snapshot {
 pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     let (table, launch, run_cfg) = effective_config(req)?;
     let host = run_cfg.metrics_host.clone();
-    let run = RunDir { root: Path::new(&launch.runs_dir).join(&run_cfg.run_id) };
+    let run = RunDir {
+        root: Path::new(&launch.runs_dir).join(&run_cfg.run_id),
+    };
     if run.root.exists() {
         return Err(LaunchError::RunExists(run.root.display().to_string()));
     }
     std::fs::create_dir_all(run.checkpoints()).map_err(io(&run.root))?;
     let text = toml::to_string_pretty(&table)
         .map_err(|e| LaunchError::Aborted(format!("cannot write the effective config: {e}")))?;
-    std::fs::write(run.config(), format!("# Effective config of run {}\n{text}", run_cfg.run_id))
-        .map_err(io(&run.config()))?;
+    std::fs::write(
+        run.config(),
+        format!("# Effective config of run {}\n{text}", run_cfg.run_id),
+    )
+    .map_err(io(&run.config()))?;
 
     let actors = launch.actor_count();
-    let port_list = ports::free_ports(&host, actors as usize + 3).map_err(io(Path::new("ports")))?;
+    let port_list =
+        ports::free_ports(&host, actors as usize + 3).map_err(io(Path::new("ports")))?;
     let mut specs = vec![
         plan::replay(&req.bin_dir, &run, port_list[0]),
         plan::learner(&req.bin_dir, &run, port_list[1], req.resume.as_deref()),
     ];
     for i in 0..actors {
-        specs.push(plan::actor(&req.bin_dir, &run, port_list[3 + i as usize], i));
+        specs.push(plan::actor(
+            &req.bin_dir,
+            &run,
+            port_list[3 + i as usize],
+            i,
+        ));
     }
     // Every binary checks the config and the files it names before anything starts; a refusal
     // leaves no run folder behind.
@@ -148,7 +183,10 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
                 let cfg = run.root.join("prometheus.yml");
                 prometheus::write_config(&cfg, &host, &specs, 5).map_err(io(&cfg))?;
                 specs.push(prometheus::spec(prog, &run.root, &host, port_list[2]));
-                println!("prometheus: http://{host}:{} (scraping every process)", port_list[2]);
+                println!(
+                    "prometheus: http://{host}:{} (scraping every process)",
+                    port_list[2]
+                );
             }
             None => println!("prometheus: not installed; skipped (deploy/setup.sh installs it)"),
         }
@@ -158,17 +196,28 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     for m in &mut procs {
         m.start()?;
         if let Some(p) = m.spec.metrics_port {
-            println!("{:<10} pid {:>7}  metrics http://{host}:{p}/metrics  log {}", m.spec.name,
-                m.pid().unwrap_or(0), m.spec.log.display());
+            println!(
+                "{:<10} pid {:>7}  metrics http://{host}:{p}/metrics  log {}",
+                m.spec.name,
+                m.pid().unwrap_or(0),
+                m.spec.log.display()
+            );
         }
     }
 
-    let backoff = Backoff { initial_s: launch.restart_backoff_initial_s, max_s: launch.restart_backoff_max_s };
+    let backoff = Backoff {
+        initial_s: launch.restart_backoff_initial_s,
+        max_s: launch.restart_backoff_max_s,
+    };
     let t0 = Instant::now();
     let mut next_progress = t0 + Duration::from_secs_f64(launch.progress_interval_s);
     // The bench measures after a warm-up of a quarter of the run (start-up, first weights).
     let warmup = Duration::from_secs_f64(launch.duration_s * 0.25);
-    let mut start_snap: Option<(Instant, Snapshot)> = if req.bench { None } else { Some((t0, Snapshot::default())) };
+    let mut start_snap: Option<(Instant, Snapshot)> = if req.bench {
+        None
+    } else {
+        Some((t0, Snapshot::default()))
+    };
     let mut last = Snapshot::default();
     let mut abort: Option<String> = None;
 
@@ -186,15 +235,29 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
                         break;
                     }
                 };
-                println!("{} exited ({status}); restart {} in {:.1}s", m.spec.name, m.restarts, delay.as_secs_f64());
+                println!(
+                    "{} exited ({status}); restart {} in {:.1}s",
+                    m.spec.name,
+                    m.restarts,
+                    delay.as_secs_f64()
+                );
             }
             if m.restart_due(now) {
                 if m.spec.role == Role::Learner && run.latest_checkpoint().exists() {
                     // A restarted learner continues from its newest checkpoint.
-                    m.spec = plan::learner(&req.bin_dir, &run, m.spec.metrics_port.unwrap_or(0), Some(&run.latest_checkpoint()));
+                    m.spec = plan::learner(
+                        &req.bin_dir,
+                        &run,
+                        m.spec.metrics_port.unwrap_or(0),
+                        Some(&run.latest_checkpoint()),
+                    );
                 }
                 m.start()?;
-                println!("{:<10} pid {:>7}  restarted", m.spec.name, m.pid().unwrap_or(0));
+                println!(
+                    "{:<10} pid {:>7}  restarted",
+                    m.spec.name,
+                    m.pid().unwrap_or(0)
+                );
             }
         }
         if req.bench && start_snap.is_none() && now.duration_since(t0) >= warmup {
@@ -213,7 +276,11 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     }
     let end_time = Instant::now();
     let end = scrape_all(&host, &procs);
-    let end = if end == Snapshot::default() { last } else { end };
+    let end = if end == Snapshot::default() {
+        last
+    } else {
+        end
+    };
 
     // Orderly stop: learner (checkpoint), actors, replay (snapshot), prometheus.
     procs.sort_by_key(|m| stop_rank(m.spec.role));
@@ -231,7 +298,10 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
         start,
         end,
         actors,
-        restarts: procs.iter().map(|m| (m.spec.name.clone(), m.restarts)).collect(),
+        restarts: procs
+            .iter()
+            .map(|m| (m.spec.name.clone(), m.restarts))
+            .collect(),
         shm_leftovers: shm_leftovers(&run_cfg.run_id),
     };
     if let Some(why) = abort {
@@ -250,14 +320,26 @@ fn evaluate(req: &LaunchRequest, run: &RunDir, launch: &LaunchConfig) -> Result<
         println!("evaluation skipped: no checkpoint at {}", ckpt.display());
         return Ok(());
     }
-    println!("evaluating {} on colon {} ({} episodes)", ckpt.display(), launch.eval_colon, launch.eval_episodes);
+    println!(
+        "evaluating {} on colon {} ({} episodes)",
+        ckpt.display(),
+        launch.eval_colon,
+        launch.eval_episodes
+    );
     let prog = req.bin_dir.join("hippo-actor");
     let status = Command::new(&prog)
-        .args(plan::eval_args(run, &ckpt, launch.eval_colon, launch.eval_episodes))
+        .args(plan::eval_args(
+            run,
+            &ckpt,
+            launch.eval_colon,
+            launch.eval_episodes,
+        ))
         .status()
         .map_err(io(&prog))?;
     if !status.success() {
-        return Err(LaunchError::Aborted(format!("evaluation failed ({status})")));
+        return Err(LaunchError::Aborted(format!(
+            "evaluation failed ({status})"
+        )));
     }
     Ok(())
 }

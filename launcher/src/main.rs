@@ -45,12 +45,18 @@ struct Cli {
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt().with_env_filter(
-        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
-    ).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .init();
     let cli = Cli::parse();
     signals::install().context("installing signal handlers")?;
-    let config_path = if cli.ci { PathBuf::from("deploy/configs/ci.toml") } else { cli.config };
+    let config_path = if cli.ci {
+        PathBuf::from("deploy/configs/ci.toml")
+    } else {
+        cli.config
+    };
     let mut overrides = cli.set;
     let run_id = cli.run_id.unwrap_or_else(default_run_id);
     overrides.push(format!("run.run_id=\"{run_id}\""));
@@ -62,7 +68,10 @@ fn main() -> Result<()> {
     }
     let bin_dir = match cli.bin_dir {
         Some(d) => d,
-        None => std::env::current_exe()?.parent().context("binary has no folder")?.to_path_buf(),
+        None => std::env::current_exe()?
+            .parent()
+            .context("binary has no folder")?
+            .to_path_buf(),
     };
     let req = LaunchRequest {
         config_path,
@@ -76,8 +85,15 @@ fn main() -> Result<()> {
     let e = &out.end;
     println!(
         "summary: {:.0}s, {} actors, {:.0} env steps, {:.0} updates (policy v{:.0}), {:.0} episodes, success {:.1}%, interventions {:.1}% of steps; run folder {}",
-        out.wall_s, out.actors, e.env_steps, e.updates, e.version, e.episodes,
-        100.0 * e.success_rate(), 100.0 * e.intervention_fraction(), out.run_dir.display()
+        out.wall_s,
+        out.actors,
+        e.env_steps,
+        e.updates,
+        e.version,
+        e.episodes,
+        100.0 * e.success_rate(),
+        100.0 * e.intervention_fraction(),
+        out.run_dir.display()
     );
     for (name, n) in out.restarts.iter().filter(|(_, n)| *n > 0) {
         println!("restarts: {name} {n}");

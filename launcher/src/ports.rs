@@ -9,7 +9,11 @@ use std::net::TcpListener;
 /// Returns `n` distinct free ports on `host`.
 pub fn free_ports(host: &str, n: usize) -> std::io::Result<Vec<u16>> {
     // Hold every listener until all are chosen so the same port is not handed out twice.
-    let listeners: Vec<TcpListener> =
-        (0..n).map(|_| TcpListener::bind((host, 0))).collect::<Result<_, _>>()?;
-    listeners.iter().map(|l| l.local_addr().map(|a| a.port())).collect()
+    let listeners: Vec<TcpListener> = (0..n)
+        .map(|_| TcpListener::bind((host, 0)))
+        .collect::<Result<_, _>>()?;
+    listeners
+        .iter()
+        .map(|l| l.local_addr().map(|a| a.port()))
+        .collect()
 }

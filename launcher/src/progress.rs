@@ -73,20 +73,36 @@ impl Snapshot {
 
     /// Success rate over all episodes so far, 0 when none ended.
     pub fn success_rate(&self) -> f64 {
-        if self.episodes > 0.0 { self.successes / self.episodes } else { 0.0 }
+        if self.episodes > 0.0 {
+            self.successes / self.episodes
+        } else {
+            0.0
+        }
     }
 
     /// Fraction of env steps under a takeover.
     pub fn intervention_fraction(&self) -> f64 {
-        if self.env_steps > 0.0 { self.intervention_steps / self.env_steps } else { 0.0 }
+        if self.env_steps > 0.0 {
+            self.intervention_steps / self.env_steps
+        } else {
+            0.0
+        }
     }
 
     /// One progress line; `prev` is the previous line's snapshot, for the reward per step of
     /// the interval (the figure that shows learning before episodes end).
     pub fn line(&self, elapsed_s: f64, prev: &Snapshot) -> String {
         let steps = self.env_steps - prev.env_steps;
-        let reward_per_step = if steps > 0.0 { (self.reward - prev.reward) / steps } else { 0.0 };
-        let progress = if self.actors > 0.0 { self.progress_sum / self.actors } else { 0.0 };
+        let reward_per_step = if steps > 0.0 {
+            (self.reward - prev.reward) / steps
+        } else {
+            0.0
+        };
+        let progress = if self.actors > 0.0 {
+            self.progress_sum / self.actors
+        } else {
+            0.0
+        };
         format!(
             "[{:>6.0}s] env steps {:>8.0} | reward/step {:>6.3} | progress {:>5.1}% | updates {:>6.0} (v{:.0}) | \
              samples {:>9.0} | episodes {:>4.0} success {:>5.1}% | interventions {:>5.1}% of steps",

@@ -5,7 +5,12 @@ use std::path::{Path, PathBuf};
 use crate::plan::{ProcSpec, Role};
 
 /// Writes the run's scrape config: one job per process, labelled with its name.
-pub fn write_config(path: &Path, host: &str, procs: &[ProcSpec], scrape_interval_s: u32) -> std::io::Result<()> {
+pub fn write_config(
+    path: &Path,
+    host: &str,
+    procs: &[ProcSpec],
+    scrape_interval_s: u32,
+) -> std::io::Result<()> {
     let mut y = format!(
         "# Written by hippo-launch for this run.\nglobal:\n  scrape_interval: {scrape_interval_s}s\n  evaluation_interval: {scrape_interval_s}s\nscrape_configs:\n"
     );
@@ -23,7 +28,9 @@ pub fn write_config(path: &Path, host: &str, procs: &[ProcSpec], scrape_interval
 /// The `prometheus` program on PATH, if any.
 pub fn find() -> Option<PathBuf> {
     let path = std::env::var_os("PATH")?;
-    std::env::split_paths(&path).map(|d| d.join("prometheus")).find(|p| p.is_file())
+    std::env::split_paths(&path)
+        .map(|d| d.join("prometheus"))
+        .find(|p| p.is_file())
 }
 
 /// The Prometheus process spec: its own data folder in the run, its web port on `host`.
@@ -35,7 +42,10 @@ pub fn spec(program: PathBuf, run_root: &Path, host: &str, port: u16) -> ProcSpe
         program,
         args: vec![
             format!("--config.file={}", cfg.display()),
-            format!("--storage.tsdb.path={}", run_root.join("prometheus-data").display()),
+            format!(
+                "--storage.tsdb.path={}",
+                run_root.join("prometheus-data").display()
+            ),
             format!("--web.listen-address={host}:{port}"),
         ],
         log: run_root.join("prometheus.log"),

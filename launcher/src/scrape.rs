@@ -10,7 +10,10 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum ScrapeError {
     #[error("cannot reach {addr}: {source}")]
-    Connect { addr: String, source: std::io::Error },
+    Connect {
+        addr: String,
+        source: std::io::Error,
+    },
     #[error("bad HTTP answer from {addr}: {why}")]
     Http { addr: String, why: String },
     #[error("line {line} of the metrics text is malformed: {text:?}")]
@@ -30,19 +33,35 @@ pub fn fetch(host: &str, port: u16, timeout: Duration) -> Result<String, ScrapeE
     let addr = format!("{host}:{port}");
     let sock = addr
         .parse()
-        .map_err(|e: std::net::AddrParseError| ScrapeError::Http { addr: addr.clone(), why: e.to_string() })?;
-    let mut s = TcpStream::connect_timeout(&sock, timeout)
-        .map_err(|source| ScrapeError::Connect { addr: addr.clone(), source })?;
-    let io = |source| ScrapeError::Connect { addr: addr.clone(), source };
+        .map_err(|e: std::net::AddrParseError| ScrapeError::Http {
+            addr: addr.clone(),
+            why: e.to_string(),
+        })?;
+    let mut s =
+        TcpStream::connect_timeout(&sock, timeout).map_err(|source| ScrapeError::Connect {
+            addr: addr.clone(),
+            source,
+        })?;
+    let io = |source| ScrapeError::Connect {
+        addr: addr.clone(),
+        source,
+    };
     s.set_read_timeout(Some(timeout)).map_err(io)?;
     s.set_write_timeout(Some(timeout)).map_err(io)?;
-    write!(s, "GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").map_err(io)?;
+    write!(
+        s,
+        "GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .map_err(io)?;
     let mut buf = Vec::new();
     s.read_to_end(&mut buf).map_err(io)?;
     let text = String::from_utf8_lossy(&buf);
     let (head, body) = text
         .split_once("\r\n\r\n")
-        .ok_or_else(|| ScrapeError::Http { addr: addr.clone(), why: "no header end".into() })?;
+        .ok_or_else(|| ScrapeError::Http {
+            addr: addr.clone(),
+            why: "no header end".into(),
+        })?;
     if !head.starts_with("HTTP/1.1 200") && !head.starts_with("HTTP/1.0 200") {
         let first = head.lines().next().unwrap_or("").to_string();
         return Err(ScrapeError::Http { addr, why: first });
@@ -58,11 +77,18 @@ pub fn parse(text: &str) -> Result<Vec<Sample>, ScrapeError> {
         if line.is_empty() || line.starts_with('#') {
             continue;
         }
-        let bad = || ScrapeError::Format { line: i + 1, text: line.to_string() };
+        let bad = || ScrapeError::Format {
+            line: i + 1,
+            text: line.to_string(),
+        };
         let (name, labels, rest) = match line.find('{') {
             Some(open) => {
                 let close = line.rfind('}').ok_or_else(bad)?;
-                (&line[..open], &line[open + 1..close], line[close + 1..].trim())
+                (
+                    &line[..open],
+                    &line[open + 1..close],
+                    line[close + 1..].trim(),
+                )
             }
             None => {
                 let (n, r) = line.split_once(' ').ok_or_else(bad)?;
@@ -77,12 +103,18 @@ pub fn parse(text: &str) -> Result<Vec<Sample>, ScrapeError> {
             v => v.parse::<f64>().map_err(|_| bad())?,
         };
         let name_ok = !name.is_empty()
-            && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == ':')
+            && name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == ':')
             && !name.starts_with(|c: char| c.is_ascii_digit());
         if !name_ok {
             return Err(bad());
         }
-        out.push(Sample { name: name.to_string(), labels: labels.to_string(), value });
+        out.push(Sample {
+            name: name.to_string(),
+            labels: labels.to_string(),
+            value,
+        });
     }
     Ok(out)
 }

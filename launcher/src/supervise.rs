@@ -12,9 +12,16 @@ use crate::plan::{ProcSpec, Role};
 #[derive(Debug, Error)]
 pub enum SuperviseError {
     #[error("cannot start {name} ({program}): {source}")]
-    Spawn { name: String, program: String, source: std::io::Error },
+    Spawn {
+        name: String,
+        program: String,
+        source: std::io::Error,
+    },
     #[error("cannot open log {path}: {source}")]
-    Log { path: String, source: std::io::Error },
+    Log {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{name} crashed {count} times; giving up")]
     TooManyRestarts { name: String, count: u32 },
 }
@@ -45,7 +52,13 @@ pub struct Managed {
 
 impl Managed {
     pub fn new(spec: ProcSpec) -> Self {
-        Managed { spec, child: None, restarts: 0, restart_at: None, last_exit: None }
+        Managed {
+            spec,
+            child: None,
+            restarts: 0,
+            restart_at: None,
+            last_exit: None,
+        }
     }
 
     pub fn pid(&self) -> Option<u32> {
@@ -62,12 +75,19 @@ impl Managed {
             .create(true)
             .append(true)
             .open(&self.spec.log)
-            .map_err(|source| SuperviseError::Log { path: self.spec.log.display().to_string(), source })?;
-        let err = log
-            .try_clone()
-            .map_err(|source| SuperviseError::Log { path: self.spec.log.display().to_string(), source })?;
+            .map_err(|source| SuperviseError::Log {
+                path: self.spec.log.display().to_string(),
+                source,
+            })?;
+        let err = log.try_clone().map_err(|source| SuperviseError::Log {
+            path: self.spec.log.display().to_string(),
+            source,
+        })?;
         let mut cmd = Command::new(&self.spec.program);
-        cmd.args(&self.spec.args).stdin(Stdio::null()).stdout(log).stderr(err);
+        cmd.args(&self.spec.args)
+            .stdin(Stdio::null())
+            .stdout(log)
+            .stderr(err);
         // Own process group: a terminal's Ctrl-C reaches only the launcher, which stops the
         // children in order. Parent-death signal: if the launcher itself is killed, the children
         // get SIGTERM instead of running on unsupervised.
@@ -110,10 +130,17 @@ impl Managed {
     }
 
     /// Schedules a restart after the back-off; errors past `max_restarts`.
-    pub fn schedule_restart(&mut self, backoff: Backoff, max_restarts: u32) -> Result<Duration, SuperviseError> {
+    pub fn schedule_restart(
+        &mut self,
+        backoff: Backoff,
+        max_restarts: u32,
+    ) -> Result<Duration, SuperviseError> {
         self.restarts += 1;
         if self.restarts > max_restarts {
-            return Err(SuperviseError::TooManyRestarts { name: self.spec.name.clone(), count: self.restarts });
+            return Err(SuperviseError::TooManyRestarts {
+                name: self.spec.name.clone(),
+                count: self.restarts,
+            });
         }
         let d = backoff.delay(self.restarts);
         self.restart_at = Some(Instant::now() + d);
@@ -186,7 +213,10 @@ mod tests {
 
     #[test]
     fn backoff_doubles_and_saturates() {
-        let b = Backoff { initial_s: 1.0, max_s: 5.0 };
+        let b = Backoff {
+            initial_s: 1.0,
+            max_s: 5.0,
+        };
         assert_eq!(b.delay(1), Duration::from_secs(1));
         assert_eq!(b.delay(2), Duration::from_secs(2));
         assert_eq!(b.delay(3), Duration::from_secs(4));
@@ -200,7 +230,10 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let log = dir.join("t.log");
         let mut m = Managed::new(spec("/bin/sh", &["-c", "echo ran; exit 3"], &log));
-        let b = Backoff { initial_s: 0.01, max_s: 0.01 };
+        let b = Backoff {
+            initial_s: 0.01,
+            max_s: 0.01,
+        };
         for round in 0..3 {
             m.start().unwrap();
             let st = loop {
@@ -215,7 +248,10 @@ mod tests {
                 std::thread::sleep(Duration::from_millis(20));
                 assert!(m.restart_due(Instant::now()));
             } else {
-                assert!(matches!(m.schedule_restart(b, 2), Err(SuperviseError::TooManyRestarts { .. })));
+                assert!(matches!(
+                    m.schedule_restart(b, 2),
+                    Err(SuperviseError::TooManyRestarts { .. })
+                ));
             }
         }
         let text = std::fs::read_to_string(&log).unwrap();
@@ -227,7 +263,11 @@ mod tests {
     fn stop_escalates_to_sigkill() {
         let dir = std::env::temp_dir().join(format!("hippo-launch-stop-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let mut m = Managed::new(spec("/bin/sh", &["-c", "trap '' TERM; exec sleep 30"], &dir.join("l")));
+        let mut m = Managed::new(spec(
+            "/bin/sh",
+            &["-c", "trap '' TERM; exec sleep 30"],
+            &dir.join("l"),
+        ));
         m.start().unwrap();
         std::thread::sleep(Duration::from_millis(100));
         let st = m.stop(Duration::from_millis(300)).unwrap();

@@ -220,8 +220,14 @@ fn faults_killed_processes_come_back_and_training_goes_on() {
     );
     // Checkpoints come every 20 updates (ci.toml) and one existed before the kill: a fresh
     // learner would start again at 0.
-    assert!(after >= 20.0, "resumed at version {after}: not from the checkpoint");
-    assert!(after <= before + 3.0, "resumed at {after}, beyond the {before} it had reached");
+    assert!(
+        after >= 20.0,
+        "resumed at version {after}: not from the checkpoint"
+    );
+    assert!(
+        after <= before + 3.0,
+        "resumed at {after}, beyond the {before} it had reached"
+    );
     version_at_least(after + 2.0, "versions continue after resume");
 
     // SIGKILL the replay server: actors and learner live on; all resume when it is back.
