@@ -8,8 +8,8 @@
 #         reachable here). libtorch_cpu.so still needs libcudart/libcupti at load time; they come
 #         from two small nvidia wheels. `lib/libtorch.so` links to libtorch_cpu.so so torch-sys
 #         links the CPU parts only.
-#       - hosts where `nvidia-smi` works: set HIPPO_TORCH=cuda to install the full CUDA wheel with
-#         its dependencies into `.libtorch/venv` and build with LIBTORCH_USE_PYTORCH=1 (see README).
+#       - hosts where `nvidia-smi` works may use the full CUDA torch instead: see README
+#         ("GPU hosts"); this script always installs the CPU build, which works everywhere.
 # A second run finds everything in place, prints one line and returns in seconds.
 #
 # Flags: --no-build  only install, do not run `cargo build`.

@@ -334,14 +334,13 @@ pub fn run(
             .sum();
         metrics.mean_progress.set(progress / n as f64);
         // Episode ends: statistics, reset.
-        for i in 0..n {
+        for (i, lane) in lanes.iter_mut().enumerate() {
             let ended = venv
                 .last_step(i)
                 .is_some_and(|s| s.terminated || s.truncated);
             if !ended {
                 continue;
             }
-            let lane = &mut lanes[i];
             if let Some(step) = venv.last_step(i) {
                 record_episode(setup, i, lane, step, version, metrics, log.as_mut());
             }

@@ -6,19 +6,9 @@
 
 use hippo_proto::{CHUNK_LEN, Chunk, ChunkHeader, PROTOCOL_VERSION, StepRecord};
 
-/// A heap-allocated chunk, zeroed.
+/// A heap-allocated chunk, zeroed (never built on the stack: it is ~788 KB).
 pub fn boxed_chunk() -> Box<Chunk> {
-    let layout = std::alloc::Layout::new::<Chunk>();
-    // SAFETY: `Chunk` is `repr(C)` plain data (integers, floats and arrays of them): the all-zero
-    // bit pattern is a valid value, and the pointer comes from the global allocator with
-    // `Chunk`'s own layout, as `Box::from_raw` requires.
-    unsafe {
-        let p = std::alloc::alloc_zeroed(layout) as *mut Chunk;
-        if p.is_null() {
-            std::alloc::handle_alloc_error(layout);
-        }
-        Box::from_raw(p)
-    }
+    hippo_proto::transport::boxed_zeroed::<Chunk>()
 }
 
 /// Where a chunk came from; fixed per env for an actor's lifetime.

@@ -58,7 +58,7 @@ impl ActorConfig {
         if self.send_buffer_chunks == 0 {
             return bad("actor.send_buffer_chunks", "0".into(), "must be >= 1");
         }
-        if !(self.first_weights_timeout_s > 0.0) {
+        if self.first_weights_timeout_s.is_nan() || self.first_weights_timeout_s <= 0.0 {
             return bad(
                 "actor.first_weights_timeout_s",
                 self.first_weights_timeout_s.to_string(),

@@ -63,7 +63,7 @@ impl LaunchConfig {
         if !(self.duration_s >= 0.0 && self.duration_s.is_finite()) {
             return bad("launch.duration_s", self.duration_s, "must be >= 0");
         }
-        if !(self.progress_interval_s > 0.0) {
+        if self.progress_interval_s.is_nan() || self.progress_interval_s <= 0.0 {
             return bad(
                 "launch.progress_interval_s",
                 self.progress_interval_s,
@@ -79,7 +79,7 @@ impl LaunchConfig {
                 "must be >= restart_backoff_initial_s > 0",
             );
         }
-        if !(self.stop_timeout_s > 0.0) {
+        if self.stop_timeout_s.is_nan() || self.stop_timeout_s <= 0.0 {
             return bad("launch.stop_timeout_s", self.stop_timeout_s, "must be > 0");
         }
         if self.actors > 16 {

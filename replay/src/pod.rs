@@ -8,11 +8,8 @@ use std::collections::TryReserveError;
 
 use hippo_proto::transport::Pod;
 
-/// A zero-filled `Box<T>`.
-pub fn boxed_zeroed<T: Pod>() -> Box<T> {
-    // SAFETY: `Pod` promises every bit pattern, all-zero included, is a valid `T`.
-    unsafe { Box::<T>::new_zeroed().assume_init() }
-}
+/// A zero-filled `Box<T>` (proto's, re-exported for the replay crate's users).
+pub use hippo_proto::transport::boxed_zeroed;
 
 /// A zero-filled `Vec<T>` of length `n`, every page written (committed) now, or an error when the
 /// allocation is refused, instead of an abort.

@@ -3,7 +3,7 @@
 use serde::Serialize;
 
 /// Every section of a run config, each at its default.
-#[derive(Debug, Serialize)]
+#[derive(Debug, Default, Serialize)]
 pub struct FullConfig {
     pub run: hippo_proto::config::RunConfig,
     pub algo: hippo_proto::config::AlgoConfig,
@@ -14,22 +14,6 @@ pub struct FullConfig {
     pub sim: hippo_sim::env::EnvConfig,
     pub replay: hippo_replay::config::ReplayConfig,
     pub learner: hippo_learner::LearnerConfig,
-}
-
-impl Default for FullConfig {
-    fn default() -> Self {
-        FullConfig {
-            run: Default::default(),
-            algo: Default::default(),
-            transport: Default::default(),
-            launch: Default::default(),
-            actor: Default::default(),
-            supervisor: Default::default(),
-            sim: Default::default(),
-            replay: Default::default(),
-            learner: Default::default(),
-        }
-    }
 }
 
 /// The defaults as TOML.
