@@ -76,6 +76,8 @@ pub trait ReplayLink {
     fn late_samples(&self) -> u64 {
         0
     }
+    /// At the end of a run: collect an answer still on its way (counted in `late_samples`).
+    fn drain(&mut self, _timeout: Duration) {}
 }
 
 /// Learner -> actors.
@@ -190,6 +192,11 @@ impl ReplayLink for TransportReplay {
 
     fn late_samples(&self) -> u64 {
         self.client.late_samples()
+    }
+
+    fn drain(&mut self, timeout: Duration) {
+        self.held = None;
+        self.client.drain(timeout);
     }
 
     fn send_priorities(&mut self, items: &[PriorityItem]) -> Result<(), LinkError> {

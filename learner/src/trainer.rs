@@ -414,6 +414,10 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
         };
         self.checkpoint()?;
         self.summary.last_version = self.learner.version();
+        // An answer to the request in flight at the stop is read and counted, not lost: the
+        // replay server answers within its sample timeout, which `sample_timeout_s` exceeds.
+        self.replay
+            .drain(Duration::from_secs_f64(self.cfg.sample_timeout_s));
         self.summary.late_samples = self.replay.late_samples();
         tracing::info!(
             ?reason,

@@ -43,6 +43,8 @@ pub struct ReplayClient {
     next_id: u64,
     update: Box<PriorityUpdate>,
     late_samples: u64,
+    /// The last request sent whose answer has not been read yet.
+    outstanding: Option<u64>,
 }
 
 impl ReplayClient {
@@ -54,6 +56,7 @@ impl ReplayClient {
             next_id: 1,
             update: boxed_zeroed::<PriorityUpdate>(),
             late_samples: 0,
+            outstanding: None,
         })
     }
 
@@ -78,7 +81,7 @@ impl ReplayClient {
             _reserved: 0,
         };
         match self.requests.send_copy(&req) {
-            Ok(_) => {}
+            Ok(_) => self.outstanding = Some(request_id),
             Err(TransportError::SendTimeout { .. }) => return Ok(Draw::NoAnswer),
             Err(e) => return Err(e.into()),
         }
@@ -89,7 +92,10 @@ impl ReplayClient {
                 return Ok(Draw::NoAnswer);
             }
             let b = match self.batches.receive(left) {
-                Ok(Some(b)) if b.header.request_id == request_id => b,
+                Ok(Some(b)) if b.header.request_id == request_id => {
+                    self.outstanding = None;
+                    b
+                }
                 Ok(Some(late)) => {
                     // The answer to a request that timed out here: served by the server, not
                     // trained on; counted so both sides' totals still add up.
@@ -108,6 +114,29 @@ impl ReplayClient {
                 Some(BatchStatus::BadRequest) => Err(ClientError::BadRequest { request_id }),
                 None => Err(ClientError::UnknownStatus(b.header.status)),
             };
+        }
+    }
+
+    /// At the end of a run: reads the answer to the last request if it is still on its way
+    /// (waiting at most `timeout`), and every other late answer already queued, so that what the
+    /// server served and what this side used still add up ([`late_samples`](Self::late_samples)).
+    pub fn drain(&mut self, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        loop {
+            match self.batches.try_receive() {
+                Ok(Some(b)) => {
+                    if b.header.status == BatchStatus::Ok as u32 {
+                        self.late_samples += b.header.len as u64;
+                    }
+                    if Some(b.header.request_id) == self.outstanding {
+                        self.outstanding = None;
+                    }
+                }
+                Ok(None) if self.outstanding.is_none() || Instant::now() >= deadline => return,
+                Ok(None) => std::thread::sleep(Duration::from_millis(5)),
+                Err(e) if !e.is_fatal() => {}
+                Err(_) => return,
+            }
         }
     }
 

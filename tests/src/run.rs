@@ -217,6 +217,10 @@ impl Drop for LaunchedRun {
             let _ = self.child.kill();
             let _ = self.child.wait();
         }
+        // A passing test cleans up after itself; a failing one leaves the run folder to read.
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.runs_dir);
+        }
     }
 }
 

@@ -10,6 +10,14 @@ use serde_json::Value;
 
 const MIN: Duration = Duration::from_secs(60);
 
+/// One whole system at a time: each test runs every process of a run, and two runs at once on 2
+/// cores would only make both slow.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
+
 fn num(v: &Value, key: &str) -> f64 {
     v.get(key)
         .and_then(Value::as_f64)
@@ -62,6 +70,7 @@ fn jobs_with(port: u16, metric: &str) -> Vec<String> {
 
 #[test]
 fn pipeline_counts_agree_at_every_hop_and_prometheus_scrapes_every_process() {
+    let _one_at_a_time = serial();
     let id = unique_run_id("pipe");
     let mut run = LaunchedRun::start(&id, &["--duration-s", "100", "--no-eval"]);
     let prom = run.wait_line(MIN, "prometheus address", |l| l.starts_with("prometheus:"));
@@ -175,6 +184,7 @@ fn pipeline_counts_agree_at_every_hop_and_prometheus_scrapes_every_process() {
 
 #[test]
 fn faults_killed_processes_come_back_and_training_goes_on() {
+    let _one_at_a_time = serial();
     let id = unique_run_id("fault");
     let mut run = LaunchedRun::start(&id, &["--duration-s", "0", "--no-eval"]);
     run.wait_line(MIN, "learner start", |l| l.starts_with("learner "));
@@ -263,6 +273,7 @@ fn faults_killed_processes_come_back_and_training_goes_on() {
 
 #[test]
 fn bad_input_is_refused_before_anything_starts() {
+    let _one_at_a_time = serial();
     let cases: [(&str, Vec<String>, &str); 3] = [
         ("badcfg", vec!["--set".into(), "algo.gamma=7.0".into()], "gamma"),
         (
