@@ -19,7 +19,11 @@ for a in "$@"; do [ "$a" = "--bench" ] && bench=1; done
 if [ "$bench" = 1 ]; then
   # The bench also reports the learner's standalone speed, so the ratio shows the bottleneck.
   standalone=$(./target/release/learner-bench --quick | tail -n 1)
-  pipeline=$(./target/release/hippo-launch --ci "$@" | tee /dev/stderr | tail -n 1)
+  # The run's own output goes to stderr; the merged figures are the last line on stdout.
+  log=$(mktemp)
+  ./target/release/hippo-launch --ci "$@" | tee "$log" >&2
+  pipeline=$(tail -n 1 "$log")
+  rm -f "$log"
   python3 - "$pipeline" "$standalone" <<'PY'
 import json, sys
 p = json.loads(sys.argv[1]); s = json.loads(sys.argv[2])

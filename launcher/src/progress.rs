@@ -18,8 +18,8 @@ pub mod names {
     pub const LEARNER_SAMPLES: &str = "hippo_learner_samples_total";
     pub const LEARNER_VERSION: &str = "hippo_learner_policy_version";
     pub const LEARNER_WAIT_SECONDS: &str = "hippo_learner_wait_seconds_total";
-    pub const LEARNER_LAG_SUM: &str = "hippo_learner_sample_lag_versions_sum";
-    pub const LEARNER_LAG_COUNT: &str = "hippo_learner_sample_lag_versions_count";
+    pub const LEARNER_LAG_SUM: &str = "hippo_learner_sample_lag_sum";
+    pub const LEARNER_LAG_COUNT: &str = "hippo_learner_sample_lag_count";
 }
 
 /// Totals over every process of the run at one moment.

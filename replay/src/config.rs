@@ -27,7 +27,10 @@ pub struct ReplayConfig {
     /// Refuse to start when the store would need more than this fraction of the machine's
     /// `MemAvailable` (/proc/meminfo). Default 0.8.
     pub max_memory_fraction: f64,
-    /// Transitions stored before the first sample is served. Default 1024.
+    /// Transitions stored before a sample is served. Keep it well below the size the store
+    /// settles at under lag eviction, about batch x max_policy_lag / samples_per_insert
+    /// (256 x 8 / 4 = 512 by default), or the learner stalls each time eviction dips below it.
+    /// Default 256 (one minibatch).
     pub min_size_to_sample: usize,
     /// Samples drawn per inserted transition on average (Reverb's samples-per-insert; PPO's
     /// epochs). 0 disables the ratio: only `min_size_to_sample` gates sampling and inserts never
@@ -65,7 +68,7 @@ impl Default for ReplayConfig {
         ReplayConfig {
             capacity_transitions: 32_768,
             max_memory_fraction: 0.8,
-            min_size_to_sample: 1024,
+            min_size_to_sample: 256,
             samples_per_insert: 4.0,
             rate_tolerance_samples: 4096.0,
             sample_timeout_s: 1.0,

@@ -49,6 +49,18 @@ impl RateLimiter {
         self.samples_per_insert * self.min_size as f64 + self.tolerance
     }
 
+    /// Forgets the samples owed to evicted data. A transition evicted (by lag or FIFO) before it
+    /// was sampled its share never will be; without this, every such transition would keep
+    /// I x spi - S growing, and inserts would wait forever on samples that cannot happen. Clamps
+    /// the difference to the most the ratio allows, so inserts may go on at once.
+    pub fn forgive_evicted(&self, s: &mut LimiterState) {
+        if self.samples_per_insert <= 0.0 || self.diff(s) <= self.max_diff() {
+            return;
+        }
+        s.inserted =
+            ((s.sampled as f64 + self.max_diff()) / self.samples_per_insert).floor() as u64;
+    }
+
     /// May a minibatch of `batch` be sampled now?
     pub fn can_sample(&self, s: &LimiterState, batch: usize) -> bool {
         if s.size == 0 || s.size < self.min_size {
@@ -78,6 +90,32 @@ mod tests {
         samples_per_insert: 2.0,
         tolerance: 6.0,
     };
+
+    #[test]
+    fn eviction_forgives_the_samples_owed_to_evicted_data() {
+        // 100 inserted, none sampled: inserts are far ahead (diff 200 > max_diff 26).
+        let mut s = LimiterState {
+            inserted: 100,
+            sampled: 0,
+            size: 10,
+        };
+        assert!(!L.can_insert(&s, 1));
+        L.forgive_evicted(&mut s);
+        // inserted = floor((0 + 26) / 2) = 13: diff 26 = max_diff, sampling still allowed.
+        assert_eq!(s.inserted, 13);
+        assert!(L.can_sample(&s, 1));
+        assert!(!L.can_insert(&s, 1), "at the limit, not beyond it");
+        s.sampled += 2;
+        assert!(L.can_insert(&s, 1));
+        // Nothing to forgive when the ratio holds.
+        let mut t = LimiterState {
+            inserted: 10,
+            sampled: 20,
+            size: 10,
+        };
+        L.forgive_evicted(&mut t);
+        assert_eq!(t.inserted, 10);
+    }
 
     #[test]
     fn min_size_gates_sampling() {

@@ -387,6 +387,9 @@ impl ReplayServer {
         inner.counts.stored_chunks += 1;
         inner.counts.stored_transitions += n as u64;
         inner.counts.evicted_fifo += report.fifo_evicted as u64;
+        if report.fifo_evicted > 0 {
+            self.limiter.forgive_evicted(&mut inner.limit);
+        }
         self.metrics.inserted_chunks.inc();
         self.metrics.inserted_transitions.inc_by(n as u64);
         self.metrics
@@ -434,6 +437,7 @@ impl ReplayServer {
         if evicted > 0 {
             inner.counts.evicted_lag += evicted as u64;
             inner.limit.size = inner.store.len();
+            self.limiter.forgive_evicted(&mut inner.limit);
             self.metrics
                 .evicted
                 .with_label_values(&["lag"])
