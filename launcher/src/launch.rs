@@ -105,15 +105,12 @@ fn check(spec: &ProcSpec) -> Result<(), LaunchError> {
     })
 }
 
-/// Shared-memory files of the run left in `/dev/shm` (iceoryx2 keeps one `global_mgmt` file per
-/// prefix after a clean exit; that one is not counted).
+/// Shared-memory files of the run left in `/dev/shm` (proto's check; iceoryx2's one
+/// `global_mgmt` file per prefix is not counted).
 pub fn shm_leftovers(run_id: &str) -> Vec<String> {
-    let Ok(rd) = std::fs::read_dir("/dev/shm") else {
-        return Vec::new();
-    };
-    rd.filter_map(|e| e.ok())
-        .map(|e| e.file_name().to_string_lossy().to_string())
-        .filter(|n| n.contains(run_id) && !n.ends_with("global_mgmt"))
+    hippo_proto::transport::leftovers(run_id)
+        .into_iter()
+        .map(|p| p.display().to_string())
         .collect()
 }
 

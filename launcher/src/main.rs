@@ -99,9 +99,9 @@ fn main() -> Result<()> {
         println!("restarts: {name} {n}");
     }
     if out.shm_leftovers.is_empty() {
-        println!("shared memory: nothing of the run left in /dev/shm");
+        println!("shared memory: nothing of the run left in /dev/shm or /tmp/iceoryx2");
     } else {
-        println!("shared memory: LEFT in /dev/shm: {:?}", out.shm_leftovers);
+        println!("shared memory: LEFT behind: {:?}", out.shm_leftovers);
     }
     if cli.bench {
         println!("{}", bench_json(&out));
