@@ -190,18 +190,10 @@ impl ReplayServer {
 
     /// Checks the config and the memory budget against this machine, then allocates the store.
     pub fn new(cfg: ReplayConfig, algo: AlgoConfig) -> Result<ReplayServer, StartError> {
-        cfg.validate()?;
-        algo.validate()?;
-        let need = Store::bytes_for(cfg.capacity_transitions) as u64;
-        check_budget(
-            cfg.capacity_transitions,
-            need,
-            mem_available_bytes()?,
-            cfg.max_memory_fraction,
-        )?;
+        Self::check(&cfg, &algo)?;
         tracing::info!(
             capacity = cfg.capacity_transitions,
-            mib = need / (1 << 20),
+            mib = Store::bytes_for(cfg.capacity_transitions) / (1 << 20),
             "allocating the replay store"
         );
         Self::with_store(cfg, algo)
