@@ -438,6 +438,17 @@ impl ReplayServer {
         }
     }
 
+    /// Writes and counts a `RateLimited` answer.
+    fn rate_limited(&self, inner: &mut Inner, out: &mut SampledBatch) -> BatchStatus {
+        inner.counts.batches_rate_limited += 1;
+        self.metrics
+            .batches
+            .with_label_values(&["rate_limited"])
+            .inc();
+        out.header.status = BatchStatus::RateLimited as u32;
+        BatchStatus::RateLimited
+    }
+
     /// Answers one sample request into `out` (header always written). Waits at most
     /// `sample_timeout_s` for the rate limiter, then answers `RateLimited`.
     pub fn sample(&self, req: &SampleRequest, out: &mut SampledBatch) -> BatchStatus {
@@ -473,13 +484,7 @@ impl ReplayServer {
         out.header.replay_size = inner.store.len() as u64;
         if waited == Waited::TimedOut {
             inner.counts.sample_timeouts += 1;
-            inner.counts.batches_rate_limited += 1;
-            self.metrics
-                .batches
-                .with_label_values(&["rate_limited"])
-                .inc();
-            out.header.status = BatchStatus::RateLimited as u32;
-            return BatchStatus::RateLimited;
+            return self.rate_limited(inner, out);
         }
         // Data may have aged past the limit while this request waited.
         self.evict_lagging(inner, req.learner_version);
@@ -490,13 +495,7 @@ impl ReplayServer {
             &mut inner.info[..b],
         ) {
             // Only reachable when lag eviction just emptied the store.
-            inner.counts.batches_rate_limited += 1;
-            self.metrics
-                .batches
-                .with_label_values(&["rate_limited"])
-                .inc();
-            out.header.status = BatchStatus::RateLimited as u32;
-            return BatchStatus::RateLimited;
+            return self.rate_limited(inner, out);
         }
         for info in &inner.info[..b] {
             self.metrics
