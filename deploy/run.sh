@@ -7,6 +7,9 @@
 #                                   15 minutes (deploy/configs/default.toml)
 #   ./deploy/run.sh --ci            reduced mode for 2 cores and a few minutes (deploy/configs/ci.toml)
 #   ./deploy/run.sh --bench         fixed-time pipeline run; last line is one JSON object
+#   ./deploy/run.sh --learning-bench   default training, then the final checkpoint with the policy
+#                                   alone on colons 1 and 3 (deterministic and sampled,
+#                                   --bench-episodes N, default 3); last line is one JSON object
 #   ./deploy/run.sh --set algo.kl=false --duration-s 300    any config value, any launcher flag
 #
 # Ctrl-C stops the run in order (learner checkpoint, actors, replay snapshot) and leaves nothing in

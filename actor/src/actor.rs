@@ -14,7 +14,8 @@ use hippo_proto::{Chunk, StepRecord};
 use hippo_sim::endoscope::Action;
 use hippo_sim::env::EnvConfig;
 use hippo_sim::supervisor::{
-    NoSupervisor, ScriptedSupervisor, Supervisor, SupervisorConfig, SupervisorView,
+    InterventionSchedule, ScriptedSupervisor, Supervisor, SupervisorConfig, SupervisorView,
+    takeover_probability,
 };
 use hippo_sim::vecenv::VecEnv;
 
@@ -41,6 +42,14 @@ pub struct ActorSetup {
     pub episode_log: Option<PathBuf>,
     /// Stop after this many env steps per env (tests); `None` runs until SIGTERM.
     pub max_steps_per_env: Option<u64>,
+    /// When the run started (Unix time, s) and how long it is planned to last (s): the clock of
+    /// the intervention schedule. `None`: the actor's own start and no planned end (the schedule
+    /// then never decays).
+    pub run_started_unix_s: Option<f64>,
+    pub run_duration_s: Option<f64>,
+    /// Training actors in the run: the run-wide intervention budget
+    /// (`supervisor.run_budget_steps`) is split evenly over all their envs. `None`: 1.
+    pub run_actors: Option<u32>,
 }
 
 /// Counts at exit.
@@ -86,7 +95,14 @@ struct Lane {
     episode: u64,
     episode_return: f64,
     episode_interventions: u64,
-    supervisor: Box<dyn Supervisor + Send>,
+    episode_would_intervene: u64,
+    /// The supervisor would have been in control on the previous step (for shadow onsets).
+    would_prev: bool,
+    /// This step starts a shadow takeover the supervisor was not allowed to execute.
+    shadow_onset: bool,
+    /// Always present: with EEM off it never acts (takeover probability 0) but still says when it
+    /// would have (the policy's need for help, for plain PPO too).
+    supervisor: ScriptedSupervisor,
 }
 
 /// Runs the actor until SIGTERM / Ctrl-C (or `max_steps_per_env`).
@@ -126,13 +142,12 @@ pub fn run(
     );
 
     let mut venv = VecEnv::new(setup.env.clone(), n)?;
+    let sup_cfg = env_supervisor_config(setup);
+    let schedule = Schedule::new(setup);
     let mut lanes: Vec<Lane> = (0..n)
         .map(|i| {
-            let supervisor: Box<dyn Supervisor + Send> = if setup.algo.eem {
-                Box::new(ScriptedSupervisor::new(setup.supervisor.clone()))
-            } else {
-                Box::new(NoSupervisor)
-            };
+            let salt = ((setup.actor_id as u64) << 32) | i as u64;
+            let supervisor = ScriptedSupervisor::with_salt(sup_cfg.clone(), salt);
             Lane {
                 chunker: Chunker::new(Origin {
                     actor_id: setup.actor_id,
@@ -146,6 +161,9 @@ pub fn run(
                 episode: 0,
                 episode_return: 0.0,
                 episode_interventions: 0,
+                episode_would_intervene: 0,
+                would_prev: false,
+                shadow_onset: false,
                 supervisor,
             }
         })
@@ -224,6 +242,12 @@ pub fn run(
             rgb.extend_from_slice(&e.observation().rgb);
             targets.push(e.observation().target);
         }
+        let p_takeover = if setup.algo.eem {
+            schedule.probability()
+        } else {
+            0.0
+        };
+        metrics.takeover_probability.set(p_takeover);
         let t_inf = Instant::now();
         let out = policy.act(&ObsBatch {
             rgb: &rgb,
@@ -234,9 +258,12 @@ pub fn run(
             .observe(t_inf.elapsed().as_secs_f64());
 
         for (i, lane) in lanes.iter_mut().enumerate() {
-            // A full chunk gets V(s_{t+1}) now; a chunk acted by an older policy is closed before
-            // the new policy acts, so one chunk always has one policy version.
-            if lane.awaiting_bootstrap || lane.chunker.version_changed(version) {
+            // A full chunk gets V(s_{t+1}) now. Chunks span rising versions (each step records
+            // its own); only a version that went down (a resumed learner) closes one early.
+            if lane.awaiting_bootstrap
+                || lane.chunker.version_went_down(version)
+                || (cfg.cut_chunks_at_version_change && lane.chunker.version_differs(version))
+            {
                 lane.awaiting_bootstrap = false;
                 close_chunk(
                     lane,
@@ -252,7 +279,9 @@ pub fn run(
                 translation: out.action[i],
                 bend: out.bend[i],
                 logp: out.logp[i],
+                logp_bend: out.logp_bend[i],
                 value: out.value[i],
+                value_agent: out.value_agent[i],
             };
             let env = &venv.envs()[i];
             let obs = env.observation();
@@ -267,7 +296,15 @@ pub fn run(
                 last,
                 target: obs.target,
             };
+            lane.supervisor.set_takeover_probability(p_takeover);
             human[i] = lane.supervisor.intervene(&view);
+            let would = lane.supervisor.would_intervene_now();
+            if would {
+                metrics.would_intervene_steps.inc();
+                lane.episode_would_intervene += 1;
+            }
+            lane.shadow_onset = would && !lane.would_prev && human[i].is_none();
+            lane.would_prev = would;
             human_flags[i] = human[i].is_some();
             actions[i] = human[i].unwrap_or_else(|| choice.action());
         }
@@ -282,11 +319,23 @@ pub fn run(
             };
             lane.has_last = true;
             let onset = lane.track.step(human_flags[i]);
-            fill_after(&mut lane.record, human[i].as_ref(), onset, step);
+            fill_after(
+                &mut lane.record,
+                human[i].as_ref(),
+                onset,
+                lane.shadow_onset,
+                step,
+            );
+            if lane.shadow_onset {
+                metrics.shadow_onsets.inc();
+            }
             metrics.env_steps.inc();
             summary.env_steps += 1;
             lane.episode_return += step.reward as f64;
             metrics.reward.inc_by(step.reward as f64);
+            metrics
+                .progress_reward
+                .inc_by(step.info.progress_reward.max(0.0) as f64);
             if human_flags[i] {
                 metrics.intervention_steps.inc();
                 lane.episode_interventions += 1;
@@ -348,6 +397,8 @@ pub fn run(
             lane.episode += 1;
             lane.episode_return = 0.0;
             lane.episode_interventions = 0;
+            lane.episode_would_intervene = 0;
+            lane.would_prev = false;
             lane.has_last = false;
             lane.track.reset();
             lane.supervisor.on_reset();
@@ -389,6 +440,53 @@ pub fn run(
     Ok(summary)
 }
 
+/// The supervisor rules of one env: the run-wide budget split evenly over every env of the run,
+/// and never more than the per-supervisor `budget_steps`.
+fn env_supervisor_config(setup: &ActorSetup) -> SupervisorConfig {
+    let mut cfg = setup.supervisor.clone();
+    if let Some(run_budget) = cfg.run_budget_steps {
+        let envs =
+            u64::from(setup.run_actors.unwrap_or(1).max(1)) * u64::from(setup.actor.envs.max(1));
+        let share = run_budget / envs;
+        cfg.budget_steps = Some(cfg.budget_steps.map_or(share, |b| b.min(share)));
+    }
+    cfg
+}
+
+/// The run-wide intervention schedule's clock: the fraction of the planned run elapsed.
+struct Schedule {
+    kind: InterventionSchedule,
+    decay_end_fraction: f64,
+    started_unix_s: f64,
+    duration_s: Option<f64>,
+}
+
+impl Schedule {
+    fn new(setup: &ActorSetup) -> Schedule {
+        Schedule {
+            kind: setup.supervisor.schedule,
+            decay_end_fraction: setup.supervisor.decay_end_fraction,
+            started_unix_s: setup.run_started_unix_s.unwrap_or_else(unix_now_s),
+            duration_s: setup.run_duration_s.filter(|d| *d > 0.0),
+        }
+    }
+
+    /// The probability that a takeover onset is executed now.
+    fn probability(&self) -> f64 {
+        let elapsed = self
+            .duration_s
+            .map(|d| ((unix_now_s() - self.started_unix_s) / d).max(0.0));
+        takeover_probability(self.kind, self.decay_end_fraction, elapsed)
+    }
+}
+
+fn unix_now_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
+}
+
 /// Sends what the outbox holds; while it is full, keeps trying (the envs wait: back-pressure).
 fn drain(
     outbox: &mut Outbox,
@@ -411,6 +509,7 @@ fn close_chunk(
     summary: &mut ActorSummary,
 ) {
     if let Some(chunk) = lane.chunker.finish(bootstrap, *seq) {
+        metrics.chunk_length.observe(chunk.header.len as f64);
         *seq += 1;
         metrics.chunks_made.inc();
         summary.chunks_made += 1;
@@ -436,6 +535,13 @@ fn record_episode(
     if ep.success {
         metrics.successes.inc();
     }
+    let assisted = lane.episode_interventions > 0;
+    if !assisted {
+        metrics.unassisted_episodes.inc();
+        if ep.success {
+            metrics.unassisted_successes.inc();
+        }
+    }
     metrics.episode_progress.observe(ep.progress);
     metrics.last_progress.set(ep.progress);
     metrics.last_ate_mm.set(ep.total.ate_m * 1e3);
@@ -457,6 +563,8 @@ fn record_episode(
             "jerk_mm_s3": ep.total.jerk_m_per_s3 * 1e3,
             "collisions": ep.total.collisions,
             "intervention_steps": lane.episode_interventions,
+            "assisted": assisted,
+            "would_intervene_steps": lane.episode_would_intervene,
             "terminated": step.terminated,
         });
         if let Err(e) = writeln!(f, "{line}") {
@@ -473,4 +581,74 @@ fn incarnation_id() -> u64 {
         .map(|d| d.as_nanos() as u64)
         .unwrap_or(0);
     episode_seed(t, std::process::id(), 0, 0) | 1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn setup(actors: Option<u32>, envs: u32) -> ActorSetup {
+        ActorSetup {
+            actor_id: 0,
+            run: RunConfig::default(),
+            algo: AlgoConfig::default(),
+            actor: ActorConfig {
+                envs,
+                ..ActorConfig::default()
+            },
+            env: EnvConfig::default(),
+            supervisor: SupervisorConfig::default(),
+            transport: TransportOptions::default(),
+            episode_log: None,
+            max_steps_per_env: None,
+            run_started_unix_s: None,
+            run_duration_s: None,
+            run_actors: actors,
+        }
+    }
+
+    #[test]
+    fn the_run_budget_is_split_over_every_env_of_the_run() {
+        // 200,000 run-wide over 2 actors x 4 envs: 25,000 each, below the per-env 50,000.
+        let mut s = setup(Some(2), 4);
+        s.supervisor.run_budget_steps = Some(200_000);
+        s.supervisor.budget_steps = Some(50_000);
+        assert_eq!(env_supervisor_config(&s).budget_steps, Some(25_000));
+        // The per-env cap wins when it is the smaller.
+        s.supervisor.budget_steps = Some(10_000);
+        assert_eq!(env_supervisor_config(&s).budget_steps, Some(10_000));
+        // No per-env cap: the share alone.
+        s.supervisor.budget_steps = None;
+        assert_eq!(env_supervisor_config(&s).budget_steps, Some(25_000));
+        // No run-wide budget: the per-env one as configured.
+        s.supervisor.run_budget_steps = None;
+        s.supervisor.budget_steps = Some(7);
+        assert_eq!(env_supervisor_config(&s).budget_steps, Some(7));
+        // An unknown actor count counts as one actor.
+        let mut s = setup(None, 4);
+        s.supervisor.run_budget_steps = Some(1_000);
+        s.supervisor.budget_steps = None;
+        assert_eq!(env_supervisor_config(&s).budget_steps, Some(250));
+    }
+
+    #[test]
+    fn the_schedule_follows_the_run_clock() {
+        // A quarter of a long run elapsed, linear decay to 0 at half the run: p = 1 - 0.25/0.5.
+        let mut s = setup(Some(1), 1);
+        let d = 1.0e6;
+        s.run_duration_s = Some(d);
+        s.run_started_unix_s = Some(unix_now_s() - 0.25 * d);
+        let p = Schedule::new(&s).probability();
+        assert!((p - 0.5).abs() < 1e-3, "{p}");
+        // Past the decay end: no takeovers.
+        s.run_started_unix_s = Some(unix_now_s() - 0.75 * d);
+        assert_eq!(Schedule::new(&s).probability(), 0.0);
+        // No planned length: the schedule never decays.
+        s.run_duration_s = None;
+        assert_eq!(Schedule::new(&s).probability(), 1.0);
+        // Constant schedule.
+        s.run_duration_s = Some(d);
+        s.supervisor.schedule = InterventionSchedule::Constant;
+        assert_eq!(Schedule::new(&s).probability(), 1.0);
+    }
 }

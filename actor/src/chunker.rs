@@ -2,7 +2,11 @@
 //!
 //! A chunk ends when it is full or when its episode ends, so a chunk never spans two episodes and
 //! the replay server can compute GAE and n-step targets inside it with the chunk's bootstrap
-//! value.
+//! value. A chunk *does* span policy versions: the learner publishes after every update, and
+//! cutting a chunk at each new version made chunks about 64 / envs steps long (1 with 16 actors),
+//! which cut GAE, the n-step targets and A^H down to one-step TD errors. Every step records the
+//! version that sampled it instead; only a version that goes *down* (a learner resumed from an
+//! older checkpoint) closes the chunk, so versions never decrease inside one.
 
 use hippo_proto::{CHUNK_LEN, Chunk, ChunkHeader, PROTOCOL_VERSION, StepRecord};
 
@@ -27,7 +31,10 @@ pub struct Chunker {
     episode_id: u64,
     /// Index within the episode of the next step.
     step_in_episode: u64,
+    /// Version of the chunk's first step (its header's).
     policy_version: u64,
+    /// Version of its newest step.
+    last_version: u64,
 }
 
 impl Chunker {
@@ -39,6 +46,7 @@ impl Chunker {
             episode_id: 0,
             step_in_episode: 0,
             policy_version: 0,
+            last_version: 0,
         }
     }
 
@@ -56,20 +64,29 @@ impl Chunker {
         self.episode_id
     }
 
-    /// True when the next step must start a new chunk because the policy changed: one chunk is
-    /// acted by one policy version, which its header records.
-    pub fn version_changed(&self, version: u64) -> bool {
+    /// True when the next step must start a new chunk because the policy version went down
+    /// (a resumed learner): versions never decrease inside a chunk.
+    pub fn version_went_down(&self, version: u64) -> bool {
+        self.len > 0 && version < self.last_version
+    }
+
+    /// True when the chunk holds steps and `version` is not the version of its first step (for
+    /// `actor.cut_chunks_at_version_change`).
+    pub fn version_differs(&self, version: u64) -> bool {
         self.len > 0 && version != self.policy_version
     }
 
-    /// Adds a step acted by `policy_version`. Returns true when the chunk is full or the episode
-    /// ended with this step: the caller must then [`finish`](Self::finish) it.
+    /// Adds a step acted by `policy_version` (written into the step's record). Returns true when
+    /// the chunk is full or the episode ended with this step: the caller must then
+    /// [`finish`](Self::finish) it.
     pub fn push(&mut self, step: &StepRecord, policy_version: u64) -> bool {
         debug_assert!(self.len < CHUNK_LEN);
         if self.len == 0 {
             self.policy_version = policy_version;
         }
+        self.last_version = policy_version;
         self.chunk.steps[self.len] = *step;
+        self.chunk.steps[self.len].policy_version = policy_version;
         self.len += 1;
         self.step_in_episode += 1;
         self.len == CHUNK_LEN || step.episode_end()
@@ -181,15 +198,38 @@ mod tests {
     }
 
     #[test]
-    fn version_change_is_detected_mid_chunk() {
+    fn chunks_span_rising_versions_and_record_each_step_s_version() {
         let mut c = Chunker::new(Origin {
             actor_id: 0,
             env_id: 0,
             incarnation: 1,
         });
-        assert!(!c.version_changed(5));
-        c.push(&step(0, 0), 4);
-        assert!(c.version_changed(5));
-        assert!(!c.version_changed(4));
+        assert!(!c.version_went_down(5));
+        let mut full = false;
+        for i in 0..16u8 {
+            // A new version every 3 steps, as when the learner publishes after every update.
+            assert!(!c.version_went_down(4 + i as u64 / 3));
+            full = c.push(&step(i, 0), 4 + i as u64 / 3);
+        }
+        assert!(
+            full,
+            "16 steps fill the chunk although the version changed 5 times"
+        );
+        let ch = c.finish(0.0, 0).unwrap();
+        assert_eq!(ch.header.len, 16);
+        assert_eq!(ch.header.policy_version, 4, "the header names the oldest");
+        let versions: Vec<u64> = ch.steps.iter().map(|s| s.policy_version).collect();
+        assert_eq!(
+            versions,
+            vec![4, 4, 4, 5, 5, 5, 6, 6, 6, 7, 7, 7, 8, 8, 8, 9]
+        );
+        ch.validate().unwrap();
+        c.push(&step(0, 0), 9);
+        assert!(c.version_went_down(3), "a resumed learner's lower version");
+        assert!(!c.version_went_down(9));
+        assert!(!c.version_went_down(12));
+        // The ablation's old rule: any other version than the chunk's first.
+        assert!(c.version_differs(12));
+        assert!(!c.version_differs(9));
     }
 }

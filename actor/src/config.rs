@@ -25,6 +25,10 @@ pub struct ActorConfig {
     pub first_weights_timeout_s: f64,
     /// Base seed; env i of actor a resets with seeds derived from (seed, a, i, episode). Default 1.
     pub seed: u64,
+    /// Close a chunk whenever a new policy version arrives, so one chunk has one version (the old
+    /// behaviour, for ablations: chunks then shrink to about 64 / envs-in-the-run steps). Default
+    /// false: chunks span versions and every step records its own.
+    pub cut_chunks_at_version_change: bool,
 }
 
 impl Default for ActorConfig {
@@ -37,6 +41,7 @@ impl Default for ActorConfig {
             send_deadline_ms: 200,
             first_weights_timeout_s: 300.0,
             seed: 1,
+            cut_chunks_at_version_change: false,
         }
     }
 }

@@ -1,14 +1,75 @@
-//! Evaluation of a policy on one colon with the simulator's metrics (paper Table 2 layout).
+//! Evaluation of the policy alone (no supervisor, no takeovers) on one colon with the
+//! simulator's metrics (paper Table 2 layout).
+//!
+//! Three ways to turn the policy into actions ([`EvalMode`]):
+//! - `deterministic` (the default): tanh(mean) and the bend by error diffusion over the bend
+//!   probabilities ([`hippo_learner::model::drive`]). No noise, and the tip translates as often as
+//!   under the sampled policy, so it measures the policy that was trained.
+//! - `sampled`: [`Policy::act`], the training actors' stochastic policy, with the policy's own
+//!   seeded RNG (reproducible for a seed).
+//! - `argmax`: [`Policy::act_greedy`], tanh(mean) and the most likely bend. Bends are
+//!   mode-exclusive with translation, so once a real bend is the most likely code this tip never
+//!   moves forward: kept for comparison with older reports.
+//!
+//! Every mode uses the same episode seeds (start poses), so reports of different modes compare
+//! the same episodes.
 
+use std::fmt;
+use std::str::FromStr;
+
+use hippo_learner::model::drive::DriveState;
 use hippo_learner::model::policy::{ObsBatch, Policy};
 use hippo_sim::colon::Segment;
 use hippo_sim::endoscope::Action;
 use hippo_sim::env::{Env, EnvConfig};
 use hippo_sim::metrics::EpisodeMetrics;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::error::ActorError;
 use crate::seeds::episode_seed;
+
+/// How evaluation turns the policy's output into an action (see the module doc).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum EvalMode {
+    /// tanh(mean), bend by error diffusion. Default.
+    #[default]
+    Deterministic,
+    /// The stochastic training policy with a seeded RNG.
+    Sampled,
+    /// tanh(mean), the most likely bend (the old greedy evaluation).
+    Argmax,
+}
+
+impl EvalMode {
+    pub fn name(self) -> &'static str {
+        match self {
+            EvalMode::Deterministic => "deterministic",
+            EvalMode::Sampled => "sampled",
+            EvalMode::Argmax => "argmax",
+        }
+    }
+}
+
+impl fmt::Display for EvalMode {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for EvalMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "deterministic" => Ok(EvalMode::Deterministic),
+            "sampled" => Ok(EvalMode::Sampled),
+            "argmax" => Ok(EvalMode::Argmax),
+            other => Err(format!(
+                "unknown evaluation mode {other:?} (deterministic, sampled, argmax)"
+            )),
+        }
+    }
+}
 
 /// One evaluated episode.
 #[derive(Debug, Clone, Serialize)]
@@ -18,59 +79,178 @@ pub struct EvalEpisode {
     pub metrics: EpisodeMetrics,
 }
 
-/// The whole evaluation.
+/// Whole-episode figures averaged over a report's episodes (0 when there are none).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct EvalSummary {
+    pub episodes: u32,
+    /// Episodes that reached the cecum.
+    pub successes: u32,
+    /// successes / episodes.
+    pub success_rate: f64,
+    /// Mean largest arc-length fraction reached, in [0, 1].
+    pub mean_progress: f64,
+    /// Mean whole-episode ATE, mm.
+    pub mean_ate_mm: f64,
+    /// Mean security coefficient S.
+    pub mean_security: f64,
+    /// Mean jerk index, mm/s^3.
+    pub mean_jerk_mm_s3: f64,
+    /// Contact onsets summed over the episodes.
+    pub collisions: u64,
+    /// Mean episode length, steps.
+    pub mean_length_steps: f64,
+}
+
+impl EvalSummary {
+    pub fn of(episodes: &[EvalEpisode]) -> EvalSummary {
+        let n = episodes.len();
+        if n == 0 {
+            return EvalSummary::default();
+        }
+        let mean = |f: &dyn Fn(&EpisodeMetrics) -> f64| {
+            episodes.iter().map(|e| f(&e.metrics)).sum::<f64>() / n as f64
+        };
+        let successes = episodes.iter().filter(|e| e.metrics.success).count() as u32;
+        EvalSummary {
+            episodes: n as u32,
+            successes,
+            success_rate: successes as f64 / n as f64,
+            mean_progress: mean(&|m| m.progress),
+            mean_ate_mm: mean(&|m| m.total.ate_m * 1e3),
+            mean_security: mean(&|m| m.total.security),
+            mean_jerk_mm_s3: mean(&|m| m.total.jerk_m_per_s3 * 1e3),
+            collisions: episodes
+                .iter()
+                .map(|e| e.metrics.total.collisions as u64)
+                .sum(),
+            mean_length_steps: mean(&|m| m.length_steps as f64),
+        }
+    }
+}
+
+/// One mode's evaluation on one colon.
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalReport {
     pub colon: String,
-    pub policy: &'static str,
+    pub mode: EvalMode,
     pub episodes: Vec<EvalEpisode>,
+    pub summary: EvalSummary,
+    /// A stop request (SIGTERM) ended the evaluation before all episodes ran.
+    pub stopped: bool,
 }
 
-/// Runs `episodes` greedy episodes (mean translation, most likely bend), no takeovers.
-pub fn evaluate(
-    policy: &Policy,
-    env_cfg: &EnvConfig,
+/// What `hippo-actor --eval --report PATH` writes: every mode that ran, in order (one for a
+/// single mode, deterministic then sampled for `--eval-mode both`).
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalFile {
+    pub checkpoint: String,
+    /// Preset id.
+    pub colon: u8,
+    pub reports: Vec<EvalReport>,
+}
+
+/// Runs one episode of the policy alone from reset seed `seed`. `stop` is polled every few
+/// steps; `Ok(None)` when it asked to stop before the episode ended.
+pub fn run_episode(
+    env: &mut Env,
+    policy: &mut Policy,
+    mode: EvalMode,
+    seed: u64,
+    stop: &dyn Fn() -> bool,
+) -> Result<Option<EvalEpisode>, ActorError> {
+    // Checking the stop flag costs a system call before the first signal; every 32 steps
+    // (3.2 s of simulated time, well under a second of wall time) is prompt enough.
+    const STOP_POLL_STEPS: u64 = 32;
+    env.reset(seed);
+    let mut drive = [DriveState::default()];
+    let mut ret = 0.0;
+    let mut steps: u64 = 0;
+    loop {
+        if steps.is_multiple_of(STOP_POLL_STEPS) && stop() {
+            return Ok(None);
+        }
+        let obs = env.observation();
+        let batch = ObsBatch {
+            rgb: &obs.rgb,
+            target: &[obs.target],
+        };
+        let a = match mode {
+            EvalMode::Deterministic => policy.act_deterministic(&batch, &mut drive)?,
+            EvalMode::Sampled => policy.act(&batch)?,
+            EvalMode::Argmax => policy.act_greedy(&batch)?,
+        };
+        let action = Action {
+            translation: a.action[0],
+            bend: a.bend[0],
+        };
+        let step = env.step(&action, false)?;
+        steps += 1;
+        ret += step.reward as f64;
+        if step.terminated || step.truncated {
+            let metrics = match &step.episode {
+                Some(m) => *m,
+                None => env.episode_metrics(),
+            };
+            return Ok(Some(EvalEpisode {
+                seed,
+                return_: ret,
+                metrics,
+            }));
+        }
+    }
+}
+
+/// The reset seed of evaluation episode `k` (the same for every mode and every round).
+pub fn eval_seed(base: u64, k: u32) -> u64 {
+    episode_seed(base, u32::MAX, 0, k as u64)
+}
+
+/// Runs `episodes` episodes of the policy alone in `env` (whose colon is named `colon`).
+pub fn evaluate_in(
+    env: &mut Env,
+    colon: &str,
+    policy: &mut Policy,
     episodes: u32,
     seed: u64,
+    mode: EvalMode,
+    stop: &dyn Fn() -> bool,
 ) -> Result<EvalReport, ActorError> {
-    let mut env = Env::new(env_cfg.clone())?;
     let mut out = Vec::new();
+    let mut stopped = false;
     for k in 0..episodes {
-        let s = episode_seed(seed, u32::MAX, 0, k as u64);
-        env.reset(s);
-        let mut ret = 0.0;
-        loop {
-            let obs = env.observation();
-            let a = policy.act_greedy(&ObsBatch {
-                rgb: &obs.rgb,
-                target: &[obs.target],
-            })?;
-            let action = Action {
-                translation: a.action[0],
-                bend: a.bend[0],
-            };
-            let step = env.step(&action, false)?;
-            ret += step.reward as f64;
-            if step.terminated || step.truncated {
-                let metrics = step.episode.unwrap_or_else(|| env.episode_metrics());
-                out.push(EvalEpisode {
-                    seed: s,
-                    return_: ret,
-                    metrics,
-                });
+        match run_episode(env, policy, mode, eval_seed(seed, k), stop)? {
+            Some(e) => out.push(e),
+            None => {
+                stopped = true;
                 break;
             }
         }
     }
     Ok(EvalReport {
-        colon: format!("{:?}", env_cfg.colon),
-        policy: "greedy",
+        colon: colon.to_string(),
+        mode,
+        summary: EvalSummary::of(&out),
         episodes: out,
+        stopped,
     })
 }
 
+/// Runs `episodes` episodes on the colon of `env_cfg`, never stopping early.
+pub fn evaluate(
+    policy: &mut Policy,
+    env_cfg: &EnvConfig,
+    episodes: u32,
+    seed: u64,
+    mode: EvalMode,
+) -> Result<EvalReport, ActorError> {
+    let mut env = Env::new(env_cfg.clone())?;
+    let colon = format!("{:?}", env_cfg.colon);
+    evaluate_in(&mut env, &colon, policy, episodes, seed, mode, &|| false)
+}
+
 /// The per-segment table: ATE mean (std) in mm, Security, Jerk in mm/s^3, collisions, over all
-/// episodes (segment figures averaged over the episodes that visited the segment).
+/// episodes (segment figures averaged over the episodes that visited the segment), then the
+/// summary line.
 pub fn table(report: &EvalReport) -> String {
     let mut s = format!(
         "{:<11} {:>8} {:>16} {:>9} {:>12} {:>10}\n",
@@ -108,17 +288,78 @@ pub fn table(report: &EvalReport) -> String {
             mean(&|m| m.collisions as f64),
         ));
     }
-    let ok = report.episodes.iter().filter(|e| e.metrics.success).count();
-    let prog = report
-        .episodes
-        .iter()
-        .map(|e| e.metrics.progress)
-        .sum::<f64>()
-        / report.episodes.len().max(1) as f64;
+    let m = &report.summary;
     s.push_str(&format!(
-        "success {ok}/{} episodes, mean progress {:.1}%\n",
-        report.episodes.len(),
-        100.0 * prog
+        "{} policy alone: success {}/{} episodes ({:.0}%), mean progress {:.1}%, ATE {:.2} mm, S {:.3}, Jerk {:.2} mm/s^3, {} collisions\n",
+        report.mode,
+        m.successes,
+        m.episodes,
+        100.0 * m.success_rate,
+        100.0 * m.mean_progress,
+        m.mean_ate_mm,
+        m.mean_security,
+        m.mean_jerk_mm_s3,
+        m.collisions,
     ));
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hippo_sim::metrics::SegmentMetrics;
+
+    fn ep(success: bool, progress: f64, ate_m: f64, security: f64, collisions: u32) -> EvalEpisode {
+        let total = SegmentMetrics {
+            steps: 10,
+            ate_m,
+            security,
+            jerk_m_per_s3: 0.002,
+            collisions,
+            ..Default::default()
+        };
+        EvalEpisode {
+            seed: 0,
+            return_: 0.0,
+            metrics: EpisodeMetrics {
+                total,
+                per_segment: Default::default(),
+                success,
+                progress,
+                length_steps: 100,
+            },
+        }
+    }
+
+    #[test]
+    fn summary_averages_hand_values() {
+        let eps = [
+            ep(true, 1.0, 0.002, 0.9, 1),
+            ep(false, 0.5, 0.004, 0.5, 3),
+            ep(false, 0.0, 0.003, 0.7, 0),
+            ep(true, 0.9, 0.003, 0.8, 0),
+        ];
+        let s = EvalSummary::of(&eps);
+        assert_eq!((s.episodes, s.successes, s.collisions), (4, 2, 4));
+        assert_eq!(s.success_rate, 0.5);
+        assert!((s.mean_progress - 0.6).abs() < 1e-12);
+        assert!((s.mean_ate_mm - 3.0).abs() < 1e-12);
+        assert!((s.mean_security - 0.725).abs() < 1e-12);
+        assert!((s.mean_jerk_mm_s3 - 2.0).abs() < 1e-12);
+        assert_eq!(s.mean_length_steps, 100.0);
+        assert_eq!(EvalSummary::of(&[]), EvalSummary::default());
+    }
+
+    #[test]
+    fn modes_parse_and_print() {
+        for m in [EvalMode::Deterministic, EvalMode::Sampled, EvalMode::Argmax] {
+            assert_eq!(m.name().parse::<EvalMode>(), Ok(m));
+        }
+        assert!("greedy".parse::<EvalMode>().is_err());
+        assert_eq!(EvalMode::default(), EvalMode::Deterministic);
+        assert_eq!(
+            serde_json::to_string(&EvalMode::Sampled).unwrap(),
+            "\"sampled\""
+        );
+    }
 }

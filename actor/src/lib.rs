@@ -11,6 +11,7 @@ pub mod chunker;
 pub mod config;
 pub mod error;
 pub mod eval;
+pub mod evaluator;
 pub mod intervention;
 pub mod metrics;
 pub mod outbox;

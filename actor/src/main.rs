@@ -1,4 +1,5 @@
-//! `hippo-actor`: one actor process of a run, or (`--eval`) an evaluation of a checkpoint.
+//! `hippo-actor`: one actor process of a run, (`--eval`) an evaluation of a checkpoint, or
+//! (`--evaluator`) the run's evaluator of the policy alone during training.
 
 use std::path::PathBuf;
 
@@ -6,6 +7,8 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 
 use hippo_actor::actor::{self, ActorSetup};
+use hippo_actor::eval::{EvalFile, EvalMode};
+use hippo_actor::evaluator::{self, EvaluatorMetrics, EvaluatorSetup};
 use hippo_actor::metrics::ActorMetrics;
 use hippo_actor::{ActorConfig, eval};
 use hippo_proto::config::{self, AlgoConfig, RunConfig};
@@ -13,6 +16,26 @@ use hippo_proto::metrics::MetricsServer;
 use hippo_proto::transport::{Transport, TransportMetrics, TransportOptions};
 use hippo_sim::env::{ColonSpec, EnvConfig};
 use hippo_sim::supervisor::SupervisorConfig;
+
+/// `--eval-mode`: one mode, or `both` (deterministic, then sampled).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum ModeArg {
+    Deterministic,
+    Sampled,
+    Argmax,
+    Both,
+}
+
+impl ModeArg {
+    fn modes(self) -> Vec<EvalMode> {
+        match self {
+            ModeArg::Deterministic => vec![EvalMode::Deterministic],
+            ModeArg::Sampled => vec![EvalMode::Sampled],
+            ModeArg::Argmax => vec![EvalMode::Argmax],
+            ModeArg::Both => vec![EvalMode::Deterministic, EvalMode::Sampled],
+        }
+    }
+}
 
 #[derive(Debug, Parser)]
 #[command(
@@ -53,12 +76,38 @@ struct Cli {
     /// Colon preset to evaluate on (1, 2, 3).
     #[arg(long, default_value_t = 3)]
     colon: u8,
-    /// Evaluation episodes.
+    /// Evaluation episodes (--eval: per mode; --evaluator: per colon and round).
     #[arg(long, default_value_t = 3)]
     episodes: u32,
-    /// Write the evaluation as JSON here.
+    /// How --eval turns the policy into actions: deterministic (tanh(mean), bend by error
+    /// diffusion), sampled (the stochastic training policy, seeded), argmax (most likely bend),
+    /// both (deterministic, then sampled; both reports in the one --report file).
+    #[arg(long, value_enum, default_value_t = ModeArg::Deterministic)]
+    eval_mode: ModeArg,
+    /// Write the evaluation as JSON here ({"checkpoint", "colon", "reports": [one per mode]}).
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Run as the run's evaluator: every --eval-interval-s, deterministic episodes of the newest
+    /// weights with no supervisor on colons 1 and 3; sends no chunks.
+    #[arg(long)]
+    evaluator: bool,
+    /// Seconds between the evaluator's rounds on the run's clock (0: no rounds).
+    #[arg(long, default_value_t = 180.0)]
+    eval_interval_s: f64,
+    /// The evaluator appends one JSON line per episode here.
+    #[arg(long)]
+    eval_log: Option<PathBuf>,
+    /// When the run started, Unix time in seconds (the launcher's clock: intervention schedule,
+    /// evaluator rounds). Default: this process's start.
+    #[arg(long)]
+    run_started_unix_s: Option<f64>,
+    /// The run's planned duration, s (the intervention schedule's horizon). Default: none.
+    #[arg(long)]
+    run_duration_s: Option<f64>,
+    /// Training actors in the run (the run-wide intervention budget is split over their envs).
+    /// Default: 1.
+    #[arg(long)]
+    run_actors: Option<u32>,
 }
 
 struct Sections {
@@ -103,8 +152,21 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     let mut s = load(&cli)?;
+    for (flag, v) in [
+        ("--run-started-unix-s", cli.run_started_unix_s),
+        ("--run-duration-s", cli.run_duration_s),
+    ] {
+        if let Some(x) = v
+            && !(x.is_finite() && x >= 0.0)
+        {
+            bail!("{flag} must be a finite number >= 0 (got {x})");
+        }
+    }
     if cli.eval {
         return run_eval(&cli, &mut s);
+    }
+    if cli.evaluator {
+        return run_evaluator(&cli, s);
     }
     if cli.actor_id as usize >= hippo_proto::transport::spec::MAX_ACTORS {
         bail!(
@@ -148,6 +210,9 @@ fn main() -> Result<()> {
         transport: s.transport,
         episode_log: cli.episode_log.clone(),
         max_steps_per_env: cli.max_steps,
+        run_started_unix_s: cli.run_started_unix_s,
+        run_duration_s: cli.run_duration_s,
+        run_actors: cli.run_actors,
     };
     let summary = match actor::run(&setup, &transport, &metrics) {
         Ok(s) => s,
@@ -191,18 +256,86 @@ fn run_eval(cli: &Cli, s: &mut Sections) -> Result<()> {
         return Ok(());
     }
     hippo_learner::model::set_threads(s.actor.torch_threads as usize);
-    let policy = hippo_learner::model::policy::Policy::from_weights(&weights, tch::Device::Cpu, 0)?;
-    let report = eval::evaluate(&policy, &s.sim, cli.episodes, s.actor.seed)?;
-    print!(
-        "evaluation on colon {} ({} episodes, greedy policy):\n{}",
-        cli.colon,
-        cli.episodes,
-        eval::table(&report)
-    );
+    // The sampled mode's RNG is seeded from the run's seed: the same checkpoint and config give
+    // the same report.
+    let rng_seed = hippo_actor::seeds::episode_seed(s.actor.seed, u32::MAX, u32::MAX, 0);
+    let mut policy =
+        hippo_learner::model::policy::Policy::from_weights(&weights, tch::Device::Cpu, rng_seed)?;
+    let mut reports = Vec::new();
+    for mode in cli.eval_mode.modes() {
+        let report = eval::evaluate(&mut policy, &s.sim, cli.episodes, s.actor.seed, mode)?;
+        print!(
+            "evaluation on colon {} ({} episodes, {mode} policy alone):\n{}",
+            cli.colon,
+            cli.episodes,
+            eval::table(&report)
+        );
+        reports.push(report);
+    }
     if let Some(p) = &cli.report {
-        std::fs::write(p, serde_json::to_string_pretty(&report)?)
+        let file = EvalFile {
+            checkpoint: ckpt.display().to_string(),
+            colon: cli.colon,
+            reports,
+        };
+        std::fs::write(p, serde_json::to_string_pretty(&file)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
+    Ok(())
+}
+
+fn run_evaluator(cli: &Cli, s: Sections) -> Result<()> {
+    if !(cli.eval_interval_s.is_finite() && cli.eval_interval_s >= 0.0) {
+        bail!(
+            "--eval-interval-s must be a finite number >= 0 (got {})",
+            cli.eval_interval_s
+        );
+    }
+    if cli.check {
+        for id in evaluator::DURING_COLONS {
+            ColonSpec::Preset { id }
+                .build()
+                .with_context(|| format!("colon {id}"))?;
+        }
+        println!("config ok");
+        return Ok(());
+    }
+    // One thread each: the evaluator shares the machine with the training it measures (the
+    // launcher also starts it niced).
+    hippo_learner::model::set_threads(1);
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build_global()
+        .context("rayon pool")?;
+    let registry = prometheus::Registry::new();
+    let metrics = EvaluatorMetrics::register(&registry)?;
+    let tmetrics = TransportMetrics::register(&registry)?;
+    let server = MetricsServer::start(registry.clone(), &s.run.metrics_host, cli.metrics_port)?;
+    tracing::info!("metrics on http://{}/metrics", server.local_addr());
+    let transport = Transport::new(&s.run, "evaluator", s.transport.clone(), tmetrics)?;
+    // iceoryx2 registers its SIGTERM handler on the first query of the flag: query it now so a
+    // stop from here on ends the evaluator cleanly (and removes its shared memory).
+    let _ = transport.termination_requested();
+    let setup = EvaluatorSetup {
+        run: s.run,
+        env: s.sim,
+        interval_s: cli.eval_interval_s,
+        episodes: cli.episodes,
+        colons: evaluator::DURING_COLONS.to_vec(),
+        seed: s.actor.seed,
+        first_weights_timeout_s: s.actor.first_weights_timeout_s,
+        log: cli.eval_log.clone(),
+        run_started_unix_s: cli.run_started_unix_s,
+    };
+    let summary = evaluator::run(&setup, &transport, &metrics)?;
+    println!(
+        "{}",
+        serde_json::json!({
+            "evaluator_rounds": summary.rounds,
+            "episodes": summary.episodes,
+            "last_version": summary.last_version,
+        })
+    );
     Ok(())
 }
 

@@ -12,6 +12,21 @@ pub struct ActorMetrics {
     pub episodes: IntCounter,
     pub successes: IntCounter,
     pub intervention_steps: IntCounter,
+    /// Steps on which the supervisor would have been in control had it been allowed (counted
+    /// also after its budget is spent or its schedule reached zero): the policy's need for help.
+    pub would_intervene_steps: IntCounter,
+    /// Episodes with no intervened step, and those of them that reached the cecum: the policy's
+    /// own successes during training (the others were helped and are training data only).
+    pub unassisted_episodes: IntCounter,
+    pub unassisted_successes: IntCounter,
+    /// Takeover onsets the supervisor was not allowed to execute (flagged `SHADOW_ONSET`).
+    pub shadow_onsets: IntCounter,
+    /// The schedule's probability that a takeover onset is executed now.
+    pub takeover_probability: Gauge,
+    /// Reward of the progress term (newly reached arc length), summed.
+    pub progress_reward: Counter,
+    /// Steps per chunk made (T = 16 is full length; shorter ones end an episode).
+    pub chunk_length: Histogram,
     pub takeovers: IntCounter,
     pub chunks_sent: IntCounter,
     pub chunks_made: IntCounter,
@@ -94,6 +109,45 @@ impl ActorMetrics {
                 r,
                 "hippo_actor_intervention_steps_total",
                 "Steps under a takeover (M_t = 1)",
+            )?,
+            would_intervene_steps: c(
+                r,
+                "hippo_actor_would_intervene_steps_total",
+                "Steps the supervisor would have controlled, allowed or not",
+            )?,
+            unassisted_episodes: c(
+                r,
+                "hippo_actor_unassisted_episodes_total",
+                "Episodes with no intervened step",
+            )?,
+            unassisted_successes: c(
+                r,
+                "hippo_actor_unassisted_successes_total",
+                "Episodes with no intervened step that reached the cecum",
+            )?,
+            shadow_onsets: c(
+                r,
+                "hippo_actor_shadow_onsets_total",
+                "Takeover onsets the supervisor was not allowed to execute",
+            )?,
+            takeover_probability: g(
+                r,
+                "hippo_actor_takeover_probability",
+                "Probability the schedule executes a takeover onset now",
+            )?,
+            progress_reward: {
+                let m = Counter::new(
+                    "hippo_actor_progress_reward_total",
+                    "Reward of the progress term, summed",
+                )?;
+                r.register(Box::new(m.clone()))?;
+                m
+            },
+            chunk_length: hist(
+                r,
+                "hippo_actor_chunk_length",
+                "Steps per chunk made",
+                vec![1.0, 2.0, 4.0, 8.0, 12.0, 15.0, 16.0],
             )?,
             takeovers: c(r, "hippo_actor_takeovers_total", "Takeover onsets")?,
             chunks_sent: c(

@@ -14,8 +14,12 @@ pub struct PolicyChoice {
     pub bend: u8,
     /// Joint log-probability of (u, bend).
     pub logp: f32,
+    /// The bend's part of `logp`.
+    pub logp_bend: f32,
     /// V(s_t).
     pub value: f32,
+    /// V^A(s_t), the agent-only value head.
+    pub value_agent: f32,
 }
 
 impl PolicyChoice {
@@ -35,11 +39,21 @@ pub fn fill_before(rec: &mut StepRecord, rgb: &[u8], target: [f32; 4], choice: &
     rec.policy_translation_raw = choice.raw;
     rec.policy_bend = choice.bend;
     rec.policy_logp = choice.logp;
+    rec.policy_logp_bend = choice.logp_bend.min(0.0);
     rec.value = choice.value;
+    rec.value_agent = choice.value_agent;
 }
 
 /// Writes the parts known after the step: executed action, human action, reward, flags, safety.
-pub fn fill_after(rec: &mut StepRecord, human: Option<&Action>, onset: bool, step: &Step) {
+/// `shadow_onset`: the supervisor would have started a takeover here but was not allowed to
+/// (ignored on a human step).
+pub fn fill_after(
+    rec: &mut StepRecord,
+    human: Option<&Action>,
+    onset: bool,
+    shadow_onset: bool,
+    step: &Step,
+) {
     let info = &step.info;
     rec.exec_translation = info.executed.translation.map(|v| v.clamp(-1.0, 1.0));
     rec.exec_bend = info.executed.bend;
@@ -62,6 +76,8 @@ pub fn fill_after(rec: &mut StepRecord, human: Option<&Action>, onset: bool, ste
         if onset {
             f |= flags::RPA_ONSET;
         }
+    } else if shadow_onset {
+        f |= flags::SHADOW_ONSET;
     }
     if step.terminated {
         f |= flags::TERMINATED;

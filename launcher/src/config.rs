@@ -28,6 +28,11 @@ pub struct LaunchConfig {
     pub eval_colon: u8,
     /// Episodes of the final evaluation; 0 skips it. Default 3.
     pub eval_episodes: u32,
+    /// Seconds between the evaluator's rounds of the policy alone during training (no
+    /// supervisor, deterministic policy, colons 1 and 3); 0 starts no evaluator. Default 180.
+    pub eval_interval_s: f64,
+    /// Episodes per colon in each of those rounds; 0 starts no evaluator. Default 1.
+    pub eval_episodes_during: u32,
     /// Folder that holds one sub-folder per run. Default "runs".
     pub runs_dir: String,
 }
@@ -45,6 +50,8 @@ impl Default for LaunchConfig {
             prometheus: true,
             eval_colon: 3,
             eval_episodes: 3,
+            eval_interval_s: 180.0,
+            eval_episodes_during: 1,
             runs_dir: "runs".into(),
         }
     }
@@ -96,7 +103,19 @@ impl LaunchConfig {
                 "must be 1, 2 or 3",
             );
         }
+        if !(self.eval_interval_s >= 0.0 && self.eval_interval_s.is_finite()) {
+            return bad(
+                "launch.eval_interval_s",
+                self.eval_interval_s,
+                "must be >= 0 (0: no evaluation during training)",
+            );
+        }
         Ok(())
+    }
+
+    /// True when the run starts an evaluator of the policy alone.
+    pub fn evaluator_enabled(&self) -> bool {
+        self.eval_interval_s > 0.0 && self.eval_episodes_during > 0
     }
 
     /// Actor count after resolving 0 to the number of cores.
@@ -185,5 +204,29 @@ mod tests {
             ..Default::default()
         };
         assert!(c.validate().is_err());
+        for bad in [-1.0, f64::NAN, f64::INFINITY] {
+            let c = LaunchConfig {
+                eval_interval_s: bad,
+                ..Default::default()
+            };
+            assert!(c.validate().is_err(), "eval_interval_s {bad} accepted");
+        }
+    }
+
+    #[test]
+    fn evaluation_during_training_keys_parse_with_defaults() {
+        let d = LaunchConfig::default();
+        assert_eq!((d.eval_interval_s, d.eval_episodes_during), (180.0, 1));
+        assert!(d.evaluator_enabled());
+        let c: LaunchConfig =
+            toml::from_str("eval_interval_s = 60.0\neval_episodes_during = 2").unwrap();
+        assert_eq!((c.eval_interval_s, c.eval_episodes_during), (60.0, 2));
+        assert_eq!(c.duration_s, 900.0, "unset keys keep their defaults");
+        let off: LaunchConfig = toml::from_str("eval_interval_s = 0.0").unwrap();
+        off.validate().unwrap();
+        assert!(!off.evaluator_enabled());
+        let off: LaunchConfig = toml::from_str("eval_episodes_during = 0").unwrap();
+        assert!(!off.evaluator_enabled());
+        assert!(toml::from_str::<LaunchConfig>("eval_intervals = 1.0").is_err());
     }
 }

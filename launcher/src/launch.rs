@@ -8,8 +8,9 @@ use thiserror::Error;
 
 use hippo_proto::config::{self, ConfigError, RunConfig};
 
+use crate::bench::{self, BenchError, LearningInputs, SeriesPoint};
 use crate::config::{LaunchConfig, apply_override};
-use crate::plan::{self, ProcSpec, Role, RunDir};
+use crate::plan::{self, ProcSpec, Role, RunClock, RunDir};
 use crate::progress::Snapshot;
 use crate::supervise::{Backoff, Managed, SuperviseError, stop_rank};
 use crate::{ports, prometheus, scrape, signals};
@@ -35,6 +36,8 @@ pub enum LaunchError {
     },
     #[error("the run stopped because {0}")]
     Aborted(String),
+    #[error("learning bench: {0}")]
+    Bench(#[from] BenchError),
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> LaunchError + '_ {
@@ -53,6 +56,11 @@ pub struct LaunchRequest {
     pub resume: Option<PathBuf>,
     pub bench: bool,
     pub eval: bool,
+    /// After the run, evaluate the final checkpoint with the policy alone on colons 1 and 3,
+    /// deterministic and sampled, and assemble the learning bench's JSON.
+    pub learning_bench: bool,
+    /// Episodes per colon and mode of the learning bench's evaluation.
+    pub bench_episodes: u32,
 }
 
 /// Figures of a finished run.
@@ -67,6 +75,10 @@ pub struct RunOutcome {
     pub actors: u32,
     pub restarts: Vec<(String, u32)>,
     pub shm_leftovers: Vec<String>,
+    /// Counters at every progress scrape (from a zero point at the start to the end).
+    pub series: Vec<SeriesPoint>,
+    /// The learning bench's JSON, when asked for.
+    pub learning_bench: Option<serde_json::Value>,
 }
 
 /// Loads the config, applies the overrides and checks every section the launcher owns.
@@ -81,7 +93,33 @@ pub fn effective_config(
     launch.validate()?;
     let run: RunConfig = config::section(&table, "run")?;
     run.validate()?;
+    anneal_over_the_run(&mut table, &launch);
     Ok((table, launch, run))
+}
+
+/// Prioritized replay's importance exponent beta_IS should reach 1 at the end of the run, which
+/// only the launcher knows: when `learner.beta_is_anneal_s` is 0 (its default: "no duration
+/// given") and the run has a planned duration, the learner anneals over that duration.
+fn anneal_over_the_run(table: &mut toml::Table, launch: &LaunchConfig) {
+    if launch.duration_s <= 0.0 {
+        return;
+    }
+    let learner = table
+        .entry("learner")
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    let Some(learner) = learner.as_table_mut() else {
+        return;
+    };
+    let set = learner
+        .get("beta_is_anneal_s")
+        .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+        .unwrap_or(0.0);
+    if set == 0.0 {
+        learner.insert(
+            "beta_is_anneal_s".into(),
+            toml::Value::Float(launch.duration_s),
+        );
+    }
 }
 
 /// Runs the binary with `--check` and turns a refusal into an error with its output.
@@ -125,7 +163,7 @@ fn scrape_all(host: &str, procs: &[Managed]) -> Snapshot {
         }
         match scrape::fetch(host, port, Duration::from_millis(500)).and_then(|t| scrape::parse(&t))
         {
-            Ok(samples) => snap.add(&scrape::totals(&samples)),
+            Ok(samples) => snap.add_samples(&samples),
             Err(e) => tracing::debug!(name = %m.spec.name, error = %e, "scrape failed"),
         }
     }
@@ -152,8 +190,17 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     .map_err(io(&run.config()))?;
 
     let actors = launch.actor_count();
+    // Ports: replay, learner, prometheus, the actors, the evaluator.
     let port_list =
-        ports::free_ports(&host, actors as usize + 3).map_err(io(Path::new("ports")))?;
+        ports::free_ports(&host, actors as usize + 4).map_err(io(Path::new("ports")))?;
+    let clock = RunClock {
+        started_unix_s: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs_f64())
+            .unwrap_or(0.0),
+        duration_s: launch.duration_s,
+        actors,
+    };
     let mut specs = vec![
         plan::replay(&req.bin_dir, &run, port_list[0]),
         plan::learner(&req.bin_dir, &run, port_list[1], req.resume.as_deref()),
@@ -164,11 +211,27 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
             &run,
             port_list[3 + i as usize],
             i,
+            &clock,
+        ));
+    }
+    if launch.evaluator_enabled() {
+        specs.push(plan::evaluator(
+            &req.bin_dir,
+            &run,
+            port_list[3 + actors as usize],
+            &clock,
+            launch.eval_interval_s,
+            launch.eval_episodes_during,
         ));
     }
     // Every binary checks the config and the files it names before anything starts; a refusal
-    // leaves no run folder behind.
-    for spec in specs.iter().take(3) {
+    // leaves no run folder behind. One actor stands for all of them.
+    let to_check = specs
+        .iter()
+        .enumerate()
+        .filter(|(k, s)| *k < 3 || s.role == Role::Evaluator)
+        .map(|(_, s)| s);
+    for spec in to_check {
         if let Err(e) = check(spec) {
             let _ = std::fs::remove_dir_all(&run.root);
             return Err(e);
@@ -216,6 +279,7 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
         Some((t0, Snapshot::default()))
     };
     let mut last = Snapshot::default();
+    let mut series = vec![SeriesPoint::default()];
     let mut abort: Option<String> = None;
 
     while !signals::stop_requested() && abort.is_none() {
@@ -227,6 +291,11 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
             if let Some(status) = m.poll_exit() {
                 let delay = match m.schedule_restart(backoff, launch.max_restarts) {
                     Ok(d) => d,
+                    // The evaluator only measures: giving up on it must not end the training.
+                    Err(e) if m.spec.role == Role::Evaluator => {
+                        println!("{e}; the run goes on without evaluation during training");
+                        continue;
+                    }
                     Err(e) => {
                         abort = Some(e.to_string());
                         break;
@@ -262,7 +331,9 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
         }
         if now >= next_progress {
             let snap = scrape_all(&host, &procs);
-            println!("{}", snap.line(now.duration_since(t0).as_secs_f64(), &last));
+            let t = now.duration_since(t0).as_secs_f64();
+            println!("{}", snap.line(t, &last));
+            series.push(SeriesPoint::of(t, &snap));
             last = snap;
             next_progress = now + Duration::from_secs_f64(launch.progress_interval_s);
         }
@@ -278,6 +349,10 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     } else {
         end
     };
+    series.push(SeriesPoint::of(
+        end_time.duration_since(t0).as_secs_f64(),
+        &end,
+    ));
 
     // Orderly stop: learner (checkpoint), actors, replay (snapshot), prometheus.
     procs.sort_by_key(|m| stop_rank(m.spec.role));
@@ -288,7 +363,7 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
         }
     }
     let (start_time, start) = start_snap.unwrap_or((t0, Snapshot::default()));
-    let outcome = RunOutcome {
+    let mut outcome = RunOutcome {
         run_dir: run.root.clone(),
         wall_s: end_time.duration_since(t0).as_secs_f64(),
         window_s: end_time.duration_since(start_time).as_secs_f64().max(1e-9),
@@ -300,14 +375,92 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
             .map(|m| (m.spec.name.clone(), m.restarts))
             .collect(),
         shm_leftovers: shm_leftovers(&run_cfg.run_id),
+        series,
+        learning_bench: None,
     };
     if let Some(why) = abort {
         return Err(LaunchError::Aborted(why));
     }
-    if req.eval && launch.eval_episodes > 0 {
+    if req.learning_bench {
+        let v = learning_bench(req, &run, &outcome)?;
+        let path = run.learning_bench();
+        std::fs::write(&path, format!("{v:#}\n")).map_err(io(&path))?;
+        outcome.learning_bench = Some(v);
+    } else if req.eval && launch.eval_episodes > 0 {
         evaluate(req, &run, &launch)?;
     }
     Ok(outcome)
+}
+
+/// Runs `hippo-actor --eval` on the newest checkpoint.
+fn run_eval(
+    req: &LaunchRequest,
+    run: &RunDir,
+    colon: u8,
+    episodes: u32,
+    mode: &str,
+    report: &Path,
+) -> Result<(), LaunchError> {
+    let ckpt = run.latest_checkpoint();
+    let prog = req.bin_dir.join("hippo-actor");
+    let status = Command::new(&prog)
+        .args(plan::eval_args(run, &ckpt, colon, episodes, mode, report))
+        .status()
+        .map_err(io(&prog))?;
+    if !status.success() {
+        return Err(LaunchError::Aborted(format!(
+            "evaluation on colon {colon} failed ({status})"
+        )));
+    }
+    Ok(())
+}
+
+/// The learning bench after the run: the final checkpoint with the policy alone on colons 1
+/// and 3, deterministic then sampled, and the training-time figures to compare them with.
+fn learning_bench(
+    req: &LaunchRequest,
+    run: &RunDir,
+    outcome: &RunOutcome,
+) -> Result<serde_json::Value, LaunchError> {
+    let ckpt = run.latest_checkpoint();
+    if !ckpt.exists() {
+        return Err(LaunchError::Aborted(format!(
+            "the learning bench has no checkpoint to evaluate ({} is missing)",
+            ckpt.display()
+        )));
+    }
+    let mut eval = std::collections::BTreeMap::new();
+    for colon in [1u8, 3] {
+        println!(
+            "learning bench: evaluating {} on colon {colon} ({} episodes, deterministic and sampled, no supervisor)",
+            ckpt.display(),
+            req.bench_episodes
+        );
+        let report = run.bench_eval_report(colon);
+        run_eval(req, run, colon, req.bench_episodes, "both", &report)?;
+        let text = std::fs::read_to_string(&report).map_err(io(&report))?;
+        eval.insert(colon, bench::read_eval_file(&text)?);
+    }
+    // Training episodes of the last quarter: those acted by a version published after 3/4 of
+    // the run.
+    let from_version = bench::version_at(&outcome.series, 0.75 * outcome.wall_s).unwrap_or(0.0);
+    let mut text = String::new();
+    for a in 0..outcome.actors {
+        match std::fs::read_to_string(run.episode_log(a)) {
+            Ok(t) => text.push_str(&t),
+            Err(e) => tracing::warn!(actor = a, error = %e, "no episode log"),
+        }
+        text.push('\n');
+    }
+    let tail = bench::training_tail(text.lines(), from_version);
+    Ok(bench::learning_json(&LearningInputs {
+        wall_s: outcome.wall_s,
+        end: outcome.end.clone(),
+        series: outcome.series.clone(),
+        eval,
+        bench_episodes: req.bench_episodes,
+        tail,
+    }))
 }
 
 /// Evaluates the newest checkpoint on the test colon; its table goes to stdout.
@@ -323,20 +476,44 @@ fn evaluate(req: &LaunchRequest, run: &RunDir, launch: &LaunchConfig) -> Result<
         launch.eval_colon,
         launch.eval_episodes
     );
-    let prog = req.bin_dir.join("hippo-actor");
-    let status = Command::new(&prog)
-        .args(plan::eval_args(
-            run,
-            &ckpt,
-            launch.eval_colon,
-            launch.eval_episodes,
-        ))
-        .status()
-        .map_err(io(&prog))?;
-    if !status.success() {
-        return Err(LaunchError::Aborted(format!(
-            "evaluation failed ({status})"
-        )));
+    run_eval(
+        req,
+        run,
+        launch.eval_colon,
+        launch.eval_episodes,
+        "deterministic",
+        &run.eval_report(),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn launch(duration_s: f64) -> LaunchConfig {
+        LaunchConfig {
+            duration_s,
+            ..LaunchConfig::default()
+        }
     }
-    Ok(())
+
+    #[test]
+    fn beta_is_anneals_over_the_planned_run_unless_set() {
+        // Unset (0): the run's duration.
+        let mut t = config::parse_table("[learner]\nbeta_is_anneal_s = 0.0\n").unwrap();
+        anneal_over_the_run(&mut t, &launch(900.0));
+        assert_eq!(t["learner"]["beta_is_anneal_s"].as_float(), Some(900.0));
+        // No [learner] section at all: the same.
+        let mut t = toml::Table::new();
+        anneal_over_the_run(&mut t, &launch(300.0));
+        assert_eq!(t["learner"]["beta_is_anneal_s"].as_float(), Some(300.0));
+        // Set by the user: kept.
+        let mut t = config::parse_table("[learner]\nbeta_is_anneal_s = 42.0\n").unwrap();
+        anneal_over_the_run(&mut t, &launch(900.0));
+        assert_eq!(t["learner"]["beta_is_anneal_s"].as_float(), Some(42.0));
+        // A run without a planned end: nothing to anneal over (the update count form is used).
+        let mut t = config::parse_table("[learner]\nbeta_is_anneal_s = 0.0\n").unwrap();
+        anneal_over_the_run(&mut t, &launch(0.0));
+        assert_eq!(t["learner"]["beta_is_anneal_s"].as_float(), Some(0.0));
+    }
 }

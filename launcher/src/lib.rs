@@ -3,11 +3,14 @@
 //! Starts the replay server, the learner and N actors (and Prometheus when it is installed),
 //! each with its log under `runs/<run-id>/`; restarts crashed processes with back-off; prints
 //! progress scraped from the processes' own `/metrics`; stops everything in order on Ctrl-C,
-//! SIGTERM or the end of the run's time; then evaluates the last checkpoint.
+//! SIGTERM or the end of the run's time; then evaluates the last checkpoint. An evaluator
+//! process measures the policy alone during training; `--learning-bench` ([`bench`]) evaluates
+//! the final checkpoint alone on colons 1 and 3 and prints one JSON object.
 //!
 //! It knows the other binaries only by their command lines and metric names: no library of
 //! theirs is linked, so the launcher stays small and builds without libtorch.
 
+pub mod bench;
 pub mod config;
 pub mod launch;
 pub mod plan;

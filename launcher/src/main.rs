@@ -21,6 +21,14 @@ struct Cli {
     /// Run for the configured time and print throughput figures as one JSON line at the end.
     #[arg(long)]
     bench: bool,
+    /// Train as configured (default: HI-PPO on colon 1, launch.duration_s), then evaluate the
+    /// final checkpoint with the policy alone (no supervisor) on colons 1 and 3, deterministic
+    /// and sampled; the last stdout line is one JSON object (also runs/<id>/learning_bench.json).
+    #[arg(long, conflicts_with = "bench")]
+    learning_bench: bool,
+    /// Episodes per colon and mode of the learning bench's evaluation.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
+    bench_episodes: u32,
     /// Override a config value: section.key=value (repeatable).
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     set: Vec<String>,
@@ -80,21 +88,32 @@ fn main() -> Result<()> {
         resume: cli.resume,
         bench: cli.bench,
         eval: !cli.no_eval && !cli.bench,
+        learning_bench: cli.learning_bench,
+        bench_episodes: cli.bench_episodes,
     };
     let out = launch::run(&req)?;
     let e = &out.end;
+    // Assisted training episodes are never reported as plain "success": the supervisor helped.
     println!(
-        "summary: {:.0}s, {} actors, {:.0} env steps, {:.0} updates (policy v{:.0}), {:.0} episodes, success {:.1}%, interventions {:.1}% of steps; run folder {}",
+        "summary: {:.0}s, {} actors, {:.0} env steps, {:.0} updates (policy v{:.0}), {:.0} training episodes \
+         ({:.1}% reached the cecum, supervisor help included), {:.0} unassisted (success {:.1}%), \
+         interventions {:.1}% of steps, would-intervene {:.1}% of steps; run folder {}",
         out.wall_s,
         out.actors,
         e.env_steps,
         e.updates,
         e.version,
         e.episodes,
-        100.0 * e.success_rate(),
+        100.0 * e.assisted_success_rate(),
+        e.unassisted_episodes,
+        100.0 * e.unassisted_success_rate(),
         100.0 * e.intervention_fraction(),
+        100.0 * e.would_intervene_fraction(),
         out.run_dir.display()
     );
+    if let Some(t) = e.eval_text() {
+        println!("evaluation during training (last round): {t}");
+    }
     for (name, n) in out.restarts.iter().filter(|(_, n)| *n > 0) {
         println!("restarts: {name} {n}");
     }
@@ -105,6 +124,9 @@ fn main() -> Result<()> {
     }
     if cli.bench {
         println!("{}", bench_json(&out));
+    }
+    if let Some(v) = &out.learning_bench {
+        println!("{v}");
     }
     Ok(())
 }

@@ -11,6 +11,9 @@ pub enum Role {
     Replay,
     Learner,
     Actor(u32),
+    /// The policy-alone evaluator during training (`hippo-actor --evaluator`): not a training
+    /// actor, sends no chunks.
+    Evaluator,
     Prometheus,
 }
 
@@ -24,7 +27,23 @@ pub struct ProcSpec {
     pub log: PathBuf,
     /// Port of its `/metrics`, when it serves one.
     pub metrics_port: Option<u16>,
+    /// Niceness added at start (0: the launcher's own priority).
+    pub nice: i32,
 }
+
+/// The run's clock and size as the actors' intervention schedule needs them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunClock {
+    /// When the run started, Unix time, s.
+    pub started_unix_s: f64,
+    /// Planned duration, s; 0 (until Ctrl-C) passes no duration.
+    pub duration_s: f64,
+    /// Training actors in the run.
+    pub actors: u32,
+}
+
+/// The niceness of the evaluator: it measures the training and must not slow it down.
+pub const EVALUATOR_NICE: i32 = 10;
 
 /// The files of one run, all under `runs/<run-id>/`.
 #[derive(Debug, Clone)]
@@ -58,6 +77,18 @@ impl RunDir {
     pub fn eval_report(&self) -> PathBuf {
         self.root.join("eval.json")
     }
+    /// The evaluator's log: one JSON line per policy-alone episode during training.
+    pub fn eval_during_log(&self) -> PathBuf {
+        self.root.join("eval_during.jsonl")
+    }
+    /// The learning bench's evaluation of the final checkpoint on `colon` (both modes).
+    pub fn bench_eval_report(&self, colon: u8) -> PathBuf {
+        self.root.join(format!("bench_eval_colon{colon}.json"))
+    }
+    /// The learning bench's figures (also the bench's last stdout line).
+    pub fn learning_bench(&self) -> PathBuf {
+        self.root.join("learning_bench.json")
+    }
 }
 
 fn s(p: &Path) -> String {
@@ -80,6 +111,7 @@ pub fn replay(bin: &Path, run: &RunDir, port: u16) -> ProcSpec {
         ],
         log: run.log("replay"),
         metrics_port: Some(port),
+        nice: 0,
     }
 }
 
@@ -106,27 +138,82 @@ pub fn learner(bin: &Path, run: &RunDir, port: u16, resume: Option<&Path>) -> Pr
         args,
         log: run.log("learner"),
         metrics_port: Some(port),
+        nice: 0,
     }
 }
 
+/// The run clock flags every actor-binary process gets (a restarted one keeps the run's start).
+fn clock_args(clock: &RunClock) -> Vec<String> {
+    // `{:?}` prints an f64 that parses back to the same value.
+    let mut a = vec![
+        "--run-started-unix-s".into(),
+        format!("{:?}", clock.started_unix_s),
+    ];
+    if clock.duration_s > 0.0 {
+        a.push("--run-duration-s".into());
+        a.push(format!("{:?}", clock.duration_s));
+    }
+    a
+}
+
 /// Actor `id`.
-pub fn actor(bin: &Path, run: &RunDir, port: u16, id: u32) -> ProcSpec {
+pub fn actor(bin: &Path, run: &RunDir, port: u16, id: u32, clock: &RunClock) -> ProcSpec {
+    let mut args = vec![
+        "--config".into(),
+        s(&run.config()),
+        "--metrics-port".into(),
+        port.to_string(),
+        "--actor-id".into(),
+        id.to_string(),
+        "--episode-log".into(),
+        s(&run.episode_log(id)),
+    ];
+    args.extend(clock_args(clock));
+    args.push("--run-actors".into());
+    args.push(clock.actors.to_string());
     ProcSpec {
         name: format!("actor{id}"),
         role: Role::Actor(id),
         program: bin.join("hippo-actor"),
-        args: vec![
-            "--config".into(),
-            s(&run.config()),
-            "--metrics-port".into(),
-            port.to_string(),
-            "--actor-id".into(),
-            id.to_string(),
-            "--episode-log".into(),
-            s(&run.episode_log(id)),
-        ],
+        args,
         log: run.log(&format!("actor{id}")),
         metrics_port: Some(port),
+        nice: 0,
+    }
+}
+
+/// The evaluator of the policy alone during training: a round of `episodes` deterministic
+/// episodes per colon every `interval_s` of the run's clock, niced.
+pub fn evaluator(
+    bin: &Path,
+    run: &RunDir,
+    port: u16,
+    clock: &RunClock,
+    interval_s: f64,
+    episodes: u32,
+) -> ProcSpec {
+    let mut args = vec![
+        "--config".into(),
+        s(&run.config()),
+        "--evaluator".into(),
+        "--metrics-port".into(),
+        port.to_string(),
+        "--eval-interval-s".into(),
+        format!("{interval_s:?}"),
+        "--episodes".into(),
+        episodes.to_string(),
+        "--eval-log".into(),
+        s(&run.eval_during_log()),
+    ];
+    args.extend(clock_args(clock));
+    ProcSpec {
+        name: "evaluator".into(),
+        role: Role::Evaluator,
+        program: bin.join("hippo-actor"),
+        args,
+        log: run.log("evaluator"),
+        metrics_port: Some(port),
+        nice: EVALUATOR_NICE,
     }
 }
 
@@ -137,8 +224,16 @@ pub fn check_args(spec: &ProcSpec) -> Vec<String> {
     a
 }
 
-/// The final evaluation of `checkpoint` on `colon`.
-pub fn eval_args(run: &RunDir, checkpoint: &Path, colon: u8, episodes: u32) -> Vec<String> {
+/// An evaluation of `checkpoint` on `colon` in `mode` (deterministic, sampled, argmax, both),
+/// written to `report`.
+pub fn eval_args(
+    run: &RunDir,
+    checkpoint: &Path,
+    colon: u8,
+    episodes: u32,
+    mode: &str,
+    report: &Path,
+) -> Vec<String> {
     vec![
         "--config".into(),
         s(&run.config()),
@@ -149,7 +244,81 @@ pub fn eval_args(run: &RunDir, checkpoint: &Path, colon: u8, episodes: u32) -> V
         colon.to_string(),
         "--episodes".into(),
         episodes.to_string(),
+        "--eval-mode".into(),
+        mode.into(),
         "--report".into(),
-        s(&run.eval_report()),
+        s(report),
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn value_of<'a>(args: &'a [String], flag: &str) -> Option<&'a str> {
+        let i = args.iter().position(|a| a == flag)?;
+        args.get(i + 1).map(String::as_str)
+    }
+
+    #[test]
+    fn actors_get_the_run_clock_and_the_evaluator_is_niced() {
+        let run = RunDir {
+            root: PathBuf::from("runs/r1"),
+        };
+        let clock = RunClock {
+            started_unix_s: 1_700_000_000.25,
+            duration_s: 900.0,
+            actors: 3,
+        };
+        let a = actor(Path::new("bin"), &run, 9200, 1, &clock);
+        assert_eq!(
+            value_of(&a.args, "--run-started-unix-s"),
+            Some("1700000000.25")
+        );
+        assert_eq!(value_of(&a.args, "--run-duration-s"), Some("900.0"));
+        assert_eq!(value_of(&a.args, "--run-actors"), Some("3"));
+        assert_eq!(a.nice, 0);
+        // Until Ctrl-C: no planned duration to pass.
+        let open = RunClock {
+            duration_s: 0.0,
+            ..clock
+        };
+        let a = actor(Path::new("bin"), &run, 9200, 1, &open);
+        assert_eq!(value_of(&a.args, "--run-duration-s"), None);
+
+        let e = evaluator(Path::new("bin"), &run, 9300, &clock, 180.0, 2);
+        assert_eq!(e.role, Role::Evaluator);
+        assert!(e.args.contains(&"--evaluator".to_string()));
+        assert!(!e.args.contains(&"--episode-log".to_string()));
+        assert_eq!(value_of(&e.args, "--eval-interval-s"), Some("180.0"));
+        assert_eq!(value_of(&e.args, "--episodes"), Some("2"));
+        assert_eq!(
+            value_of(&e.args, "--eval-log"),
+            Some("runs/r1/eval_during.jsonl")
+        );
+        assert_eq!(e.nice, EVALUATOR_NICE);
+        assert_eq!(e.program, PathBuf::from("bin/hippo-actor"));
+    }
+
+    #[test]
+    fn eval_args_name_the_mode_and_the_report() {
+        let run = RunDir {
+            root: PathBuf::from("runs/r1"),
+        };
+        let a = eval_args(
+            &run,
+            Path::new("c.ckpt"),
+            3,
+            4,
+            "both",
+            &run.bench_eval_report(3),
+        );
+        assert_eq!(value_of(&a, "--eval-mode"), Some("both"));
+        assert_eq!(value_of(&a, "--colon"), Some("3"));
+        assert_eq!(value_of(&a, "--episodes"), Some("4"));
+        assert_eq!(
+            value_of(&a, "--report"),
+            Some("runs/r1/bench_eval_colon3.json")
+        );
+    }
 }

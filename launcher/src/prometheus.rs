@@ -50,5 +50,6 @@ pub fn spec(program: PathBuf, run_root: &Path, host: &str, port: u16) -> ProcSpe
         ],
         log: run_root.join("prometheus.log"),
         metrics_port: None,
+        nice: 0,
     }
 }

@@ -119,6 +119,36 @@ pub fn parse(text: &str) -> Result<Vec<Sample>, ScrapeError> {
     Ok(out)
 }
 
+/// The value of label `key` in a sample's label text (`a="1",b="x y"`), unescaped; `None`
+/// when absent or malformed.
+pub fn label(labels: &str, key: &str) -> Option<String> {
+    let mut rest = labels.trim();
+    while !rest.is_empty() {
+        let (name, after) = rest.split_once('=')?;
+        let mut chars = after.strip_prefix('"')?.char_indices();
+        let mut value = String::new();
+        let end = loop {
+            match chars.next()? {
+                (_, '\\') => match chars.next()?.1 {
+                    'n' => value.push('\n'),
+                    c => value.push(c),
+                },
+                (i, '"') => break i,
+                (_, c) => value.push(c),
+            }
+        };
+        if name.trim() == key {
+            return Some(value);
+        }
+        let after_value = &after[end + 2..];
+        rest = after_value
+            .trim_start()
+            .trim_start_matches(',')
+            .trim_start();
+    }
+    None
+}
+
 /// Sums samples by metric name (over all label sets).
 pub fn totals(samples: &[Sample]) -> BTreeMap<String, f64> {
     let mut m = BTreeMap::new();
@@ -142,6 +172,21 @@ mod tests {
         assert_eq!(t["a_total"], 3.0);
         assert_eq!(t["b"], 3.5);
         assert!(t["c"].is_infinite());
+    }
+
+    #[test]
+    fn reads_labels_by_name() {
+        let l = r#"colon="3",mode="deterministic", note="a,b \"q\"""#;
+        assert_eq!(label(l, "colon").as_deref(), Some("3"));
+        assert_eq!(label(l, "mode").as_deref(), Some("deterministic"));
+        assert_eq!(label(l, "note").as_deref(), Some(r#"a,b "q""#));
+        assert_eq!(label(l, "missing"), None);
+        assert_eq!(label("", "colon"), None);
+        assert_eq!(
+            label("colon=3", "colon"),
+            None,
+            "unquoted values are malformed"
+        );
     }
 
     #[test]

@@ -92,10 +92,16 @@ impl Managed {
         // children in order. Parent-death signal: if the launcher itself is killed, the children
         // get SIGTERM instead of running on unsupervised.
         cmd.process_group(0);
-        // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+        // Niceness (the evaluator): set in the child before exec, so the process runs at the
+        // lower priority from its first instruction and its threads inherit it.
+        let nice = self.spec.nice;
+        // SAFETY: prctl and setpriority are async-signal-safe and touch no memory of the parent.
         unsafe {
-            cmd.pre_exec(|| {
+            cmd.pre_exec(move || {
                 if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                if nice != 0 && libc::setpriority(libc::PRIO_PROCESS, 0, nice) != 0 {
                     return Err(std::io::Error::last_os_error());
                 }
                 Ok(())
@@ -184,14 +190,16 @@ impl Managed {
     }
 }
 
-/// The order processes stop in: the learner first (it writes its checkpoint), then the actors,
+/// The order processes stop in: the evaluator first (it holds no data; stopping it frees its
+/// CPU for the others' orderly stop), the learner (it writes its checkpoint), then the actors,
 /// then the replay server (it writes its snapshot), then Prometheus.
 pub fn stop_rank(role: Role) -> u8 {
     match role {
-        Role::Learner => 0,
-        Role::Actor(_) => 1,
-        Role::Replay => 2,
-        Role::Prometheus => 3,
+        Role::Evaluator => 0,
+        Role::Learner => 1,
+        Role::Actor(_) => 2,
+        Role::Replay => 3,
+        Role::Prometheus => 4,
     }
 }
 
@@ -208,6 +216,7 @@ mod tests {
             args: args.iter().map(|s| s.to_string()).collect(),
             log: log.to_path_buf(),
             metrics_port: None,
+            nice: 0,
         }
     }
 
@@ -257,6 +266,52 @@ mod tests {
         let text = std::fs::read_to_string(&log).unwrap();
         assert_eq!(text.matches("ran").count(), 3);
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_niced_process_runs_at_the_lower_priority() {
+        let dir = std::env::temp_dir().join(format!("hippo-launch-nice-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let log = dir.join("n.log");
+        // Field 19 of /proc/self/stat is the niceness (the command name in field 2 has no
+        // spaces here: "sh"); `nice` is not needed on PATH.
+        let mut m = Managed::new(ProcSpec {
+            nice: 7,
+            ..spec("/bin/sh", &["-c", "cut -d' ' -f19 /proc/$$/stat"], &log)
+        });
+        // SAFETY: getpriority has no memory effects; errno is not consulted (niceness >= 0 here
+        // unless the test runner itself is niced, which the subtraction accounts for).
+        let own = unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
+        m.start().unwrap();
+        while m.poll_exit().is_none() {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let text = std::fs::read_to_string(&log).unwrap();
+        let got: i32 = text.trim().parse().unwrap();
+        assert_eq!(got, (own + 7).min(19));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_evaluator_stops_first_and_prometheus_last() {
+        let mut roles = [
+            Role::Prometheus,
+            Role::Actor(0),
+            Role::Replay,
+            Role::Evaluator,
+            Role::Learner,
+        ];
+        roles.sort_by_key(|r| stop_rank(*r));
+        assert_eq!(
+            roles,
+            [
+                Role::Evaluator,
+                Role::Learner,
+                Role::Actor(0),
+                Role::Replay,
+                Role::Prometheus
+            ]
+        );
     }
 
     #[test]

@@ -285,14 +285,54 @@ mod tests {
 
     #[test]
     fn beta_is_anneals_linearly_to_one() {
+        // Update-count form (beta_is_anneal_s = 0): 0.4 + 0.6 * u / 100; time is ignored.
         let c = LearnerConfig {
             beta_is_start: 0.4,
             beta_is_anneal_updates: 100,
             ..Default::default()
         };
-        assert_eq!(c.beta_is(0), 0.4);
-        assert!((c.beta_is(50) - 0.7).abs() < 1e-6);
-        assert_eq!(c.beta_is(100), 1.0);
-        assert_eq!(c.beta_is(1000), 1.0);
+        assert_eq!(c.beta_is(0, 500.0), 0.4);
+        // 0.4 + 0.6 * 0.5 = 0.7
+        assert!((c.beta_is(50, 0.0) - 0.7).abs() < 1e-6);
+        assert_eq!(c.beta_is(100, 0.0), 1.0);
+        assert_eq!(c.beta_is(1000, 0.0), 1.0);
+        // 0 updates to anneal over: 1 from the start.
+        let c0 = LearnerConfig {
+            beta_is_anneal_updates: 0,
+            ..c.clone()
+        };
+        assert_eq!(c0.beta_is(0, 0.0), 1.0);
+    }
+
+    #[test]
+    fn beta_is_anneals_over_wall_time_when_a_duration_is_set() {
+        // beta_is_anneal_s = 900 (a 15-minute run), start 0.4: beta = 0.4 + 0.6 * t / 900; the
+        // update count (here far past beta_is_anneal_updates) no longer matters.
+        let c = LearnerConfig {
+            beta_is_start: 0.4,
+            beta_is_anneal_updates: 100,
+            beta_is_anneal_s: 900.0,
+            ..Default::default()
+        };
+        assert_eq!(c.beta_is(10_000, 0.0), 0.4);
+        // t = 225 s: 0.4 + 0.6 * 0.25 = 0.55
+        assert!((c.beta_is(10_000, 225.0) - 0.55).abs() < 1e-6);
+        // t = 600 s: 0.4 + 0.6 * (2/3) = 0.8
+        assert!((c.beta_is(0, 600.0) - 0.8).abs() < 1e-6);
+        assert_eq!(c.beta_is(0, 900.0), 1.0);
+        assert_eq!(c.beta_is(0, 5000.0), 1.0);
+        // A negative or non-finite duration is refused by name.
+        for bad in [-1.0, f64::INFINITY, f64::NAN] {
+            let e = LearnerConfig {
+                beta_is_anneal_s: bad,
+                ..Default::default()
+            }
+            .validate()
+            .unwrap_err();
+            assert_eq!(e.key, "beta_is_anneal_s");
+        }
+        // The defaults: update-count form over 3,000 updates.
+        let d = LearnerConfig::default();
+        assert_eq!((d.beta_is_anneal_updates, d.beta_is_anneal_s), (3000, 0.0));
     }
 }

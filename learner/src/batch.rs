@@ -1,9 +1,27 @@
 //! A sampled minibatch as tensors, built from the replay server's `SampledTransition`s.
+//!
+//! Besides the columns of the wire, the host derives the masks of the hybrid action once per row
+//! (bends are mode-exclusive with translation: only bend code `BEND_NONE` translates):
+//! - `translation_acted`: an agent step (M_t = 0) whose sampled bend is `BEND_NONE` and whose
+//!   executed action the safety override left alone. Only there did the sampled translation
+//!   reach the environment, so only there does its log-probability enter the PPO ratio.
+//! - `human_translation_valid`: a human step whose bend is `BEND_NONE`. On a human bend step the
+//!   stored human translation is a placeholder zero (`Action::bend`), not a demonstration.
+//! - `human_gap`: the human-RL gap of the step, [`human_gap`].
 
 use tch::{Device, Kind, Tensor};
 
 use crate::error::ModelError;
-use hippo_proto::{NUM_BENDS, SampledTransition, TARGET_DIM, TRANSLATION_DIM, TransitionKey};
+use hippo_proto::{
+    BEND_NONE, NUM_BENDS, SampledTransition, TARGET_DIM, TRANSLATION_DIM, TransitionKey, flags,
+};
+
+/// The human-RL gap of one step: max(0, A^H) on a human step, 0 on an agent step. The replay
+/// crate's function, which its `priority` uses too, so omega and the priority share one gap:
+/// A^H = G_t - V^A(s_t) already compares the human's actual return with what the agent alone is
+/// expected to get from s_t; the paper's second term, the agent's advantage of its own,
+/// unexecuted action at s_t, has expectation zero under its own policy and drops out.
+pub use hippo_replay::targets::human_gap;
 
 /// The learner's view of B sampled transitions. Every tensor has B rows.
 #[derive(Debug)]
@@ -18,16 +36,26 @@ pub struct TrainBatch {
     pub policy_bend: Tensor,
     /// log pi_b of (policy_raw, policy_bend), f32 [B].
     pub behaviour_logp: Tensor,
+    /// log pi_b(policy_bend), the bend part of `behaviour_logp`, f32 [B].
+    pub behaviour_logp_bend: Tensor,
+    /// 1.0 where the sampled translation acted (agent step, bend `BEND_NONE`, no safety
+    /// override), else 0.0; f32 [B]. See the module docs.
+    pub translation_acted: Tensor,
     /// The human's translation in [-1, 1], f32 [B, 3] (meaningful where `intervened` = 1).
     pub human_translation: Tensor,
     /// The human's bend, i64 [B].
     pub human_bend: Tensor,
+    /// 1.0 on human steps whose bend is `BEND_NONE` (the human translation is a real
+    /// demonstration), else 0.0; f32 [B].
+    pub human_translation_valid: Tensor,
     /// M_t as 0.0 / 1.0, f32 [B].
     pub intervened: Tensor,
     /// A^RL (GAE with behaviour values), f32 [B].
     pub adv_rl: Tensor,
-    /// A^H (0 on agent steps), f32 [B].
+    /// A^H = G - V^A (0 on agent steps), f32 [B].
     pub adv_h: Tensor,
+    /// [`human_gap`] of each row, f32 [B] (data for omega; no gradient).
+    pub human_gap: Tensor,
     /// n-step V_target, f32 [B] (priorities).
     pub v_target: Tensor,
     /// lambda-return, f32 [B] (value-loss target).
@@ -36,6 +64,8 @@ pub struct TrainBatch {
     pub is_weight: Tensor,
     /// V_b(s) of the behaviour policy, f32 [B] (value clipping).
     pub behaviour_value: Tensor,
+    /// r' (reward after RPA) of each row, f32 [B] (diagnostics only).
+    pub reward_rpa: Tensor,
     /// Versions the learner is ahead of the acting policy, f32 [B] (0 when the data claims a
     /// newer version than the learner's, see [`BatchInfo::future_version`]).
     pub lag: Tensor,
@@ -106,15 +136,18 @@ impl TrainBatch {
                     policy_raw: s.policy_translation_raw,
                     policy_bend: s.policy_bend,
                     behaviour_logp: s.policy_logp,
+                    behaviour_logp_bend: s.policy_logp_bend,
                     human_translation: s.human_translation,
                     human_bend: s.human_bend,
                     intervened: s.intervened(),
+                    safety_override: s.flags & flags::SAFETY_OVERRIDE != 0,
                     adv_rl: it.adv_rl,
                     adv_h: it.adv_h,
                     v_target: it.v_target,
                     ret: it.ret,
                     is_weight: it.is_weight,
                     behaviour_value: s.value,
+                    reward_rpa: it.reward_rpa,
                     lag,
                 },
                 it.key,
@@ -138,15 +171,21 @@ pub struct Row {
     pub policy_raw: [f32; TRANSLATION_DIM],
     pub policy_bend: u8,
     pub behaviour_logp: f32,
+    /// The bend part of `behaviour_logp` (<= 0).
+    pub behaviour_logp_bend: f32,
     pub human_translation: [f32; TRANSLATION_DIM],
     pub human_bend: u8,
     pub intervened: bool,
+    /// `flags::SAFETY_OVERRIDE`: the safety override changed the executed action.
+    pub safety_override: bool,
     pub adv_rl: f32,
     pub adv_h: f32,
     pub v_target: f32,
     pub ret: f32,
     pub is_weight: f32,
     pub behaviour_value: f32,
+    /// r' after RPA (diagnostics only).
+    pub reward_rpa: f32,
     /// Versions behind the learner.
     pub lag: u64,
 }
@@ -158,15 +197,20 @@ pub struct Columns {
     policy_raw: Vec<f32>,
     policy_bend: Vec<i64>,
     behaviour_logp: Vec<f32>,
+    behaviour_logp_bend: Vec<f32>,
+    translation_acted: Vec<f32>,
     human_translation: Vec<f32>,
     human_bend: Vec<i64>,
+    human_translation_valid: Vec<f32>,
     intervened: Vec<f32>,
     adv_rl: Vec<f32>,
     adv_h: Vec<f32>,
+    human_gap: Vec<f32>,
     v_target: Vec<f32>,
     ret: Vec<f32>,
     is_weight: Vec<f32>,
     behaviour_value: Vec<f32>,
+    reward_rpa: Vec<f32>,
     lag: Vec<f32>,
     info: BatchInfo,
 }
@@ -203,17 +247,26 @@ impl Columns {
         self.target.extend_from_slice(&r.target);
         self.policy_raw.extend_from_slice(&r.policy_raw);
         self.policy_bend.push(r.policy_bend as i64);
+        let flag = |b: bool| if b { 1.0 } else { 0.0 };
         self.behaviour_logp.push(r.behaviour_logp);
+        self.behaviour_logp_bend.push(r.behaviour_logp_bend);
+        self.translation_acted.push(flag(
+            !r.intervened && r.policy_bend == BEND_NONE && !r.safety_override,
+        ));
         self.human_translation
             .extend_from_slice(&r.human_translation);
         self.human_bend.push(r.human_bend as i64);
-        self.intervened.push(if r.intervened { 1.0 } else { 0.0 });
+        self.human_translation_valid
+            .push(flag(r.intervened && r.human_bend == BEND_NONE));
+        self.intervened.push(flag(r.intervened));
         self.adv_rl.push(r.adv_rl);
         self.adv_h.push(r.adv_h);
+        self.human_gap.push(human_gap(r.adv_h, r.intervened));
         self.v_target.push(r.v_target);
         self.ret.push(r.ret);
         self.is_weight.push(r.is_weight);
         self.behaviour_value.push(r.behaviour_value);
+        self.reward_rpa.push(r.reward_rpa);
         self.lag.push(r.lag as f32);
         self.info.keys.push(key);
         self.info.lags.push(r.lag);
@@ -264,15 +317,20 @@ impl Columns {
             policy_raw: f(&self.policy_raw, TRANSLATION_DIM as i64)?,
             policy_bend: i(&self.policy_bend)?,
             behaviour_logp: f(&self.behaviour_logp, 1)?,
+            behaviour_logp_bend: f(&self.behaviour_logp_bend, 1)?,
+            translation_acted: f(&self.translation_acted, 1)?,
             human_translation: f(&self.human_translation, TRANSLATION_DIM as i64)?,
             human_bend: i(&self.human_bend)?,
+            human_translation_valid: f(&self.human_translation_valid, 1)?,
             intervened: f(&self.intervened, 1)?,
             adv_rl: f(&self.adv_rl, 1)?,
             adv_h: f(&self.adv_h, 1)?,
+            human_gap: f(&self.human_gap, 1)?,
             v_target: f(&self.v_target, 1)?,
             ret: f(&self.ret, 1)?,
             is_weight: f(&self.is_weight, 1)?,
             behaviour_value: f(&self.behaviour_value, 1)?,
+            reward_rpa: f(&self.reward_rpa, 1)?,
             lag: f(&self.lag, 1)?,
         };
         Ok((batch, self.info))

@@ -45,6 +45,8 @@ pub const OPERATIONAL_KEYS: &[&str] = &[
     "learner.sample_timeout_s",
     "learner.give_up_after_s",
     "learner.broadcast_every",
+    // Set by the launcher from the run's planned duration; a resumed run plans its own.
+    "learner.beta_is_anneal_s",
 ];
 
 #[derive(Debug, Error)]

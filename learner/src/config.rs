@@ -69,10 +69,22 @@ pub struct LearnerConfig {
     pub human_action_clamp: f64,
     /// Floor of omega's denominator sum |A^H| (return units). Default 1e-6.
     pub omega_eps: f64,
+    /// Count the translation's log-probability only on agent steps where it acted (sampled bend
+    /// "none", no safety override) and the human's translation only on human steps without a
+    /// bend; false counts them on every row, as before (for ablations). Default true.
+    pub mask_unacted_translation: bool,
     /// Initial importance-sampling exponent beta_IS sent to the replay server. Default 0.4.
     pub beta_is_start: f32,
-    /// Updates over which beta_IS is annealed linearly to 1. Default 100000.
+    /// Updates over which beta_IS is annealed linearly to 1 (used when `beta_is_anneal_s` is 0;
+    /// 0 here means beta_IS = 1 from the start). Default 3000: about one default 15-minute run
+    /// (~3,300 updates), so the importance-sampling correction is complete by the run's end
+    /// rather than at 3 % of the way (the earlier 100,000).
     pub beta_is_anneal_updates: u64,
+    /// Seconds of wall time since the learner started over which beta_IS is annealed linearly to
+    /// 1; when > 0 it replaces `beta_is_anneal_updates`. The launcher sets it to the run's
+    /// planned duration, so beta_IS reaches 1 at the run's end whatever the update rate. A
+    /// resumed learner starts the clock again. Default 0.0 (use the update count).
+    pub beta_is_anneal_s: f64,
     /// Broadcast the weights every this many updates (and once at start). Default 1.
     pub broadcast_every: u64,
     /// Write a checkpoint every this many updates (and on SIGTERM); 0: only on exit. Default 500.
@@ -122,8 +134,10 @@ impl Default for LearnerConfig {
             bend_smoothing: 0.1,
             human_action_clamp: 0.995,
             omega_eps: 1e-6,
+            mask_unacted_translation: true,
             beta_is_start: 0.4,
-            beta_is_anneal_updates: 100_000,
+            beta_is_anneal_updates: 3_000,
+            beta_is_anneal_s: 0.0,
             broadcast_every: 1,
             checkpoint_every: 500,
             checkpoint_path: PathBuf::from("runs/learner/checkpoint.hck"),
@@ -209,6 +223,13 @@ impl LearnerConfig {
         if !(0.0..=1.0).contains(&self.beta_is_start) {
             return bad("beta_is_start", self.beta_is_start, "must be in [0, 1]");
         }
+        if !(self.beta_is_anneal_s >= 0.0 && self.beta_is_anneal_s.is_finite()) {
+            return bad(
+                "beta_is_anneal_s",
+                self.beta_is_anneal_s,
+                "must be finite and >= 0",
+            );
+        }
         if self.broadcast_every == 0 {
             return bad("broadcast_every", self.broadcast_every, "must be >= 1");
         }
@@ -240,6 +261,7 @@ impl LearnerConfig {
             kl: algo.kl,
             per: algo.per,
             max_policy_lag: algo.max_policy_lag,
+            mask_unacted_translation: self.mask_unacted_translation,
         }
     }
 
@@ -252,12 +274,18 @@ impl LearnerConfig {
         }
     }
 
-    /// beta_IS after `updates` updates: linear from `beta_is_start` to 1.
-    pub fn beta_is(&self, updates: u64) -> f32 {
-        if self.beta_is_anneal_updates == 0 {
+    /// beta_IS after `updates` updates and `elapsed_s` seconds since the learner started: linear
+    /// from `beta_is_start` to 1 over `beta_is_anneal_s` seconds when that is > 0, else over
+    /// `beta_is_anneal_updates` updates. The caller passes the time so tests need no clock.
+    pub fn beta_is(&self, updates: u64, elapsed_s: f64) -> f32 {
+        let f = if self.beta_is_anneal_s > 0.0 {
+            elapsed_s.max(0.0) / self.beta_is_anneal_s
+        } else if self.beta_is_anneal_updates > 0 {
+            updates as f64 / self.beta_is_anneal_updates as f64
+        } else {
             return 1.0;
-        }
-        let f = (updates as f64 / self.beta_is_anneal_updates as f64).min(1.0);
+        };
+        let f = f.min(1.0);
         (self.beta_is_start as f64 + (1.0 - self.beta_is_start as f64) * f) as f32
     }
 }

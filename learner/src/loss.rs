@@ -8,7 +8,23 @@
 //!   agent steps only.
 //! - **Clipped value loss and entropy bonus: all steps** (a state's value and the policy's
 //!   entropy there do not depend on who acted).
+//! - **Agent-only value loss: agent steps only.** The head V^A learns what the agent alone is
+//!   expected to get; the replay server uses the behaviour network's V^A as the baseline of
+//!   A^H = G - V^A on human steps (against the mixed critic V, the gap A^H - A^RL was mostly
+//!   half-rectified critic noise).
 //! - **BCS and KL imitation: human steps only (M_t = 1)**, where a^H exists.
+//!
+//! **The hybrid action.** Bends are mode-exclusive with translation: only bend code `BEND_NONE`
+//! translates. The PPO ratio therefore counts the translation's log-probability only on rows
+//! where the sampled translation acted (`TrainBatch::translation_acted`: agent step, sampled bend
+//! `BEND_NONE`, safety override clear); elsewhere only the bend's:
+//! `log pi = log pi(bend) + acted * log pi(trans)` for both the current and the behaviour
+//! policy (`log pi_b(trans) = policy_logp - policy_logp_bend`). A bend step's translation sample
+//! never reached the environment, so its gradient would be pure noise. Likewise BCS and KL count
+//! the translation parts (the squared error, the Gaussian KL) only on human rows whose bend is
+//! `BEND_NONE` (`TrainBatch::human_translation_valid`): on a human bend step the stored human
+//! translation is a placeholder zero. Masks select with `where`, so a masked row contributes an
+//! exact zero and an exact zero gradient.
 //! - Every term is multiplied per sample by the prioritized-replay importance weight (1 when PER
 //!   is off), and samples past `max_policy_lag` are dropped from every term.
 //!
@@ -22,17 +38,24 @@
 //! the batch was in flight).
 //!
 //! The loss minimised is
-//! `L = -J_ppo + c_v L_V - c_H H - alpha J_bcs + lambda L_KL`, where
-//! - `J_ppo = sum_agent w_i min(r_i A_i, clip(r_i) A_i) / N_agent` (dual-clipped, see above);
+//! `L = -J_ppo + c_v (L_V + L_VA) - c_H H - alpha J_bcs + lambda L_KL`, where
+//! - `J_ppo = sum_agent w_i min(r_i A_i, clip(r_i) A_i) / N_agent` (dual-clipped, see above),
+//!   `r_i = exp(log pi_theta - log pi_b)` with the hybrid log-probabilities above;
 //! - `L_V = sum_all w_i 0.5 max((V - R)^2, (V_b + clip(V - V_b, +-eps_v) - R)^2) / N` with R the
 //!   lambda-return;
+//! - `L_VA = sum_agent w_i 0.5 (V^A_i - R_i)^2 / N_agent`, unclipped: value clipping is a trust
+//!   region around the behaviour value that guards the critic whose V_b made the stored
+//!   advantages; V^A's stored values are only the A^H baseline of future inserts, so there is
+//!   nothing in flight for it to stay consistent with;
 //! - `H = sum_all w_i (H_gauss + H_cat,i) / N` (pre-squash Gaussian entropy);
 //! - `J_bcs = sum_human w_i sim_i / N_human` with
-//!   `sim_i = -sum_d (tanh(mean_id) - a^H_id)^2 + log pi_theta(b^H_i | s_i)`: the negative
-//!   squared error of the deterministic translation against the human's, per dimension, plus the
-//!   log-likelihood of the human's bend;
-//! - `L_KL = sum_human w_i omega_i KL(pi_theta(.|s_i) || pi^H(.|s_i))` with
-//!   `omega_i = min(1, max(0, A^H_i - A^RL_i) / max(sum_human |A^H_j|, omega_eps))`, pi^H a
+//!   `sim_i = -v_i sum_d (tanh(mean_id) - a^H_id)^2 + log pi_theta(b^H_i | s_i)`: the negative
+//!   squared error of the deterministic translation against the human's, per dimension (counted
+//!   where v_i = `human_translation_valid` = 1), plus the log-likelihood of the human's bend;
+//! - `L_KL = sum_human w_i omega_i (v_i KL_gauss + KL_cat)(pi_theta(.|s_i) || pi^H(.|s_i))` with
+//!   `omega_i = min(1, gap_i / max(sum_human |A^H_j|, omega_eps))`, gap_i = max(0, A^H_i) (see
+//!   `batch::human_gap`: A^H is already measured against the agent-only value, and the paper's
+//!   A^RL term, the agent's advantage of its own unexecuted action, has expectation zero), pi^H a
 //!   Gaussian N(atanh(clamp(a^H)), sigma_H^2) in pre-squash space times a smoothed one-hot
 //!   over the bends. omega sums |A^H| rather than the paper's A^H: the plain sum can be zero or
 //!   negative, which would flip the term's sign or divide by zero; the `min(1, .)` bounds a
@@ -50,6 +73,9 @@ use crate::batch::TrainBatch;
 use crate::model::PolicyOutput;
 use crate::model::dist;
 use hippo_proto::NUM_BENDS;
+
+/// Floor of the norms in the BC translation cosine (a zero human translation gives cosine 0).
+const COSINE_EPS: f64 = 1e-8;
 
 /// Loss coefficients and switches. Built from `[learner]` and `[algo]`; see their docs.
 #[derive(Debug, Clone, PartialEq)]
@@ -82,6 +108,9 @@ pub struct LossConfig {
     pub per: bool,
     /// Samples with lag > this are dropped.
     pub max_policy_lag: u64,
+    /// Count the translation's log-probability (PPO) and the human translation (BCS, KL) only
+    /// where the translation acted (module docs); false restores the unmasked form (ablation).
+    pub mask_unacted_translation: bool,
 }
 
 impl Default for LossConfig {
@@ -103,6 +132,7 @@ impl Default for LossConfig {
             kl: true,
             per: true,
             max_policy_lag: 8,
+            mask_unacted_translation: true,
         }
     }
 }
@@ -122,6 +152,8 @@ pub struct LossOutput {
 pub struct Terms {
     pub ppo: Tensor,
     pub value: Tensor,
+    /// L_VA, the agent-only value loss.
+    pub value_agent: Tensor,
     pub entropy: Tensor,
     pub bcs: Tensor,
     pub kl: Tensor,
@@ -133,6 +165,8 @@ pub struct LossStats {
     pub loss: f64,
     pub ppo_objective: f64,
     pub value_loss: f64,
+    /// L_VA (agent steps).
+    pub value_agent_loss: f64,
     pub entropy: f64,
     pub bcs_similarity: f64,
     pub kl_imitation: f64,
@@ -144,10 +178,28 @@ pub struct LossStats {
     pub ratio_capped_fraction: f64,
     /// 1 - Var(R - V) / Var(R) over kept steps.
     pub explained_variance: f64,
-    /// Sum over human steps of omega (how much the KL term weighs in total).
+    /// The same for the agent value head V^A over kept agent steps.
+    pub explained_variance_agent: f64,
+    /// Fraction of kept agent steps whose translation acted (counted in the PPO ratio).
+    pub translation_acted_fraction: f64,
+    /// Fraction of kept human steps whose most likely bend under the current policy is the
+    /// human's bend (0 without human steps).
+    pub bc_bend_agreement: f64,
+    /// Mean over kept human steps with bend `BEND_NONE` of cos(tanh(mean), a^H) (0 without such
+    /// steps; a zero vector has cosine 0).
+    pub bc_translation_cosine: f64,
+    /// Sum over human steps of omega (how much the KL term weighs in total; 0 with `kl` off).
     pub omega_sum: f64,
+    /// Mean over kept human steps of the gap max(0, A^H) (0 without human steps).
+    pub human_gap_mean: f64,
+    /// Mean |R| over kept steps: the scale of the value targets.
+    pub return_abs_mean: f64,
+    /// Mean r' (reward after RPA) over the whole batch.
+    pub reward_rpa_mean: f64,
     pub agent_steps: usize,
     pub human_steps: usize,
+    /// Kept human steps with bend `BEND_NONE` (whose translation BCS and KL use).
+    pub human_translation_steps: usize,
     pub dropped_lag: usize,
 }
 
@@ -169,13 +221,34 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
     let n_agent = scalar(&agent.sum(Kind::Float));
     let n_human = scalar(&human.sum(Kind::Float));
     let zero = || out.value.sum(Kind::Float) * 0.0;
+    // Translation masks (module docs). `acted` is 0 on human rows by construction, and
+    // `trans_valid` 0 on agent rows.
+    let (acted, trans_valid) = if cfg.mask_unacted_translation {
+        (
+            batch.translation_acted.gt(0.5),
+            batch
+                .human_translation_valid
+                .gt(0.5)
+                .logical_and(&keep.gt(0.5)),
+        )
+    } else {
+        // The old form, for ablations: every agent row's and every human row's translation.
+        (agent.gt(0.5), human.gt(0.5))
+    };
 
     // --- PPO on agent steps --------------------------------------------------------------
-    let logp = dist::tanh_gaussian_log_prob(&batch.policy_raw, &out.mean, &out.log_std)
-        + dist::categorical_log_prob(&out.logits, &batch.policy_bend);
+    // The hybrid log-probability: the translation part only where the translation acted. `where`
+    // (not a product) so a masked row's value is exactly the bend part and its translation
+    // gradient exactly 0.
+    let logp_trans = dist::tanh_gaussian_log_prob(&batch.policy_raw, &out.mean, &out.log_std);
+    let logp = dist::categorical_log_prob(&out.logits, &batch.policy_bend)
+        + logp_trans.where_self(&acted, &logp_trans.zeros_like());
+    let logp_b_trans = &batch.behaviour_logp - &batch.behaviour_logp_bend;
+    let logp_b =
+        &batch.behaviour_logp_bend + logp_b_trans.where_self(&acted, &logp_b_trans.zeros_like());
     // Multiplying by the mask (not indexing) keeps shapes static; on a human row the log-ratio is
     // exactly 0 and its gradient is exactly 0. The clamp only guards exp() against overflow.
-    let log_ratio = ((&logp - &batch.behaviour_logp) * &agent).clamp(-20.0, 20.0);
+    let log_ratio = ((&logp - &logp_b) * &agent).clamp(-20.0, 20.0);
     let ratio = log_ratio.exp();
     let adv = if cfg.normalize_advantages && n_agent > 0.0 {
         let mean = (&batch.adv_rl * &agent).sum(Kind::Float) / n_agent;
@@ -219,6 +292,14 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
         zero()
     };
 
+    // --- agent-only value on kept agent steps (unclipped, see the module docs) ---------------
+    let value_agent = if n_agent > 0.0 {
+        let elem = (&out.value_agent - &batch.ret).square() * 0.5;
+        (elem * &w * &agent).sum(Kind::Float) / n_agent
+    } else {
+        zero()
+    };
+
     // --- entropy on all kept steps -----------------------------------------------------------
     let ent_elem = dist::categorical_entropy(&out.logits) + dist::gaussian_entropy(&out.log_std);
     let entropy = if n_keep > 0.0 {
@@ -232,6 +313,7 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
         let trans = (out.mean.tanh() - &batch.human_translation)
             .square()
             .sum_dim_intlist(-1, false, Kind::Float);
+        let trans = trans.where_self(&trans_valid, &trans.zeros_like());
         let sim = dist::categorical_log_prob(&out.logits, &batch.human_bend) - trans;
         (sim * &w * &human).sum(Kind::Float) / n_human
     } else {
@@ -240,10 +322,11 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
 
     // --- KL imitation on human steps ---------------------------------------------------------
     let (kl, omega_sum) = if cfg.kl && n_human > 0.0 {
-        let omega = omega(&batch.adv_h, &batch.adv_rl, &human, cfg.omega_eps);
+        let omega = omega(&batch.human_gap, &batch.adv_h, &human, cfg.omega_eps);
         let mu_h = dist::atanh_clamped(&batch.human_translation, cfg.human_action_clamp);
         let log_sh = out.log_std.full_like(cfg.human_sigma.ln());
         let kl_g = dist::gaussian_kl(&out.mean, &out.log_std, &mu_h, &log_sh);
+        let kl_g = kl_g.where_self(&trans_valid, &kl_g.zeros_like());
         let log_q =
             dist::smoothed_one_hot_log(&batch.human_bend, NUM_BENDS as i64, cfg.bend_smoothing);
         let kl_c = dist::categorical_kl(&out.logits, &log_q);
@@ -253,7 +336,7 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
         (zero(), 0.0)
     };
 
-    let mut total = -&ppo + &value * cfg.value_coef - &entropy * cfg.entropy_coef;
+    let mut total = -&ppo + (&value + &value_agent) * cfg.value_coef - &entropy * cfg.entropy_coef;
     if cfg.bcs {
         total -= &bcs * cfg.bcs_alpha;
     }
@@ -275,10 +358,35 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
         } else {
             (0.0, 0.0, 0.0)
         };
+        let mean_over = |x: &Tensor, mask: &Tensor, n: f64| {
+            if n > 0.0 {
+                scalar(&(x * mask).sum(Kind::Float)) / n
+            } else {
+                0.0
+            }
+        };
+        let acted_f = acted.to_kind(Kind::Float) * &agent;
+        let agree = out
+            .logits
+            .argmax(-1, false)
+            .eq_tensor(&batch.human_bend)
+            .to_kind(Kind::Float);
+        let valid_f = trans_valid.to_kind(Kind::Float);
+        let n_valid = scalar(&valid_f.sum(Kind::Float));
+        let a = out.mean.tanh();
+        let dot = (&a * &batch.human_translation).sum_dim_intlist(-1, false, Kind::Float);
+        let norm = |x: &Tensor| {
+            x.square()
+                .sum_dim_intlist(-1, false, Kind::Float)
+                .sqrt()
+                .clamp_min(COSINE_EPS)
+        };
+        let cosine = dot / (norm(&a) * norm(&batch.human_translation));
         LossStats {
             loss: scalar(&total),
             ppo_objective: scalar(&ppo),
             value_loss: scalar(&value),
+            value_agent_loss: scalar(&value_agent),
             entropy: scalar(&entropy),
             bcs_similarity: scalar(&bcs),
             kl_imitation: scalar(&kl),
@@ -286,9 +394,17 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
             clip_fraction,
             ratio_capped_fraction: capped,
             explained_variance: explained_variance(v, &batch.ret, &keep),
+            explained_variance_agent: explained_variance(&out.value_agent, &batch.ret, &agent),
+            translation_acted_fraction: mean_over(&acted_f, &agent, n_agent),
+            bc_bend_agreement: mean_over(&agree, &human, n_human),
+            bc_translation_cosine: mean_over(&cosine, &valid_f, n_valid),
             omega_sum,
+            human_gap_mean: mean_over(&batch.human_gap, &human, n_human),
+            return_abs_mean: mean_over(&batch.ret.abs(), &keep, n_keep),
+            reward_rpa_mean: scalar(&batch.reward_rpa.mean(Kind::Float)),
             agent_steps: n_agent as usize,
             human_steps: n_human as usize,
+            human_translation_steps: n_valid as usize,
             dropped_lag: batch.len() - n_keep as usize,
         }
     });
@@ -298,6 +414,7 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
         terms: Terms {
             ppo,
             value,
+            value_agent,
             entropy,
             bcs,
             kl,
@@ -306,11 +423,12 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
     }
 }
 
-/// omega_i = min(1, max(0, A^H_i - A^RL_i) / max(sum_human |A^H|, eps)) on human rows, 0 on
-/// others. Data only: no gradient.
-pub fn omega(adv_h: &Tensor, adv_rl: &Tensor, human: &Tensor, eps: f64) -> Tensor {
+/// omega_i = min(1, gap_i / max(sum_human |A^H|, eps)) on human rows, 0 on others, with
+/// gap_i = max(0, A^H_i) on human rows (`batch::human_gap`, computed on the host). Data only: no
+/// gradient.
+pub fn omega(gap: &Tensor, adv_h: &Tensor, human: &Tensor, eps: f64) -> Tensor {
     let denom = (adv_h.abs() * human).sum(Kind::Float).clamp_min(eps);
-    ((adv_h - adv_rl).clamp_min(0.0) / denom).clamp_max(1.0) * human
+    (gap.clamp_min(0.0) / denom).clamp_max(1.0) * human
 }
 
 /// 1 - Var(R - V) / Var(R) over the rows where `mask` = 1 (population variances); 0 when R is

@@ -30,6 +30,15 @@ pub struct LearnerMetrics {
     pub clip_fraction: Gauge,
     pub ratio_capped_fraction: Gauge,
     pub explained_variance: Gauge,
+    pub value_agent_loss: Gauge,
+    pub explained_variance_agent: Gauge,
+    pub translation_acted_fraction: Gauge,
+    pub bc_bend_agreement: Gauge,
+    pub bc_translation_cosine: Gauge,
+    pub omega_sum: Gauge,
+    pub human_gap_mean: Gauge,
+    pub return_abs_mean: Gauge,
+    pub reward_rpa_mean: Gauge,
     pub grad_norm: Gauge,
     pub policy_version: IntGauge,
     pub lag_mean: Gauge,
@@ -135,6 +144,47 @@ impl LearnerMetrics {
                 "fraction hitting the dual-clip cap",
             )?,
             explained_variance: g(r, "explained_variance", "1 - Var(R - V) / Var(R)")?,
+            value_agent_loss: g(
+                r,
+                "value_agent_loss",
+                "agent-only value loss L_VA (agent steps)",
+            )?,
+            explained_variance_agent: g(
+                r,
+                "explained_variance_agent",
+                "1 - Var(R - V^A) / Var(R) over agent steps",
+            )?,
+            translation_acted_fraction: g(
+                r,
+                "translation_acted_fraction",
+                "fraction of agent steps whose translation acted (bend none, no safety override)",
+            )?,
+            bc_bend_agreement: g(
+                r,
+                "bc_bend_agreement",
+                "fraction of human steps whose most likely bend is the human's",
+            )?,
+            bc_translation_cosine: g(
+                r,
+                "bc_translation_cosine",
+                "mean cosine of tanh(mean) and the human translation (human steps, bend none)",
+            )?,
+            omega_sum: g(
+                r,
+                "omega_sum",
+                "sum of the KL weights omega over human steps",
+            )?,
+            human_gap_mean: g(
+                r,
+                "human_gap_mean",
+                "mean human-RL gap max(0, A^H) over human steps",
+            )?,
+            return_abs_mean: g(
+                r,
+                "return_abs_mean",
+                "mean |lambda-return| of the batch (value target scale)",
+            )?,
+            reward_rpa_mean: g(r, "reward_rpa_mean", "mean reward after RPA of the batch")?,
             grad_norm: g(r, "grad_norm", "global gradient norm before clipping")?,
             policy_version,
             lag_mean: g(r, "lag_mean_versions", "mean policy lag of the last batch")?,
@@ -195,6 +245,17 @@ impl LearnerMetrics {
         self.clip_fraction.set(s.clip_fraction);
         self.ratio_capped_fraction.set(s.ratio_capped_fraction);
         self.explained_variance.set(s.explained_variance);
+        self.value_agent_loss.set(s.value_agent_loss);
+        self.explained_variance_agent
+            .set(s.explained_variance_agent);
+        self.translation_acted_fraction
+            .set(s.translation_acted_fraction);
+        self.bc_bend_agreement.set(s.bc_bend_agreement);
+        self.bc_translation_cosine.set(s.bc_translation_cosine);
+        self.omega_sum.set(s.omega_sum);
+        self.human_gap_mean.set(s.human_gap_mean);
+        self.return_abs_mean.set(s.return_abs_mean);
+        self.reward_rpa_mean.set(s.reward_rpa_mean);
         self.grad_norm.set(r.grad_norm);
         self.policy_version.set(version as i64);
         self.lag_mean.set(r.lag_mean);

@@ -277,7 +277,7 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
             if self.cfg.max_updates > 0 && done >= self.cfg.max_updates {
                 break StopReason::MaxUpdates;
             }
-            let beta_is = self.cfg.beta_is(done);
+            let beta_is = self.cfg.beta_is(done, started.elapsed().as_secs_f64());
             let req = SampleRequest {
                 protocol: PROTOCOL_VERSION,
                 batch: self.cfg.batch_size,

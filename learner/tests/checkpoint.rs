@@ -62,9 +62,13 @@ fn batch(k: u64) -> (TrainBatch, BatchInfo) {
             policy_raw: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
             policy_bend: rng.random_range(0..5),
             behaviour_logp: rng.random_range(-5.0..-2.0),
+            // Bend part in [-1.6, 0]: the translation part is the (negative) rest.
+            behaviour_logp_bend: rng.random_range(-1.6..0.0),
             human_translation: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
             human_bend: rng.random_range(0..5),
             intervened: human,
+            safety_override: i % 7 == 3,
+            reward_rpa: rng.random_range(-0.5..1.0),
             adv_rl: rng.random_range(-1.0..1.0),
             adv_h: if human {
                 rng.random_range(-1.0..2.0)
@@ -290,6 +294,7 @@ fn a_non_finite_batch_leaves_the_weights_and_version_alone() {
             is_weight: 1.0,
             policy_bend: rng.random_range(0..5),
             behaviour_logp: -3.0,
+            behaviour_logp_bend: -1.0,
             human_bend: 4,
             ..Default::default()
         })

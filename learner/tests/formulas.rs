@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use hippo_learner::batch::Row;
+use hippo_learner::batch::{Row, human_gap};
 use hippo_learner::loss::{LossConfig, explained_variance, hi_ppo_loss, omega};
 use hippo_learner::model::dist;
 use tch::{Kind, Tensor};
@@ -150,9 +150,12 @@ const LOGITS: [[f64; 5]; 4] = [
     [0.1, 0.5, -0.2, 0.3, 0.0],
     [0.0, 0.2, 0.4, -0.1, 0.3],
     [1.0, 0.0, -1.0, 0.5, 0.2],
-    [0.3, -0.3, 0.0, 0.1, 0.2],
+    // Arg-max 4, the human's bend on row 3 (BC agreement 1 of the 2 human rows).
+    [0.3, -0.3, 0.0, 0.1, 0.5],
 ];
 const VALUE: [f64; 4] = [0.5, -0.2, 1.0, 0.3];
+/// V^A; the human rows' values are far off on purpose: L_VA must not see them.
+const VALUE_AGENT: [f64; 4] = [0.8, 0.4, 9.0, -9.0];
 const W: [f64; 4] = [1.0, 0.5, 0.8, 0.6];
 const U0: [f64; 3] = [0.3, -0.2, 0.5];
 const U1: [f64; 3] = [-0.4, 0.1, 0.0];
@@ -163,39 +166,49 @@ fn f3(a: [f64; 3]) -> [f32; 3] {
     a.map(|x| x as f32)
 }
 
-/// Rows 0, 1: agent steps whose behaviour log-probabilities make the ratios `r0`, `r1`;
-/// rows 2, 3: human steps (their stored policy log-probability is garbage on purpose).
+/// Rows 0, 1: agent steps whose behaviour log-probabilities make the ratios `r0`, `r1`.
+/// Row 0 sampled a bend (1), so only its bend part counts: its stored translation part
+/// (joint - bend = -3) is arbitrary on purpose. Row 1 sampled "none" (4): its translation acted,
+/// so the joint counts; its stored split (bend part 0.25 below the current one) is arbitrary.
+/// Rows 2, 3: human steps (their stored policy log-probabilities are garbage on purpose); row 2
+/// bends (human bend 2, its translation a placeholder), row 3 translates (human bend 4).
 fn rows(r0: f64, r1: f64, a0: f64, a1: f64) -> Vec<Row> {
-    let lp0 = joint_logp(U0, MEAN[0], LOG_STD, &LOGITS[0], 1);
+    let lpb0 = log_softmax(&LOGITS[0])[1];
     let lp1 = joint_logp(U1, MEAN[1], LOG_STD, &LOGITS[1], 4);
+    let lpb1 = log_softmax(&LOGITS[1])[4];
     vec![
         Row {
             policy_raw: f3(U0),
             policy_bend: 1,
-            behaviour_logp: (lp0 - r0.ln()) as f32,
+            behaviour_logp_bend: (lpb0 - r0.ln()) as f32,
+            behaviour_logp: (lpb0 - r0.ln() - 3.0) as f32,
             adv_rl: a0 as f32,
             ret: 1.0,
             v_target: 1.0,
             is_weight: W[0] as f32,
             behaviour_value: 0.0,
             human_bend: 4,
+            reward_rpa: 0.5,
             ..Default::default()
         },
         Row {
             policy_raw: f3(U1),
             policy_bend: 4,
             behaviour_logp: (lp1 - r1.ln()) as f32,
+            behaviour_logp_bend: (lpb1 - 0.25) as f32,
             adv_rl: a1 as f32,
             ret: 0.0,
             is_weight: W[1] as f32,
             behaviour_value: 0.0,
             human_bend: 4,
+            reward_rpa: -0.25,
             ..Default::default()
         },
         Row {
             policy_raw: [2.0, -2.0, 1.0],
             policy_bend: 3,
             behaviour_logp: -100.0,
+            behaviour_logp_bend: -1.0,
             human_translation: f3(HUMAN2),
             human_bend: 2,
             intervened: true,
@@ -204,20 +217,23 @@ fn rows(r0: f64, r1: f64, a0: f64, a1: f64) -> Vec<Row> {
             ret: 0.5,
             is_weight: W[2] as f32,
             behaviour_value: 0.0,
+            reward_rpa: 1.0,
             ..Default::default()
         },
         Row {
             policy_raw: [0.0, 0.0, 0.0],
             policy_bend: 0,
             behaviour_logp: 50.0,
+            behaviour_logp_bend: -0.5,
             human_translation: f3(HUMAN3),
-            human_bend: 0,
+            human_bend: 4,
             intervened: true,
             adv_rl: 0.5,
-            adv_h: -1.0,
+            adv_h: 1.0,
             ret: 0.1,
             is_weight: W[3] as f32,
             behaviour_value: 0.4,
+            reward_rpa: -1.0,
             ..Default::default()
         },
     ]
@@ -231,17 +247,18 @@ fn cfg() -> LossConfig {
 }
 
 fn out() -> hippo_learner::model::PolicyOutput {
-    outputs(&MEAN, LOG_STD, &LOGITS, &VALUE)
+    outputs_with_agent(&MEAN, LOG_STD, &LOGITS, &VALUE, &VALUE_AGENT)
 }
 
-/// BCS similarity of a human row, by hand.
+/// BCS similarity of a human row, by hand: the translation's squared error only when the human
+/// translated (bend 4).
 fn sim(i: usize, human: [f64; 3], bend: usize) -> f64 {
     let sq: f64 = (0..3).map(|d| (MEAN[i][d].tanh() - human[d]).powi(2)).sum();
-    log_softmax(&LOGITS[i])[bend] - sq
+    log_softmax(&LOGITS[i])[bend] - if bend == 4 { sq } else { 0.0 }
 }
 
-/// KL(pi_theta || pi_H) of a human row, by hand.
-fn kl_h(i: usize, human: [f64; 3], bend: usize, c: &LossConfig) -> f64 {
+/// The Gaussian part of KL(pi_theta || pi_H) of a human row, by hand.
+fn kl_gauss(i: usize, human: [f64; 3], c: &LossConfig) -> f64 {
     let mut k = 0.0;
     for d in 0..3 {
         let mu_h = human[d]
@@ -250,6 +267,17 @@ fn kl_h(i: usize, human: [f64; 3], bend: usize, c: &LossConfig) -> f64 {
         let (s1, s2) = (LOG_STD[d].exp(), c.human_sigma);
         k += (s2 / s1).ln() + (s1 * s1 + (MEAN[i][d] - mu_h).powi(2)) / (2.0 * s2 * s2) - 0.5;
     }
+    k
+}
+
+/// KL(pi_theta || pi_H) of a human row, by hand: the Gaussian part only when the human
+/// translated (bend 4).
+fn kl_h(i: usize, human: [f64; 3], bend: usize, c: &LossConfig) -> f64 {
+    let mut k = if bend == 4 {
+        kl_gauss(i, human, c)
+    } else {
+        0.0
+    };
     let lp = log_softmax(&LOGITS[i]);
     for (j, l) in lp.iter().enumerate() {
         let q = if j == bend {
@@ -268,8 +296,10 @@ fn every_term_matches_hand_computation() {
     let (b, _) = batch_of(&rows(1.5, 0.5, 1.0, -1.0));
     let l = hi_ppo_loss(&out(), &b, &c);
 
-    // PPO (agent rows only): row 0 r = 1.5, A = 1 -> min(1.5, 1.2) = 1.2;
-    // row 1 r = 0.5, A = -1 -> min(-0.5, -0.8) = -0.8. Weighted mean over 2 agent rows.
+    // PPO (agent rows only): row 0 (a bend: bend parts only) r = 1.5, A = 1 -> min(1.5, 1.2) =
+    // 1.2; row 1 (translated: joint) r = 0.5, A = -1 -> min(-0.5, -0.8) = -0.8. Weighted mean
+    // over 2 agent rows. Had row 0 counted its stored translation part (-3) against the current
+    // one, its ratio would be far from 1.5.
     let ppo = (W[0] * 1.2 + W[1] * -0.8) / 2.0;
     assert_close!(val(&l.terms.ppo), ppo);
 
@@ -279,24 +309,37 @@ fn every_term_matches_hand_computation() {
     let value = (W[0] * 0.32 + W[1] * 0.02 + W[2] * 0.125 + W[3] * 0.02) / 4.0;
     assert_close!(val(&l.terms.value), value);
 
+    // Agent value on the agent rows only: R = [1, 0], V^A = [0.8, 0.4]:
+    // row 0: 0.5 * 0.2^2 = 0.02, row 1: 0.5 * 0.4^2 = 0.08 -> (1 * 0.02 + 0.5 * 0.08) / 2 = 0.03.
+    // The human rows' V^A (9, -9) would add 0.5 * 8.5^2 and 0.5 * 9.1^2.
+    let value_agent = (W[0] * 0.02 + W[1] * 0.08) / 2.0;
+    assert_close!(value_agent, 0.03, 1e-12);
+    assert_close!(val(&l.terms.value_agent), value_agent);
+    assert_close!(l.stats.value_agent_loss, value_agent);
+
     let ent: f64 = (0..4)
         .map(|i| W[i] * (cat_entropy(&LOGITS[i]) + gauss_entropy(LOG_STD)))
         .sum::<f64>()
         / 4.0;
     assert_close!(val(&l.terms.entropy), ent);
 
-    // BCS on the two human rows.
-    let bcs = (W[2] * sim(2, HUMAN2, 2) + W[3] * sim(3, HUMAN3, 0)) / 2.0;
+    // BCS on the two human rows: row 2 bends (bend log-likelihood only), row 3 translates
+    // (log-likelihood of bend 4 minus the squared error).
+    let bcs = (W[2] * log_softmax(&LOGITS[2])[2] + W[3] * sim(3, HUMAN3, 4)) / 2.0;
     assert_close!(val(&l.terms.bcs), bcs);
 
-    // omega: gaps max(0, 2 - 0.5) = 1.5 and max(0, -1 - 0.5) = 0; sum |A^H| = 3 ->
-    // omega = [0.5, 0]. The KL term is the omega-weighted sum.
-    let kl = W[2] * 0.5 * kl_h(2, HUMAN2, 2, &c);
+    // omega: gaps max(0, A^H) = max(0, 2) = 2 and max(0, 1) = 1 (A^RL = 0.5 no longer enters);
+    // sum |A^H| = 3 -> omega = [2/3, 1/3]. The KL term is the omega-weighted sum; row 2 has only
+    // the bend KL, row 3 both parts.
+    let kl =
+        W[2] * (2.0 / 3.0) * kl_h(2, HUMAN2, 2, &c) + W[3] * (1.0 / 3.0) * kl_h(3, HUMAN3, 4, &c);
     assert_close!(val(&l.terms.kl), kl, 5e-5);
-    assert_close!(l.stats.omega_sum, 0.5);
+    assert_close!(l.stats.omega_sum, 1.0);
+    assert_close!(l.stats.human_gap_mean, 1.5);
 
     let total =
-        -ppo + c.value_coef * value - c.entropy_coef * ent - c.bcs_alpha * bcs + c.kl_lambda * kl;
+        -ppo + c.value_coef * (value + value_agent) - c.entropy_coef * ent - c.bcs_alpha * bcs
+            + c.kl_lambda * kl;
     assert_close!(val(&l.total), total, 5e-5);
     assert_close!(l.stats.loss, total, 5e-5);
 
@@ -308,10 +351,102 @@ fn every_term_matches_hand_computation() {
         (
             l.stats.agent_steps,
             l.stats.human_steps,
+            l.stats.human_translation_steps,
             l.stats.dropped_lag
         ),
-        (2, 2, 0)
+        (2, 2, 1, 0)
     );
+    // Row 1 of the 2 agent rows translated.
+    assert_close!(l.stats.translation_acted_fraction, 0.5);
+    // Arg-max bends of the human rows: row 2 -> 0 (human 2), row 3 -> 4 (human 4): 1 of 2.
+    assert_close!(l.stats.bc_bend_agreement, 0.5);
+    // Row 3 only: tanh([-0.3, 0.3, 0.6]) = [-0.291313, 0.291313, 0.537050], a^H = [-0.2, 0, 0.3]:
+    // dot 0.219377, norms 0.676867 and 0.360555 -> cosine 0.898912.
+    assert_close!(l.stats.bc_translation_cosine, 0.898912, 1e-5);
+    // Agent rows: R = [1, 0], V^A = [0.8, 0.4]: R - V^A = [0.2, -0.4], variance 0.09; Var(R) =
+    // 0.25 -> 1 - 0.09 / 0.25 = 0.64.
+    assert_close!(l.stats.explained_variance_agent, 0.64, 1e-5);
+    // |R| = [1, 0, 0.5, 0.1] -> 0.4; r' = [0.5, -0.25, 1, -1] -> 0.0625.
+    assert_close!(l.stats.return_abs_mean, 0.4, 1e-6);
+    assert_close!(l.stats.reward_rpa_mean, 0.0625, 1e-6);
+}
+
+#[test]
+fn a_bend_rows_translation_sample_changes_neither_loss_nor_gradient() {
+    // Ratio 1 on both agent rows so nothing is clipped away.
+    let c = cfg();
+    let base = rows(1.0, 1.0, 1.0, -1.0);
+    let grads = |r: &[Row]| {
+        let (b, _) = batch_of(r);
+        let o = out();
+        let l = hi_ppo_loss(&o, &b, &c);
+        let g = Tensor::run_backward(&[&l.total], &[&o.mean, &o.log_std], false, false);
+        (val(&l.total), vals(&g[0]), vals(&g[1]))
+    };
+    let (loss0, gm0, gs0) = grads(&base);
+    // (a) Row 0 sampled bend 1: its translation sample and the translation part of its stored
+    // log-probability are replaced by other numbers; loss and gradients stay bit-identical.
+    let mut r = base.clone();
+    r[0].policy_raw = [1.7, -0.9, 0.2];
+    r[0].behaviour_logp = r[0].behaviour_logp_bend - 7.0;
+    assert_eq!(grads(&r), (loss0, gm0.clone(), gs0.clone()));
+    // Nothing else reads row 0's translation mean: its gradient is exactly 0, while row 1's
+    // (translated) is not.
+    assert!(gm0[0..3].iter().all(|x| *x == 0.0), "{gm0:?}");
+    assert!(gm0[3..6].iter().any(|x| *x != 0.0), "{gm0:?}");
+    // The same change on row 1, whose translation acted, does change the loss.
+    let mut acted = base.clone();
+    acted[1].policy_raw = [1.7, -0.9, 0.2];
+    assert_ne!(grads(&acted).0, loss0);
+
+    // A safety override on row 1 (bend "none") makes it a bend-part-only row too: the ratio is
+    // exp(log pi(4) - (log pi(4) - 0.25)) = e^0.25 = 1.284025 > 1.2, A = -1:
+    // min(-1.284025, -1.2) = -1.284025 (under the cap 3). PPO = (1 * 1 + 0.5 * -1.284025) / 2.
+    let mut so = base.clone();
+    so[1].safety_override = true;
+    let (b, _) = batch_of(&so);
+    let o = out();
+    let l = hi_ppo_loss(&o, &b, &c);
+    assert_close!(
+        val(&l.terms.ppo),
+        (W[0] * 1.0 + W[1] * -1.284025) / 2.0,
+        1e-5
+    );
+    assert_close!(l.stats.translation_acted_fraction, 0.0);
+    let g = Tensor::run_backward(&[&l.terms.ppo], &[&o.mean], false, false);
+    assert!(vals(&g[0]).iter().all(|x| *x == 0.0));
+}
+
+#[test]
+fn a_human_bend_row_gives_the_translation_mean_no_gradient_through_bcs_and_kl() {
+    let c = cfg();
+    let (b, _) = batch_of(&rows(1.0, 1.0, 1.0, -1.0));
+    let o = out();
+    let l = hi_ppo_loss(&o, &b, &c);
+    for (name, term) in [("bcs", &l.terms.bcs), ("kl", &l.terms.kl)] {
+        let g = Tensor::run_backward(&[term], &[&o.mean, &o.logits], true, false);
+        let (gm, gl) = (vals(&g[0]), vals(&g[1]));
+        // Row 2 (human bend 2): no translation gradient, but the bend part still pulls.
+        assert!(gm[6..9].iter().all(|x| *x == 0.0), "{name}: {gm:?}");
+        assert!(gl[10..15].iter().any(|x| *x != 0.0), "{name}: {gl:?}");
+        // Row 3 (human bend 4) keeps its translation gradient.
+        assert!(gm[9..12].iter().any(|x| *x != 0.0), "{name}: {gm:?}");
+    }
+    // By hand, d J_bcs / d mean of row 3 = -(W3 / N_human) * 2 (tanh m - a^H) (1 - tanh^2 m).
+    // Dimension 1: m = 0.3, a^H = 0: -(0.6 / 2) * 2 * 0.291313 * (1 - 0.084863) = -0.159955.
+    let g = Tensor::run_backward(&[&l.terms.bcs], &[&o.mean], false, false);
+    let gm = vals(&g[0]);
+    for d in 0..3 {
+        let t = MEAN[3][d].tanh();
+        let want = -(W[3] / 2.0) * 2.0 * (t - HUMAN3[d]) * (1.0 - t * t);
+        assert_close!(gm[9 + d], want, 1e-5);
+    }
+    assert_close!(gm[10], -0.159955, 1e-5);
+    // Row 2's placeholder translation changes nothing.
+    let mut r = rows(1.0, 1.0, 1.0, -1.0);
+    r[2].human_translation = [0.0, 0.0, 0.0];
+    let (b2, _) = batch_of(&r);
+    assert_eq!(val(&hi_ppo_loss(&out(), &b2, &c).total), val(&l.total));
 }
 
 #[test]
@@ -353,9 +488,14 @@ fn human_steps_contribute_nothing_to_the_ppo_term() {
     let o = out();
     let l = hi_ppo_loss(&o, &b, &cfg());
     let g = Tensor::run_backward(&[&l.terms.ppo], &[&o.mean, &o.logits], false, false);
-    for t in &g {
+    for (k, t) in g.iter().enumerate() {
         let rows: Vec<Vec<f64>> = (0..4).map(|i| vals(&t.get(i))).collect();
-        assert!(rows[0].iter().any(|x| *x != 0.0) && rows[1].iter().any(|x| *x != 0.0));
+        // Row 0 sampled a bend: no translation-mean gradient (k = 0), but a logits one.
+        assert!(
+            rows[0].iter().any(|x| *x != 0.0) == (k == 1),
+            "row 0: {rows:?}"
+        );
+        assert!(rows[1].iter().any(|x| *x != 0.0));
         assert!(
             rows[2].iter().chain(&rows[3]).all(|x| *x == 0.0),
             "human rows: {rows:?}"
@@ -366,6 +506,8 @@ fn human_steps_contribute_nothing_to_the_ppo_term() {
     let mut r = rows(1.0, 1.0, 1.0, -1.0);
     r[2].behaviour_logp = 7.0;
     r[3].behaviour_logp = -7.0;
+    r[2].behaviour_logp_bend = -3.0;
+    r[3].behaviour_logp_bend = -0.1;
     let (b2, _) = batch_of(&r);
     assert_eq!(val(&hi_ppo_loss(&out(), &b2, &cfg()).total), val(&l.total));
 }
@@ -447,7 +589,13 @@ fn samples_past_the_lag_limit_are_dropped_from_every_term() {
     let c = cfg();
     let mut r = rows(1.0, 1.0, 1.0, -1.0);
     let (b_ref, _) = batch_of(&r[..3]);
-    let o_ref = outputs(&MEAN[..3], LOG_STD, &LOGITS[..3], &VALUE[..3]);
+    let o_ref = outputs_with_agent(
+        &MEAN[..3],
+        LOG_STD,
+        &LOGITS[..3],
+        &VALUE[..3],
+        &VALUE_AGENT[..3],
+    );
     let want = val(&hi_ppo_loss(&o_ref, &b_ref, &c).total);
     r[3].lag = c.max_policy_lag + 1;
     let (b, info) = batch_of(&r);
@@ -491,25 +639,38 @@ fn per_off_ignores_importance_weights() {
 
 #[test]
 fn omega_is_guarded_and_normalised_by_absolute_human_advantages() {
-    let human = t1(&[1.0, 1.0, 0.0]);
-    // sum |A^H| over human rows = |1| + |-3| = 4 (the agent row's 10 is ignored).
+    // The gap is max(0, A^H) on human steps, 0 on agent steps, whatever A^H says there.
+    assert_eq!(human_gap(2.5, true), 2.5);
+    assert_eq!(human_gap(-1.0, true), 0.0);
+    assert_eq!(human_gap(10.0, false), 0.0);
+    let adv_h = [1.0, -3.0, 3.0, 10.0];
+    let human = [true, true, true, false];
+    let gap: Vec<f64> = adv_h
+        .iter()
+        .zip(human)
+        .map(|(a, h)| human_gap(*a as f32, h) as f64)
+        .collect();
+    assert_eq!(gap, vec![1.0, 0.0, 3.0, 0.0]);
+    // sum |A^H| over human rows = |1| + |-3| + |3| = 7 (the agent row's 10 is ignored) ->
+    // omega = [1/7, 0, 3/7, 0].
+    let hm = t1(&[1.0, 1.0, 1.0, 0.0]);
+    let w = vals(&omega(&t1(&gap), &t1(&adv_h), &hm, 1e-6));
+    assert_close!(w[0], 1.0 / 7.0, 1e-6);
+    assert_eq!(w[1], 0.0);
+    assert_close!(w[2], 3.0 / 7.0, 1e-6);
+    assert_eq!(w[3], 0.0);
+    // All A^H zero: the denominator is floored (never inf / NaN) and every gap is 0.
+    let w = vals(&omega(&t1(&[0.0; 4]), &t1(&[0.0; 4]), &hm, 1e-6));
+    assert_eq!(w, vec![0.0; 4]);
+    // A gap larger than the floored sum (possible only if the caller's columns disagree) is
+    // capped at 1.
     let w = vals(&omega(
-        &t1(&[1.0, -3.0, 10.0]),
-        &t1(&[-1.0, -4.0, 0.0]),
-        &human,
+        &t1(&[0.5, 0.0]),
+        &t1(&[0.0, 0.0]),
+        &t1(&[1.0, 1.0]),
         1e-6,
     ));
-    assert_close!(w[0], 2.0 / 4.0, 1e-6);
-    assert_close!(w[1], 1.0 / 4.0, 1e-6);
-    assert_eq!(w[2], 0.0);
-    // All A^H zero: the denominator is floored and each weight capped at 1, never inf / NaN.
-    let w = vals(&omega(
-        &t1(&[0.0, 0.0, 0.0]),
-        &t1(&[-0.5, 0.5, 0.0]),
-        &human,
-        1e-6,
-    ));
-    assert_eq!(w, vec![1.0, 0.0, 0.0]);
+    assert_eq!(w, vec![1.0, 0.0]);
 }
 
 #[test]

@@ -1,13 +1,16 @@
 //! Learning checks at fixed seeds on a tiny synthetic task (no simulator): a contextual bandit
 //! whose context is the 4-d target vector. The expert's bend is the quadrant of (x0, x1), or
-//! "none" when x2 > 0.5; its translation is (0.8 x0, -0.5 x1, 0.3). Reward: 1 for the expert's
-//! bend plus 1 - ||a - a*||^2.
+//! "none" when x2 > 0.5; its translation is (0.8 x0, -0.5 x1, 0.3). As in the simulator, bends
+//! are mode-exclusive with translation: the executed translation is tanh(u) when the bend is
+//! "none" and zero otherwise. Reward: 1 for the expert's bend plus 1 - ||a_exec - a*||^2.
+//! Translation quality is measured where the expert translates (bend "none").
 
 use hippo_learner::adam::AdamConfig;
 use hippo_learner::batch::{Columns, Row};
 use hippo_learner::learner::{Learner, PriorityParams};
 use hippo_learner::loss::LossConfig;
 use hippo_learner::model::{ModelConfig, ObsBatch, Policy, set_threads};
+use hippo_proto::BEND_NONE;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor};
@@ -33,7 +36,8 @@ fn expert(x: &[f32; 4]) -> (u8, [f32; 3]) {
 
 fn reward(x: &[f32; 4], a: &[f32; 3], b: u8) -> f32 {
     let (eb, ea) = expert(x);
-    let err: f32 = (0..3).map(|d| (a[d] - ea[d]).powi(2)).sum();
+    let exec = if b == BEND_NONE { *a } else { [0.0; 3] };
+    let err: f32 = (0..3).map(|d| (exec[d] - ea[d]).powi(2)).sum();
     (b == eb) as u8 as f32 + 1.0 - err
 }
 
@@ -53,6 +57,7 @@ struct Eval {
 fn evaluate(policy: &Policy, xs: &[[f32; 4]], rgb: &[u8]) -> Eval {
     let g = policy.act_greedy(&ObsBatch { rgb, target: xs }).unwrap();
     let n = xs.len() as f64;
+    let n_none = xs.iter().filter(|x| expert(x).0 == BEND_NONE).count() as f64;
     let mut e = Eval {
         reward: 0.0,
         bend_agreement: 0.0,
@@ -62,10 +67,12 @@ fn evaluate(policy: &Policy, xs: &[[f32; 4]], rgb: &[u8]) -> Eval {
         let (eb, ea) = expert(x);
         e.reward += reward(x, &g.action[i], g.bend[i]) as f64 / n;
         e.bend_agreement += (g.bend[i] == eb) as u8 as f64 / n;
-        e.translation_mae += (0..3)
-            .map(|d| (g.action[i][d] - ea[d]).abs() as f64)
-            .sum::<f64>()
-            / (3.0 * n);
+        if eb == BEND_NONE {
+            e.translation_mae += (0..3)
+                .map(|d| (g.action[i][d] - ea[d]).abs() as f64)
+                .sum::<f64>()
+                / (3.0 * n_none);
+        }
     }
     e
 }
@@ -102,7 +109,7 @@ fn ppo_raises_the_return_of_a_continuous_and_discrete_task() {
     let before = evaluate(&actor, &eval_x, &eval_rgb);
     let n = 256;
     let rgb = vec![0u8; n * cfg.obs_bytes()];
-    for _ in 0..60 {
+    for _ in 0..100 {
         // The actor acts with the broadcast weights; PPO runs 4 epochs on the batch, so the
         // ratio moves away from 1 and clipping is exercised.
         actor.load_weights(&l.weights_bytes().unwrap()).unwrap();
@@ -121,6 +128,7 @@ fn ppo_raises_the_return_of_a_continuous_and_discrete_task() {
                 policy_raw: out.raw[i],
                 policy_bend: out.bend[i],
                 behaviour_logp: out.logp[i],
+                behaviour_logp_bend: out.logp_bend[i],
                 adv_rl: r - out.value[i],
                 v_target: r,
                 ret: r,
@@ -147,8 +155,11 @@ fn ppo_raises_the_return_of_a_continuous_and_discrete_task() {
         before.translation_mae,
         after.translation_mae
     );
+    // +0.4 (was +0.5 over 60 updates when every step's translation earned reward): now the
+    // translation earns reward only on "none" steps (a quarter of the contexts), so nearly all of
+    // the gain is the bend's (+1 per newly agreeing context: 0.23 -> 0.72 agreement ~ +0.49).
     assert!(
-        after.reward > before.reward + 0.5,
+        after.reward > before.reward + 0.4,
         "{} -> {}",
         before.reward,
         after.reward
@@ -176,6 +187,8 @@ fn expert_batch(
     let mut cols = Columns::with_capacity(n);
     for x in &xs {
         let (b, a) = expert(x);
+        // A human bend step carries a placeholder zero translation (`Action::bend`).
+        let a = if b == BEND_NONE { a } else { [0.0; 3] };
         cols.push(Row {
             target: *x,
             human_translation: a,

@@ -23,7 +23,7 @@ fn default_network_has_the_papers_shape() {
     assert_eq!(cfg.conv_sides().unwrap(), [31, 14, 6]);
     let net = PolicyNet::new(&cfg, Device::Cpu, 0).unwrap();
     // conv 3*32*64+32, 32*64*16+64, 64*64*9+64; fc 2304*128+128; hidden 132*128+128;
-    // heads 128*3+3, 128*5+5, 128+1; log_std 3.
+    // heads 128*3+3, 128*5+5, 128+1 (V), 128+1 (V^A); log_std 3: 389,293 in all.
     let want = (3 * 32 * 64 + 32)
         + (32 * 64 * 16 + 64)
         + (64 * 64 * 9 + 64)
@@ -32,7 +32,9 @@ fn default_network_has_the_papers_shape() {
         + (128 * 3 + 3)
         + (128 * 5 + 5)
         + (128 + 1)
+        + (128 + 1)
         + 3;
+    assert_eq!(want, 389_293);
     assert_eq!(net.num_params(), want);
     let x = Tensor::zeros([2, 128, 128, 3], (Kind::Uint8, Device::Cpu));
     let t = Tensor::zeros([2, 4], (Kind::Float, Device::Cpu));
@@ -42,6 +44,15 @@ fn default_network_has_the_papers_shape() {
     assert_eq!(o.log_std.size(), [3]);
     assert_eq!(o.logits.size(), [2, 5]);
     assert_eq!(o.value.size(), [2]);
+    assert_eq!(o.value_agent.size(), [2]);
+    // Same initialisation law as the value head (gain 1), but its own draws.
+    let vars = net.var_store().variables();
+    let (wv, wa) = (&vars["value.weight"], &vars["value_agent.weight"]);
+    assert_eq!(wv.size(), wa.size());
+    assert!(wv.not_equal_tensor(wa).sum(Kind::Int64).int64_value(&[]) > 0);
+    let bound = (3.0f64 / 128.0).sqrt();
+    assert!(wa.abs().max().double_value(&[]) <= bound);
+    assert!(wa.abs().max().double_value(&[]) > 0.5 * bound);
     // Wrong shapes are typed errors, not panics.
     let bad = Tensor::zeros([2, 64, 64, 3], (Kind::Uint8, Device::Cpu));
     assert!(net.check_input(&bad, &t).is_err());
@@ -93,11 +104,12 @@ fn act_reports_the_exact_joint_log_probability() {
     let flat: Vec<f32> = target.iter().flatten().copied().collect();
     let t = Tensor::from_slice(&flat).view([6, 4]);
     let f = tch::no_grad(|| p.net().forward(&x, &t));
-    let (mean, ls, logits, v) = (
+    let (mean, ls, logits, v, va) = (
         vals(&f.mean),
         vals(&f.log_std),
         vals(&f.logits),
         vals(&f.value),
+        vals(&f.value_agent),
     );
     for i in 0..6 {
         let u = out.raw[i].map(|x| x as f64);
@@ -109,7 +121,16 @@ fn act_reports_the_exact_joint_log_probability() {
             "row {i}: {} vs {want}",
             out.logp[i]
         );
+        // The bend part on its own: log softmax(logits)[bend].
+        let want_bend = log_softmax(&lg)[out.bend[i] as usize];
+        assert!(
+            (out.logp_bend[i] as f64 - want_bend).abs() < 1e-5,
+            "row {i}: {} vs {want_bend}",
+            out.logp_bend[i]
+        );
+        assert!(out.logp_bend[i] <= 0.0);
         assert!((out.value[i] as f64 - v[i]).abs() < 1e-6);
+        assert!((out.value_agent[i] as f64 - va[i]).abs() < 1e-6);
         for d in 0..3 {
             assert_eq!(out.action[i][d], out.raw[i][d].tanh());
             assert!(out.action[i][d].abs() <= 1.0);
@@ -128,6 +149,26 @@ fn act_reports_the_exact_joint_log_probability() {
         let lg = &logits[5 * i..5 * i + 5];
         let best = (0..5).max_by(|a, b| lg[*a].total_cmp(&lg[*b])).unwrap();
         assert_eq!(g.bend[i] as usize, best);
+        let lg5: [f64; 5] = std::array::from_fn(|j| lg[j]);
+        assert!((g.logp_bend[i] as f64 - log_softmax(&lg5)[best]).abs() < 1e-5);
+        assert!((g.value_agent[i] as f64 - va[i]).abs() < 1e-6);
+    }
+    // The deterministic driver fills the same fields for the code it chose.
+    let mut st = vec![hippo_learner::model::drive::DriveState::default(); 6];
+    let d = p
+        .act_deterministic(
+            &ObsBatch {
+                rgb: &rgb,
+                target: &target,
+            },
+            &mut st,
+        )
+        .unwrap();
+    for i in 0..6 {
+        let lg: [f64; 5] = std::array::from_fn(|j| logits[5 * i + j]);
+        let want = log_softmax(&lg)[d.bend[i] as usize];
+        assert!((d.logp_bend[i] as f64 - want).abs() < 1e-5, "row {i}");
+        assert!((d.value_agent[i] as f64 - va[i]).abs() < 1e-6);
     }
 }
 
@@ -261,4 +302,34 @@ fn weights_round_trip_and_refusals() {
         weights::decode(&magic),
         Err(DecodeError::Magic { .. })
     ));
+}
+
+#[test]
+fn the_initial_policy_mostly_does_not_bend() {
+    // bend_none_prior 0.8 sets the bend head's bias to (0, 0, 0, 0, ln 16); the 0.01-gain weights
+    // move the logits only slightly, so P(none) is 16 / (4 + 16) = 0.8 within a few hundredths.
+    let mut cfg = ModelConfig::tiny();
+    cfg.bend_none_prior = 0.8;
+    let net = PolicyNet::new(&cfg, Device::Cpu, 3).unwrap();
+    let (rgb, target) = obs(&cfg, 4, 9);
+    let x = Tensor::from_slice(&rgb).view([4, cfg.obs_side as i64, cfg.obs_side as i64, 3]);
+    let t = Tensor::from_slice(&target.concat()).view([4, 4]);
+    let out = tch::no_grad(|| net.forward(&x, &t));
+    let p = out.logits.softmax(-1, Kind::Float);
+    for i in 0..4 {
+        let none = p.double_value(&[i, 4]);
+        assert!((none - 0.8).abs() < 0.02, "row {i}: P(none) = {none}");
+        for k in 0..4 {
+            let b = p.double_value(&[i, k]);
+            assert!((b - 0.05).abs() < 0.01, "row {i} bend {k}: {b}");
+        }
+    }
+    // The tiny default (0.2) is the uniform start.
+    let net = PolicyNet::new(&ModelConfig::tiny(), Device::Cpu, 3).unwrap();
+    let out = tch::no_grad(|| net.forward(&x, &t));
+    let none = out.logits.softmax(-1, Kind::Float).double_value(&[0, 4]);
+    assert!((none - 0.2).abs() < 0.02, "{none}");
+    let mut bad = ModelConfig::tiny();
+    bad.bend_none_prior = 1.0;
+    assert!(bad.validate().is_err());
 }

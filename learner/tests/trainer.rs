@@ -105,11 +105,18 @@ impl Scripted {
                 };
                 t.step.policy_bend = (i % 5) as u8;
                 t.step.policy_logp = -4.0;
+                t.step.policy_logp_bend = -1.6;
+                t.step.value_agent = 0.2;
+                t.adv_rl = 0.1 * i as f32 - 0.5;
                 if i % 4 == 0 {
                     t.step.flags = flags::INTERVENTION;
+                    // Items 8 and 12 have A^RL = 0.3, 0.7 > 0: a gap that still subtracted A^RL
+                    // (the paper's form) would fall below max(0, A^H) = 1.5 there.
                     t.adv_h = 1.5;
+                } else if i % 4 == 1 {
+                    t.step.flags = flags::SAFETY_OVERRIDE;
                 }
-                t.adv_rl = 0.1 * i as f32 - 0.5;
+                t.reward_rpa = 0.25;
                 t.v_target = 0.3;
                 t.ret = 0.3;
                 t.is_weight = 1.0;
@@ -188,7 +195,7 @@ fn the_loop_counts_waits_and_sends_priorities_weights_checkpoints_and_log_lines(
     );
     assert!(r[0].beta_is == c.learner.beta_is_start && r[5].beta_is > r[0].beta_is);
     // One priority message per update, keyed by the batch's transitions, all rho >= eps > 0,
-    // and the human items carry at least beta * (A^H - A^RL).
+    // and the human items carry at least beta * max(0, A^H).
     assert_eq!(t.replay.priorities.len(), 3);
     for p in &t.replay.priorities {
         let keys: Vec<TransitionKey> = p.iter().map(|i| i.key).collect();
@@ -197,7 +204,8 @@ fn the_loop_counts_waits_and_sends_priorities_weights_checkpoints_and_log_lines(
         for (it, src) in p.iter().zip(&t.replay.items) {
             assert!(it.priority >= c.algo.per_epsilon);
             if src.step.intervened() {
-                let gap = (src.adv_h - src.adv_rl).max(0.0);
+                let gap = hippo_learner::batch::human_gap(src.adv_h, true);
+                assert_eq!(gap, 1.5);
                 assert!(it.priority >= c.algo.per_gap_beta * gap + c.algo.per_epsilon - 1e-6);
             }
         }
@@ -220,6 +228,14 @@ fn the_loop_counts_waits_and_sends_priorities_weights_checkpoints_and_log_lines(
         assert_eq!(l["version"], i as u64 + 1);
         assert_eq!(l["batch"], 16);
         assert_eq!(l["human_fraction"], 0.25);
+        // Every item has r' = 0.25.
+        assert_eq!(l["reward_rpa_mean"], 0.25);
+        // Agent items i = 1..16 without i % 4 == 0: 12; bend 4 at i = 4, 9, 14, of which 4 is
+        // human and 9 (i % 4 == 1) overridden: 1 of 12 translated.
+        let f = l["translation_acted_fraction"].as_f64().unwrap();
+        assert!((f - 1.0 / 12.0).abs() < 1e-9, "{f}");
+        // Human items 0, 4, 8, 12, each with A^H = 1.5.
+        assert_eq!(l["human_gap_mean"], 1.5);
         for k in [
             "loss",
             "ppo_objective",
@@ -230,6 +246,15 @@ fn the_loop_counts_waits_and_sends_priorities_weights_checkpoints_and_log_lines(
             "approx_kl",
             "clip_fraction",
             "explained_variance",
+            "value_agent_loss",
+            "explained_variance_agent",
+            "translation_acted_fraction",
+            "bc_bend_agreement",
+            "bc_translation_cosine",
+            "omega_sum",
+            "human_gap_mean",
+            "return_abs_mean",
+            "reward_rpa_mean",
             "grad_norm",
             "lag_mean",
             "samples_per_s",
@@ -325,15 +350,22 @@ fn chunks(policy: &mut Policy, n: usize, seed: u64) -> Vec<Box<Chunk>> {
             s.policy_translation_raw = a.raw[i];
             s.policy_bend = a.bend[i];
             s.policy_logp = a.logp[i];
+            s.policy_logp_bend = a.logp_bend[i];
             s.value = a.value[i];
+            s.value_agent = a.value_agent[i];
             s.reward = rng.random_range(-0.5..1.0);
             let human = (4..8).contains(&i);
             if human {
                 s.flags = flags::INTERVENTION | if i == 4 { flags::RPA_ONSET } else { 0 };
-                s.human_translation = [0.5, 0.0, -0.5];
-                s.human_bend = 2;
+                // Steps 4, 5 translate; 6, 7 bend (the human translation is then zero).
+                if i < 6 {
+                    s.human_translation = [0.5, 0.0, -0.5];
+                    s.human_bend = 4;
+                } else {
+                    s.human_bend = 2;
+                }
                 s.exec_translation = s.human_translation;
-                s.exec_bend = 2;
+                s.exec_bend = s.human_bend;
             } else {
                 s.human_bend = 4;
                 s.exec_translation = a.action[i];

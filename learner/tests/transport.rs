@@ -30,11 +30,13 @@ fn chunk(k: u64, rng: &mut ChaCha8Rng) -> Box<Chunk> {
     for (i, s) in c.steps.iter_mut().enumerate() {
         rng.fill(&mut s.rgb[..]);
         s.policy_logp = -3.0;
+        s.policy_logp_bend = -1.0;
         s.policy_bend = (i % 5) as u8;
         s.human_bend = 4;
         s.exec_bend = s.policy_bend;
         s.reward = rng.random_range(-0.5..1.0);
         s.value = rng.random_range(-0.5..0.5);
+        s.value_agent = s.value;
         if i % 4 == 1 {
             s.flags = flags::INTERVENTION | flags::RPA_ONSET;
             s.human_translation = [0.2, -0.1, 0.4];

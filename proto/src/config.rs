@@ -128,6 +128,16 @@ pub enum RpaMode {
     EveryStep,
 }
 
+/// What A^H is measured against (see `AlgoConfig::human_advantage_baseline`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HumanAdvantageBaseline {
+    /// V^A, the agent-only value head. Default.
+    AgentValue,
+    /// V, the critic of all steps (the paper's formula).
+    Value,
+}
+
 /// `[algo]`: HI-PPO switches and the return / priority constants the replay server (targets at
 /// insert) and the learner (loss, priorities) must share.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -147,6 +157,10 @@ pub struct AlgoConfig {
     pub rpa_lambda: f32,
     /// Where the RPA penalty is charged. Default onset.
     pub rpa_mode: RpaMode,
+    /// Also charge the RPA penalty where the supervisor *would* have started a takeover but was
+    /// not allowed to (the `SHADOW_ONSET` step flag): once the schedule has stopped the human,
+    /// the paper's only safety signal would otherwise stop with it. Needs `rpa`. Default true.
+    pub rpa_shadow: bool,
     /// Discount gamma. Default 0.99.
     pub gamma: f32,
     /// GAE lambda. Default 0.95.
@@ -161,6 +175,14 @@ pub struct AlgoConfig {
     pub per_epsilon: f32,
     /// Data acted by a policy more than this many versions behind the learner is evicted. Default 8.
     pub max_policy_lag: u64,
+    /// Baseline of the human advantage A^H on human steps: "agent_value" (the agent-only value
+    /// head V^A: how much better the human did than the agent would have done) or "value" (the
+    /// paper's formula, the shared critic V; kept for ablations). Default "agent_value".
+    pub human_advantage_baseline: HumanAdvantageBaseline,
+    /// Return normalisation: the replay server divides rewards by a running standard deviation
+    /// of the discounted return before computing targets, so values stay of order 1 (see
+    /// `hippo_replay::normalize`). Default true.
+    pub normalize_returns: bool,
 }
 
 impl Default for AlgoConfig {
@@ -173,6 +195,7 @@ impl Default for AlgoConfig {
             kl: true,
             rpa_lambda: -2.5,
             rpa_mode: RpaMode::Onset,
+            rpa_shadow: true,
             gamma: 0.99,
             gae_lambda: 0.95,
             n_step: 5,
@@ -180,6 +203,8 @@ impl Default for AlgoConfig {
             per_gap_beta: 1.0,
             per_epsilon: 0.01,
             max_policy_lag: 8,
+            human_advantage_baseline: HumanAdvantageBaseline::AgentValue,
+            normalize_returns: true,
         }
     }
 }

@@ -13,7 +13,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::error::WireError;
 
 /// Bumped on any change of a layout or of the meaning of a field.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Observation image width and height, pixels.
 pub const OBS_SIDE: usize = 128;
@@ -50,8 +50,13 @@ pub mod flags {
     pub const SAFETY_OVERRIDE: u8 = 1 << 5;
     /// The target was visible (L = 1) in this step's observation.
     pub const TARGET_VISIBLE: u8 = 1 << 6;
+    /// The supervisor would have started a takeover here but was not allowed to (budget spent,
+    /// schedule at zero, or the schedule's coin said no): the agent kept control (M_t = 0). The
+    /// replay can charge the RPA penalty on it (`algo.rpa_shadow`), so the paper's safety signal
+    /// outlives the human's presence.
+    pub const SHADOW_ONSET: u8 = 1 << 7;
     /// Bits a valid record may have set.
-    pub const ALL: u8 = (1 << 7) - 1;
+    pub const ALL: u8 = u8::MAX;
 }
 
 /// One environment step as an actor records it.
@@ -62,10 +67,14 @@ pub mod flags {
 /// action, meaningful only when [`flags::INTERVENTION`] is set.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v1.StepRecord")]
+#[type_name("hippo.v2.StepRecord")]
 pub struct StepRecord {
     /// RGB observation s_t, `OBS_SIDE` x `OBS_SIDE` x 3, row-major.
     pub rgb: [u8; OBS_BYTES],
+    /// Weights version of the policy that acted on this step. Chunks span version changes (the
+    /// learner publishes after every update, so chunks cut at each change would be a few steps
+    /// long): each step says which policy sampled it. Never below the chunk header's version.
+    pub policy_version: u64,
     /// Target vector of s_t: (x, y, d_target, L), each in [-1, 1].
     pub target: [f32; TARGET_DIM],
     /// The policy's Gaussian sample before squashing (the space its log-probability lives in).
@@ -76,10 +85,17 @@ pub struct StepRecord {
     pub human_translation: [f32; TRANSLATION_DIM],
     /// log pi_b(policy action | s_t): joint log-probability of the sampled translation and bend.
     pub policy_logp: f32,
+    /// The bend's part of `policy_logp`: log pi_b(bend | s_t) (<= 0). The translation's part is
+    /// the difference; the learner counts it only on steps where the translation acted (the
+    /// bend was "none" and no safety override replaced it).
+    pub policy_logp_bend: f32,
     /// Base reward r_t of paper eq. 1 plus terminal rewards, before the RPA penalty.
     pub reward: f32,
     /// V(s_t) of the behaviour policy's value head.
     pub value: f32,
+    /// V^A(s_t): the behaviour network's agent-only value head (trained on steps the agent
+    /// controlled), the baseline of the human advantage A^H.
+    pub value_agent: f32,
     /// Distance from the tip to the wall, metres.
     pub wall_distance_m: f32,
     /// Contact force on the tissue, newtons.
@@ -92,6 +108,8 @@ pub struct StepRecord {
     pub human_bend: u8,
     /// [`flags`] bits.
     pub flags: u8,
+    /// Zero; makes the padding explicit so the record has no hidden bytes.
+    pub _reserved: [u8; 4],
 }
 
 impl StepRecord {
@@ -114,8 +132,10 @@ impl StepRecord {
             "scalars",
             &[
                 self.policy_logp,
+                self.policy_logp_bend,
                 self.reward,
                 self.value,
+                self.value_agent,
                 self.wall_distance_m,
                 self.contact_force_n,
             ],
@@ -127,6 +147,13 @@ impl StepRecord {
             return Err(WireError::OutOfRange {
                 field: "policy_logp",
                 value: self.policy_logp as f64,
+            });
+        }
+        // A categorical log-probability is <= 0; the slack admits f32 rounding of log-softmax.
+        if self.policy_logp_bend > 1e-3 {
+            return Err(WireError::OutOfRange {
+                field: "policy_logp_bend",
+                value: self.policy_logp_bend as f64,
             });
         }
         if self.contact_force_n < 0.0 {
@@ -156,6 +183,9 @@ impl StepRecord {
         if self.flags & flags::RPA_ONSET != 0 && self.flags & flags::INTERVENTION == 0 {
             return Err(WireError::BadFlags(self.flags));
         }
+        if self.flags & flags::SHADOW_ONSET != 0 && self.flags & flags::INTERVENTION != 0 {
+            return Err(WireError::BadFlags(self.flags));
+        }
         Ok(())
     }
 }
@@ -163,7 +193,7 @@ impl StepRecord {
 /// Identifies a chunk and the policy that produced it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v1.ChunkHeader")]
+#[type_name("hippo.v2.ChunkHeader")]
 pub struct ChunkHeader {
     /// Must equal [`PROTOCOL_VERSION`].
     pub protocol: u32,
@@ -177,7 +207,9 @@ pub struct ChunkHeader {
     pub episode_id: u64,
     /// Index of `steps[0]` within its episode.
     pub first_step: u64,
-    /// Policy version (weights version) that acted for every step of this chunk.
+    /// Policy version (weights version) that acted on the chunk's first step, the oldest of its
+    /// steps (each step carries its own, [`StepRecord::policy_version`]; versions never decrease
+    /// inside a chunk). Lag eviction uses this one, so a chunk is evicted as a whole.
     pub policy_version: u64,
     /// Per-actor sequence number, increasing by one per chunk sent: lets receivers count loss and
     /// duplicates exactly.
@@ -190,7 +222,7 @@ pub struct ChunkHeader {
 /// The unit actors send: up to [`CHUNK_LEN`] consecutive steps of one env.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v1.Chunk")]
+#[type_name("hippo.v2.Chunk")]
 pub struct Chunk {
     pub header: ChunkHeader,
     /// V(s_{len}) of the observation after the last step, for GAE and n-step targets; ignored
@@ -232,6 +264,20 @@ impl Chunk {
             if s.episode_end() && i + 1 != len {
                 return Err(WireError::EpisodeEndInsideChunk { index: i });
             }
+            let floor = if i == 0 {
+                self.header.policy_version
+            } else {
+                self.steps[i - 1].policy_version
+            };
+            if s.policy_version < floor {
+                return Err(WireError::Step {
+                    index: i,
+                    source: Box::new(WireError::OutOfRange {
+                        field: "policy_version (below the chunk's or the previous step's)",
+                        value: s.policy_version as f64,
+                    }),
+                });
+            }
         }
         Ok(())
     }
@@ -240,7 +286,7 @@ impl Chunk {
 /// Header of a weights broadcast; the payload is `len` bytes of serialized parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v1.WeightsHeader")]
+#[type_name("hippo.v2.WeightsHeader")]
 pub struct WeightsHeader {
     pub protocol: u32,
     /// CRC-32 (IEEE) of the payload bytes.
@@ -286,7 +332,7 @@ impl WeightsHeader {
 /// The learner asks the replay server for a prioritized minibatch.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v1.SampleRequest")]
+#[type_name("hippo.v2.SampleRequest")]
 pub struct SampleRequest {
     pub protocol: u32,
     /// Transitions wanted, 1..=MAX_BATCH.
@@ -325,7 +371,7 @@ impl SampleRequest {
 /// update for a transition that was overwritten meanwhile is recognised and dropped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v1.TransitionKey")]
+#[type_name("hippo.v2.TransitionKey")]
 pub struct TransitionKey {
     pub slot: u64,
     pub generation: u64,
@@ -334,7 +380,7 @@ pub struct TransitionKey {
 /// One sampled transition with the learning targets the replay server computed at insert.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v1.SampledTransition")]
+#[type_name("hippo.v2.SampledTransition")]
 pub struct SampledTransition {
     pub key: TransitionKey,
     pub step: StepRecord,
@@ -357,7 +403,7 @@ pub struct SampledTransition {
 /// Header of a sampled minibatch.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v1.BatchHeader")]
+#[type_name("hippo.v2.BatchHeader")]
 pub struct BatchHeader {
     pub protocol: u32,
     /// Valid items, 0..=MAX_BATCH (0 with a non-zero `status`).
@@ -396,7 +442,7 @@ impl BatchStatus {
 /// A prioritized minibatch (answer to a [`SampleRequest`]).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v1.SampledBatch")]
+#[type_name("hippo.v2.SampledBatch")]
 pub struct SampledBatch {
     pub header: BatchHeader,
     pub items: [SampledTransition; MAX_BATCH],
@@ -446,7 +492,7 @@ impl SampledBatch {
 /// One new priority, keyed by the transition it was computed for.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v1.PriorityItem")]
+#[type_name("hippo.v2.PriorityItem")]
 pub struct PriorityItem {
     pub key: TransitionKey,
     /// rho_i > 0 (paper sec. 3.3), before the exponent alpha.
@@ -457,7 +503,7 @@ pub struct PriorityItem {
 /// Learner -> replay: new priorities for the transitions of a minibatch.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v1.PriorityUpdate")]
+#[type_name("hippo.v2.PriorityUpdate")]
 pub struct PriorityUpdate {
     pub protocol: u32,
     pub len: u32,

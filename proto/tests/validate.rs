@@ -9,9 +9,12 @@ fn good_step(s: &mut StepRecord) {
     s.policy_translation_raw = [2.5, -3.0, 0.0];
     s.exec_translation = [1.0, -1.0, 0.0];
     s.human_translation = [0.0; 3];
+    s.policy_version = 5;
     s.policy_logp = -2.0;
+    s.policy_logp_bend = -1.0;
     s.reward = -0.3;
     s.value = 1.2;
+    s.value_agent = 0.8;
     s.wall_distance_m = 0.004;
     s.contact_force_n = 0.0;
     s.policy_bend = 0;
@@ -55,11 +58,50 @@ fn step_error(index: usize, f: impl FnOnce(&mut StepRecord)) -> WireError {
 #[test]
 fn sizes_are_what_the_shared_memory_budget_assumes() {
     assert_eq!(OBS_BYTES, 49_152);
-    assert_eq!(std::mem::size_of::<StepRecord>(), 49_228);
-    assert_eq!(std::mem::size_of::<Chunk>(), 787_712);
+    // 49,152 image bytes + 8 (version) + 20 f32 (80) + 4 bends/flags + 4 reserved.
+    assert_eq!(std::mem::size_of::<StepRecord>(), 49_248);
+    assert_eq!(std::mem::size_of::<Chunk>(), 56 + 8 + 16 * 49_248);
     assert_eq!(std::mem::size_of::<SampleRequest>(), 32);
-    assert_eq!(std::mem::size_of::<SampledBatch>(), 32 + MAX_BATCH * 49_280);
+    assert_eq!(std::mem::size_of::<SampledBatch>(), 32 + MAX_BATCH * 49_296);
     assert_eq!(std::mem::size_of::<PriorityUpdate>(), 8 + MAX_BATCH * 24);
+}
+
+#[test]
+fn step_versions_never_go_below_the_chunk_s_or_the_previous_step_s() {
+    // Rising versions inside a chunk are fine (chunks span the learner's publications).
+    let mut c = good_chunk(4);
+    for (i, s) in c.steps[..4].iter_mut().enumerate() {
+        s.policy_version = 5 + i as u64;
+    }
+    c.validate().unwrap();
+    // Below the header's (the oldest) version.
+    let e = step_error(0, |s| s.policy_version = 4);
+    assert!(matches!(e, WireError::OutOfRange { .. }), "{e:?}");
+    // Going down from one step to the next.
+    let mut c = good_chunk(4);
+    c.steps[1].policy_version = 9;
+    c.steps[2].policy_version = 8;
+    assert!(matches!(
+        c.validate(),
+        Err(WireError::Step { index: 2, .. })
+    ));
+}
+
+#[test]
+fn a_positive_bend_log_probability_is_refused() {
+    let e = step_error(1, |s| s.policy_logp_bend = 0.5);
+    assert!(
+        matches!(
+            e,
+            WireError::OutOfRange {
+                field: "policy_logp_bend",
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    let e = step_error(1, |s| s.value_agent = f32::NAN);
+    assert!(matches!(e, WireError::NotFinite { .. }), "{e:?}");
 }
 
 #[test]
@@ -314,12 +356,12 @@ fn sample_requests() {
         );
     }
     let r = SampleRequest {
-        protocol: 2,
+        protocol: 1,
         ..good_request()
     };
     assert!(matches!(
         r.validate(),
-        Err(WireError::ProtocolMismatch { found: 2, .. })
+        Err(WireError::ProtocolMismatch { found: 1, .. })
     ));
 }
 

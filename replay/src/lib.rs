@@ -16,6 +16,7 @@ pub mod config;
 pub mod limiter;
 pub mod memory;
 pub mod metrics;
+pub mod normalize;
 pub mod pod;
 pub mod server;
 pub mod service;
@@ -27,4 +28,4 @@ pub mod tree;
 
 pub use config::ReplayConfig;
 pub use server::{InsertError, Inserted, ReplayServer, Summary};
-pub use targets::priority;
+pub use targets::{human_gap, priority};

@@ -22,6 +22,10 @@ pub struct Metrics {
     pub priority_sum: Gauge,
     pub priority_max: Gauge,
     pub priority_mean: Gauge,
+    /// Return normalisation: the factor rewards are multiplied by before the targets (1 when off).
+    pub return_scale: Gauge,
+    /// Steps per inserted chunk (T = 16 is full length; shorter ones end an episode).
+    pub chunk_length: Histogram,
     /// Learner version minus acting version of every sampled transition, versions.
     pub policy_lag: Histogram,
     /// Transitions evicted, by cause: fifo, lag, lag_at_insert.
@@ -93,6 +97,20 @@ impl Metrics {
                 "Largest sampling mass rho^alpha",
             )?,
             priority_mean: gauge("hippo_replay_priority_mean", "Mean sampling mass rho^alpha")?,
+            return_scale: gauge(
+                "hippo_replay_return_scale",
+                "Factor on rewards before the targets (1 / running std of the discounted return)",
+            )?,
+            chunk_length: reg(
+                &r,
+                Histogram::with_opts(
+                    HistogramOpts::new(
+                        "hippo_replay_chunk_length",
+                        "Steps per chunk received (T = 16 is full length)",
+                    )
+                    .buckets(vec![1.0, 2.0, 4.0, 8.0, 12.0, 15.0, 16.0]),
+                )?,
+            )?,
             policy_lag: reg(
                 &r,
                 Histogram::with_opts(

@@ -29,7 +29,8 @@ use crate::metrics::Metrics;
 use crate::pod::boxed_zeroed;
 use crate::snapshot::{self, SnapshotError, SnapshotReader, SnapshotState};
 use crate::store::{SampledInfo, Store, StoreError, UpdateVerdict};
-use crate::targets::{StepTargets, TargetError, chunk_targets};
+use crate::normalize::ReturnScaler;
+use crate::targets::{StepTargets, TargetError, chunk_targets, rpa_reward};
 
 /// The server could not start.
 #[derive(Debug, Error)]
@@ -93,6 +94,12 @@ pub struct Counts {
     pub received_chunks: u64,
     pub stored_chunks: u64,
     pub stored_transitions: u64,
+    /// Stored chunks of 16 steps (full length T) and of fewer (an episode's last chunk): with
+    /// chunks spanning versions, short ones are at most one per episode.
+    pub full_length_chunks: u64,
+    pub short_chunks: u64,
+    /// Stored chunks whose steps were sampled by more than one policy version.
+    pub multi_version_chunks: u64,
     /// Refused messages by cause (chunks, requests and priority updates), including those the
     /// transport refused on receipt.
     pub rejected: BTreeMap<String, u64>,
@@ -170,6 +177,9 @@ pub struct ReplayServer {
     inner: Mutex<Inner>,
     cond: Condvar,
     stop: AtomicBool,
+    /// Return normalisation state (`algo.normalize_returns`); its own lock, taken before the
+    /// store's and never together with it.
+    scaler: Mutex<ReturnScaler>,
     metrics: Metrics,
 }
 
@@ -211,6 +221,8 @@ impl ReplayServer {
         )?;
         let metrics = Metrics::new()?;
         metrics.capacity.set(store.capacity() as i64);
+        metrics.return_scale.set(1.0);
+        let algo_gamma = algo.gamma as f64;
         let limiter = RateLimiter {
             min_size: cfg.min_size_to_sample,
             samples_per_insert: cfg.samples_per_insert,
@@ -232,6 +244,7 @@ impl ReplayServer {
             inner: Mutex::new(inner),
             cond: Condvar::new(),
             stop: AtomicBool::new(false),
+            scaler: Mutex::new(ReturnScaler::new(algo_gamma)),
             metrics,
         })
     }
@@ -313,6 +326,21 @@ impl ReplayServer {
         (g, outcome)
     }
 
+    /// The factor on this chunk's rewards: the return scaler's after counting the chunk, or 1
+    /// with `algo.normalize_returns` off.
+    fn reward_scale(&self, chunk: &Chunk) -> f64 {
+        if !self.algo.normalize_returns {
+            return 1.0;
+        }
+        let mut sc = match self.scaler.lock() {
+            Ok(g) => g,
+            Err(poisoned) => poisoned.into_inner(),
+        };
+        let scale = sc.observe_chunk(chunk, |s| rpa_reward(s, &self.algo));
+        self.metrics.return_scale.set(scale);
+        scale
+    }
+
     fn lag_too_large(&self, learner_version: Option<u64>, policy_version: u64) -> bool {
         learner_version
             .is_some_and(|lv| lv.saturating_sub(policy_version) > self.algo.max_policy_lag)
@@ -328,7 +356,9 @@ impl ReplayServer {
         });
         let mut targets = [StepTargets::default(); CHUNK_LEN];
         let checked = checked.and_then(|_| {
-            chunk_targets(chunk, &self.algo, &mut targets).map_err(|source| InsertError::Targets {
+            self.metrics.chunk_length.observe(h.len as f64);
+            let scale = self.reward_scale(chunk);
+            chunk_targets(chunk, &self.algo, scale, &mut targets).map_err(|source| InsertError::Targets {
                 actor_id: h.actor_id,
                 source,
             })
@@ -377,6 +407,15 @@ impl ReplayServer {
         inner.limit.inserted += n as u64;
         inner.limit.size = inner.store.len();
         inner.counts.stored_chunks += 1;
+        if n == CHUNK_LEN {
+            inner.counts.full_length_chunks += 1;
+        } else {
+            inner.counts.short_chunks += 1;
+        }
+        let steps = chunk.valid_steps();
+        if steps.first().map(|s| s.policy_version) != steps.last().map(|s| s.policy_version) {
+            inner.counts.multi_version_chunks += 1;
+        }
         inner.counts.stored_transitions += n as u64;
         inner.counts.evicted_fifo += report.fifo_evicted as u64;
         if report.fifo_evicted > 0 {

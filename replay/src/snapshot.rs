@@ -28,12 +28,12 @@ use crate::targets::StepTargets;
 
 pub const MAGIC: [u8; 8] = *b"HIPPORPL";
 /// Bumped on any change of the layout above.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 const HEADER_BYTES: u64 = 32;
 /// Serialized `SlotMeta` (without `live`): 6 u64 + 2 u32 + 6 f32.
 pub const RECORD_META_BYTES: usize = 6 * 8 + 2 * 4 + 6 * 4;
 /// Serialized `StepRecord`.
-pub const STEP_BYTES: usize = OBS_BYTES + 4 * (TARGET_DIM + 3 * TRANSLATION_DIM + 5) + 4;
+pub const STEP_BYTES: usize = OBS_BYTES + 8 + 4 * (TARGET_DIM + 3 * TRANSLATION_DIM + 7) + 4 + 4;
 const RECORD_BYTES: usize = RECORD_META_BYTES + STEP_BYTES;
 /// The JSON state is small; anything larger is corruption.
 const MAX_STATE_BYTES: u64 = 256 << 20;
@@ -378,6 +378,7 @@ fn encode_record(m: &SlotMeta, s: &StepRecord, out: &mut [u8]) {
         w.put(&v.to_le_bytes());
     }
     w.put(&s.rgb);
+    w.put(&s.policy_version.to_le_bytes());
     for v in s
         .target
         .iter()
@@ -386,8 +387,10 @@ fn encode_record(m: &SlotMeta, s: &StepRecord, out: &mut [u8]) {
         .chain(&s.human_translation)
         .chain(&[
             s.policy_logp,
+            s.policy_logp_bend,
             s.reward,
             s.value,
+            s.value_agent,
             s.wall_distance_m,
             s.contact_force_n,
         ])
@@ -395,6 +398,7 @@ fn encode_record(m: &SlotMeta, s: &StepRecord, out: &mut [u8]) {
         w.put(&v.to_le_bytes());
     }
     w.put(&[s.policy_bend, s.exec_bend, s.human_bend, s.flags]);
+    w.put(&s._reserved);
 }
 
 fn decode_record(buf: &[u8], s: &mut StepRecord) -> SlotMeta {
@@ -420,6 +424,7 @@ fn decode_record(buf: &[u8], s: &mut StepRecord) -> SlotMeta {
         adv_h: r.f32(),
     };
     s.rgb.copy_from_slice(r.take(OBS_BYTES));
+    s.policy_version = r.u64();
     for v in s.target.iter_mut() {
         *v = r.f32();
     }
@@ -433,12 +438,15 @@ fn decode_record(buf: &[u8], s: &mut StepRecord) -> SlotMeta {
         *v = r.f32();
     }
     s.policy_logp = r.f32();
+    s.policy_logp_bend = r.f32();
     s.reward = r.f32();
     s.value = r.f32();
+    s.value_agent = r.f32();
     s.wall_distance_m = r.f32();
     s.contact_force_n = r.f32();
     let b = r.take(4);
     (s.policy_bend, s.exec_bend, s.human_bend, s.flags) = (b[0], b[1], b[2], b[3]);
+    s._reserved.copy_from_slice(r.take(4));
     m
 }
 
@@ -504,6 +512,9 @@ mod tests {
         s.exec_translation = [0.1, 0.2, 0.3];
         s.human_translation = [-0.1, -0.2, -0.3];
         s.policy_logp = -1.5;
+        s.policy_logp_bend = -0.5;
+        s.value_agent = 0.125;
+        s.policy_version = 77;
         s.reward = 0.75;
         s.value = 2.0;
         s.wall_distance_m = 0.004;

@@ -222,7 +222,8 @@ impl Store {
             self.steps[slot] = steps[i];
             self.meta[slot] = SlotMeta {
                 generation: g,
-                policy_version: header.policy_version,
+                // Each step knows the policy that sampled it (chunks span versions).
+                policy_version: steps[i].policy_version.max(header.policy_version),
                 actor_id: header.actor_id,
                 env_id: header.env_id,
                 incarnation: header.incarnation,

@@ -11,18 +11,29 @@
 //!   rollouts. The values are the behaviour policy's V(s_t) stored by the actor.
 //! - Rewards: r'_t = r_t + rpa_lambda * [onset_t] with the actor's `RPA_ONSET` flag (M_t = 1 and
 //!   M_{t-1} = 0; the actor sees M_{t-1} across chunk boundaries, the server would not), or on every
-//!   intervened step with `RpaMode::EveryStep`; r' = r when `algo.rpa` is off. All targets,
-//!   including A^H, use r': the human-RL gap A^H - A^RL then compares two estimates of the same
-//!   return instead of charging the onset penalty to one side only.
+//!   intervened step with `RpaMode::EveryStep`, and (`algo.rpa_shadow`) on the `SHADOW_ONSET`
+//!   steps where the supervisor would have taken over but was not allowed to; r' = r when
+//!   `algo.rpa` is off. All targets, including A^H, use r'.
 //! - GAE: delta_t = r'_t + gamma V_{t+1} - V_t, A_t = delta_t + gamma lambda A_{t+1}, A_L = 0.
 //!   The lambda-return is ret_t = A_t + V_t (the value-loss target).
 //! - n-step: V_target_t = sum_{k<m} gamma^k r'_{t+k} + gamma^m V_{t+m}, m = min(n, L - t): near
 //!   the chunk end fewer than n rewards exist, and the chunk's tail value closes the sum.
-//! - A^H_t = (sum_{k=0}^{L-1-t} gamma^k r'_{t+k} + gamma^{L-t} V_L) - V_t on human steps
-//!   (M_t = 1), 0 on agent steps: the discounted actual return of what followed the human action.
+//! - A^H_t = (sum_{k=0}^{L-1-t} gamma^k r'_{t+k} + gamma^{L-t} V_L) - V^A_t on human steps
+//!   (M_t = 1), 0 on agent steps: the discounted actual return of what followed the human action
+//!   against V^A, the behaviour network's *agent-only* value head (trained on agent steps only).
+//!   **Deviation from the paper's formula, on purpose.** The paper subtracts the one critic V
+//!   that A^RL also uses, so on a human step A^H and A^RL were two estimates of the advantage of
+//!   the same (human) action under the same critic, and max(0, A^H - A^RL) was half-rectified
+//!   critic noise. Its intent is "how much better the human did than the agent would have done":
+//!   A^H against V^A measures exactly that. The agent's own advantage at s_t (the advantage of its
+//!   counterfactual, unexecuted action) has expectation zero under its own policy, so the paper's
+//!   A^RL term becomes 0 and the human-RL gap is [`human_gap`] = max(0, A^H).
+//! - Rewards are multiplied by the chunk's `reward_scale` (return normalisation, see
+//!   [`crate::normalize`]) after RPA and before every target, so targets and the values the
+//!   network predicts live in one normalised unit. Scale 1 leaves them as they are.
 //! - Arithmetic is f64; results are rounded to f32 once, at the end.
 
-use hippo_proto::config::{AlgoConfig, RpaMode};
+use hippo_proto::config::{AlgoConfig, HumanAdvantageBaseline, RpaMode};
 use hippo_proto::{CHUNK_LEN, Chunk, StepRecord, flags};
 use thiserror::Error;
 
@@ -139,12 +150,25 @@ impl<'a> Trajectory<'a> {
         }
     }
 
-    /// A^H_t = G_t - V_t where `human[t]`, else 0, into `out[..L]`.
+    /// A^H_t = G_t - V_t where `human[t]`, else 0, into `out[..L]` (the paper's form, with the
+    /// trajectory's own values as the baseline).
     pub fn human_advantage(&self, gamma: f64, human: &[bool], out: &mut [f64]) {
+        self.human_advantage_against(gamma, human, self.values, out);
+    }
+
+    /// A^H_t = G_t - baseline_t where `human[t]`, else 0, into `out[..L]`; the returns G use the
+    /// trajectory's rewards and tail. `baseline` is V^A (agent-only values) at insert.
+    pub fn human_advantage_against(
+        &self,
+        gamma: f64,
+        human: &[bool],
+        baseline: &[f64],
+        out: &mut [f64],
+    ) {
         self.returns(gamma, out);
         for t in 0..self.len().min(out.len()) {
             out[t] = if human.get(t).copied().unwrap_or(false) {
-                out[t] - self.values[t]
+                out[t] - baseline.get(t).copied().unwrap_or(0.0)
             } else {
                 0.0
             };
@@ -152,29 +176,34 @@ impl<'a> Trajectory<'a> {
     }
 }
 
-/// The paper's priority (sec. 3.3):
-/// rho = |V(s) - V_target| + beta * M * max(0, A^H - A^RL) + eps.
+/// The human-RL advantage gap of one transition: max(0, A^H) on human steps, 0 on agent steps.
+///
+/// A^H is the human's return against the agent-only value V^A (module docs): how much better the
+/// human did than the agent would have done from s_t. The paper writes max(0, A^H - A^RL); with
+/// A^H measured against V^A, the agent's own term is the advantage of its counterfactual action,
+/// whose expectation under its own policy is zero. Used by the priority and by the learner's omega.
+pub fn human_gap(adv_h: f32, intervened: bool) -> f32 {
+    if intervened { adv_h.max(0.0) } else { 0.0 }
+}
+
+/// The paper's priority (sec. 3.3) with the gap of [`human_gap`]:
+/// rho = |V(s) - V_target| + beta * M * max(0, A^H) + eps.
 ///
 /// `value` is the *current* value head's V(s) (the learner's), the rest come with the sampled
-/// transition. M (= `intervened`) gates the gap: on agent steps A^H is 0 by definition and the
-/// gap term must not turn a negative A^RL into priority. The result is >= eps > 0 for finite
-/// inputs; a non-finite input gives a non-finite result, which `PriorityUpdate::validate` refuses.
+/// transition. M (= `intervened`) gates the gap. `adv_rl` is accepted for the paper's formula's
+/// shape and ignored (see [`human_gap`]). The result is >= eps > 0 for finite inputs; a non-finite
+/// input gives a non-finite result, which `PriorityUpdate::validate` refuses.
 pub fn priority(
     value: f32,
     v_target: f32,
     adv_h: f32,
-    adv_rl: f32,
+    _adv_rl: f32,
     intervened: bool,
     beta: f32,
     eps: f32,
 ) -> f32 {
     let critic = (value - v_target).abs();
-    let gap = if intervened {
-        (adv_h - adv_rl).max(0.0)
-    } else {
-        0.0
-    };
-    critic + beta * gap + eps
+    critic + beta * human_gap(adv_h, intervened) + eps
 }
 
 /// The targets stored beside one transition.
@@ -201,7 +230,7 @@ pub fn rpa_reward(step: &StepRecord, algo: &AlgoConfig) -> f64 {
     let charged = match algo.rpa_mode {
         RpaMode::Onset => step.flags & flags::RPA_ONSET != 0,
         RpaMode::EveryStep => step.intervened(),
-    };
+    } || (algo.rpa_shadow && step.flags & flags::SHADOW_ONSET != 0);
     if charged {
         r + algo.rpa_lambda as f64
     } else {
@@ -210,20 +239,30 @@ pub fn rpa_reward(step: &StepRecord, algo: &AlgoConfig) -> f64 {
 }
 
 /// Computes every step's targets of a (validated) chunk into `out[..len]`; returns len.
+/// `reward_scale` (> 0, finite; 1 = none) multiplies r' before every target (module docs).
 pub fn chunk_targets(
     chunk: &Chunk,
     algo: &AlgoConfig,
+    reward_scale: f64,
     out: &mut [StepTargets; CHUNK_LEN],
 ) -> Result<usize, TargetError> {
+    if !(reward_scale > 0.0 && reward_scale.is_finite()) {
+        return Err(TargetError::NotFinite);
+    }
     let steps = chunk.valid_steps();
     let len = steps.len();
     let mut rewards = [0.0f64; CHUNK_LEN];
     let mut values = [0.0f64; CHUNK_LEN];
+    let mut values_agent = [0.0f64; CHUNK_LEN];
     let mut human = [false; CHUNK_LEN];
     for (i, s) in steps.iter().enumerate() {
-        rewards[i] = rpa_reward(s, algo);
+        rewards[i] = rpa_reward(s, algo) * reward_scale;
         values[i] = s.value as f64;
+        values_agent[i] = s.value_agent as f64;
         human[i] = s.intervened();
+    }
+    if !values_agent[..len].iter().all(|v| v.is_finite()) {
+        return Err(TargetError::NotFinite);
     }
     let terminated = steps
         .last()
@@ -240,7 +279,11 @@ pub fn chunk_targets(
     let mut ah = [0.0f64; CHUNK_LEN];
     traj.gae(gamma, lambda, &mut adv);
     traj.n_step(gamma, algo.n_step as usize, &mut vt);
-    traj.human_advantage(gamma, &human[..len], &mut ah);
+    let baseline = match algo.human_advantage_baseline {
+        HumanAdvantageBaseline::AgentValue => &values_agent[..len],
+        HumanAdvantageBaseline::Value => &values[..len],
+    };
+    traj.human_advantage_against(gamma, &human[..len], baseline, &mut ah);
     for i in 0..len {
         let t = StepTargets {
             reward_rpa: rewards[i] as f32,
@@ -394,20 +437,98 @@ mod tests {
     fn priority_formula_by_hand() {
         // Agent step: |1.0 - 3.0| + 0.01 = 2.01; the gap is ignored even though A^RL < 0.
         assert!((priority(1.0, 3.0, 0.0, -5.0, false, 1.0, 0.01) - 2.01).abs() < 1e-6);
-        // Human step, A^H above A^RL: |2 - 1.5| + 2 * max(0, 4 - 1) + 0.5 = 0.5 + 6 + 0.5 = 7.
-        assert_eq!(priority(2.0, 1.5, 4.0, 1.0, true, 2.0, 0.5), 7.0);
-        // Human step, A^H below A^RL: the gap clips at 0: 0.5 + 0 + 0.5 = 1.
-        assert_eq!(priority(2.0, 1.5, 1.0, 4.0, true, 2.0, 0.5), 1.0);
+        // Human step: |2 - 1.5| + 2 * max(0, A^H = 4) + 0.5 = 0.5 + 8 + 0.5 = 9, whatever A^RL
+        // (A^H is already measured against the agent-only value).
+        assert_eq!(priority(2.0, 1.5, 4.0, 1.0, true, 2.0, 0.5), 9.0);
+        assert_eq!(priority(2.0, 1.5, 4.0, 100.0, true, 2.0, 0.5), 9.0);
+        // Human step, A^H < 0: the gap clips at 0: 0.5 + 0 + 0.5 = 1.
+        assert_eq!(priority(2.0, 1.5, -1.0, 4.0, true, 2.0, 0.5), 1.0);
         // Perfect critic, no gap: epsilon alone.
         assert_eq!(priority(1.0, 1.0, 0.0, 0.0, true, 1.0, 0.25), 0.25);
     }
 
+    /// A step whose agent-only value equals its value (the paper's A^H); see
+    /// `human_advantage_uses_the_agent_only_value` for the two apart.
     fn step(reward: f32, value: f32, fl: u8) -> StepRecord {
         let mut s = *boxed_zeroed::<StepRecord>();
         s.reward = reward;
         s.value = value;
+        s.value_agent = value;
         s.flags = fl;
         s
+    }
+
+    #[test]
+    fn human_advantage_uses_the_agent_only_value() {
+        use flags::*;
+        // Agent, human onset, human; r = [1, 1, 1], V = [0, 0, 0], V^A = [5, 3, -1], tail 2,
+        // gamma 0.5, rpa onset -2: r' = [1, -1, 1].
+        // G2 = 1 + 0.5*2 = 2; G1 = -1 + 0.5*2 = 0.
+        // A^H against V^A: [0 (agent), 0 - 3, 2 - (-1)] = [0, -3, 3].
+        // A^RL (GAE with V) does not change: [0.875, -0.5, 2] as in the RPA test above.
+        let mut steps = [
+            step(1.0, 0.0, 0),
+            step(1.0, 0.0, INTERVENTION | RPA_ONSET),
+            step(1.0, 0.0, INTERVENTION | TRUNCATED),
+        ];
+        for (s, va) in steps.iter_mut().zip([5.0, 3.0, -1.0]) {
+            s.value_agent = va;
+        }
+        let c = chunk(&steps, 2.0);
+        let mut out = [StepTargets::default(); CHUNK_LEN];
+        chunk_targets(&c, &algo(), 1.0, &mut out).unwrap();
+        let ah: Vec<_> = out[..3].iter().map(|t| t.adv_h).collect();
+        assert_eq!(ah, [0.0, -3.0, 3.0]);
+        let adv: Vec<_> = out[..3].iter().map(|t| t.adv_rl).collect();
+        assert_eq!(adv, [0.875, -0.5, 2.0]);
+        // The gap: max(0, A^H) on human steps only.
+        let gaps: Vec<_> = out[..3]
+            .iter()
+            .zip(&steps)
+            .map(|(t, s)| human_gap(t.adv_h, s.intervened()))
+            .collect();
+        assert_eq!(gaps, [0.0, 0.0, 3.0]);
+        assert_eq!(human_gap(-7.0, true), 0.0);
+        assert_eq!(human_gap(7.0, false), 0.0, "agent steps have no gap");
+        // The paper's baseline (ablation): A^H against V = 0: [0, 0 - 0, 2 - 0].
+        let paper = AlgoConfig {
+            human_advantage_baseline: HumanAdvantageBaseline::Value,
+            ..algo()
+        };
+        chunk_targets(&c, &paper, 1.0, &mut out).unwrap();
+        let ah: Vec<_> = out[..3].iter().map(|t| t.adv_h).collect();
+        assert_eq!(ah, [0.0, 0.0, 2.0]);
+    }
+
+    #[test]
+    fn reward_scale_multiplies_rewards_before_every_target() {
+        use flags::*;
+        // The RPA test's chunk with scale 0.5: r' = 0.5 * [1, -1, 1] = [0.5, -0.5, 0.5]; V = 0,
+        // tail 2 (already in value units, not scaled).
+        // delta = [0.5, -0.5, 0.5 + 1] ; A_2 = 1.5; A_1 = -0.5 + 0.375 = -0.125;
+        // A_0 = 0.5 - 0.03125 = 0.46875. G2 = 0.5 + 1 = 1.5; G1 = -0.5 + 0.75 = 0.25.
+        let c = chunk(
+            &[
+                step(1.0, 0.0, 0),
+                step(1.0, 0.0, INTERVENTION | RPA_ONSET),
+                step(1.0, 0.0, INTERVENTION | TRUNCATED),
+            ],
+            2.0,
+        );
+        let mut out = [StepTargets::default(); CHUNK_LEN];
+        chunk_targets(&c, &algo(), 0.5, &mut out).unwrap();
+        let r: Vec<_> = out[..3].iter().map(|t| t.reward_rpa).collect();
+        assert_eq!(r, [0.5, -0.5, 0.5]);
+        let adv: Vec<_> = out[..3].iter().map(|t| t.adv_rl).collect();
+        assert_eq!(adv, [0.46875, -0.125, 1.5]);
+        let ah: Vec<_> = out[..3].iter().map(|t| t.adv_h).collect();
+        assert_eq!(ah, [0.0, 0.25, 1.5]);
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert_eq!(
+                chunk_targets(&c, &algo(), bad, &mut out),
+                Err(TargetError::NotFinite)
+            );
+        }
     }
 
     fn chunk(steps: &[StepRecord], bootstrap: f32) -> Box<Chunk> {
@@ -444,7 +565,7 @@ mod tests {
         );
         c.validate().unwrap();
         let mut out = [StepTargets::default(); CHUNK_LEN];
-        assert_eq!(chunk_targets(&c, &algo(), &mut out).unwrap(), 3);
+        assert_eq!(chunk_targets(&c, &algo(), 1.0, &mut out).unwrap(), 3);
         // V = 0 so delta_t = r'_t + 0.5 V_{t+1}: [1, -1, 1 + 1] = [1, -1, 2].
         // A_2 = 2; A_1 = -1 + 0.25*2 = -0.5; A_0 = 1 - 0.125 = 0.875.
         // n = 2: t0 = 1 - 0.5 + 0 = 0.5; t1 = -1 + 0.5 + 0.25*2 = 0; t2 = 1 + 0.5*2 = 2.
@@ -492,7 +613,7 @@ mod tests {
         );
         c.validate().unwrap();
         let mut out = [StepTargets::default(); CHUNK_LEN];
-        chunk_targets(&c, &a, &mut out).unwrap();
+        chunk_targets(&c, &a, 1.0, &mut out).unwrap();
         // delta = [-2 + 0.5 - 1, -2 + 0.5 - 1, 4 + 0 - 1] = [-2.5, -2.5, 3]
         // A_2 = 3; A_1 = -2.5 + 0.75 = -1.75; A_0 = -2.5 - 0.4375 = -2.9375
         // G2 = 4; G1 = -2 + 2 = 0; G0 = -2 + 0 = -2; A^H = [-3, -1, 0 (agent)]
@@ -507,6 +628,22 @@ mod tests {
         assert_eq!(ah, [-3.0, -1.0, 0.0]);
         let vt: Vec<_> = out[..3].iter().map(|t| t.v_target).collect();
         assert_eq!(vt, [-2.75, 0.0, 4.0]);
+    }
+
+    #[test]
+    fn shadow_onsets_are_charged_like_onsets_when_asked() {
+        use flags::*;
+        let shadow = step(1.0, 0.0, SHADOW_ONSET);
+        let mut a = algo();
+        // algo(): rpa on with lambda -2.
+        assert_eq!(rpa_reward(&shadow, &a), -1.0);
+        a.rpa_shadow = false;
+        assert_eq!(rpa_reward(&shadow, &a), 1.0);
+        a.rpa_shadow = true;
+        a.rpa = false;
+        assert_eq!(rpa_reward(&shadow, &a), 1.0, "rpa off: nothing is charged");
+        // A plain agent step is never charged.
+        assert_eq!(rpa_reward(&step(1.0, 0.0, 0), &algo()), 1.0);
     }
 
     #[test]
@@ -530,7 +667,7 @@ mod tests {
         c.validate().unwrap();
         let mut out = [StepTargets::default(); CHUNK_LEN];
         assert_eq!(
-            chunk_targets(&c, &algo(), &mut out),
+            chunk_targets(&c, &algo(), 1.0, &mut out),
             Err(TargetError::NotFinite)
         );
     }
@@ -579,7 +716,7 @@ mod tests {
         let c = chunk(&steps, 0.75);
         c.validate().unwrap();
         let mut out = [StepTargets::default(); CHUNK_LEN];
-        chunk_targets(&c, &algo, &mut out).unwrap();
+        chunk_targets(&c, &algo, 1.0, &mut out).unwrap();
         let (g, l) = (0.9f64, 0.8f64);
         let r: Vec<f64> = steps.iter().map(|s| s.reward as f64).collect();
         let v: Vec<f64> = steps

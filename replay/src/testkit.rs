@@ -36,6 +36,9 @@ pub fn chunk(id: ChunkId, len: usize, policy_version: u64) -> Box<Chunk> {
         stamp(s, id, i as u8);
         s.reward = 0.1 * i as f32;
         s.value = 0.5;
+        s.value_agent = 0.5;
+        s.policy_logp_bend = -0.5;
+        s.policy_version = policy_version;
         s.policy_bend = hippo_proto::BEND_NONE;
         s.exec_bend = hippo_proto::BEND_NONE;
         s.human_bend = hippo_proto::BEND_NONE;

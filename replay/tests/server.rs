@@ -436,11 +436,30 @@ fn targets_travel_with_the_sample() {
         n_step: 2,
         ..AlgoConfig::default()
     };
+    for normalize_returns in [false, true] {
+        let algo = AlgoConfig {
+            normalize_returns,
+            ..algo.clone()
+        };
+        targets_travel_with(&algo);
+    }
+}
+
+fn targets_travel_with(algo: &AlgoConfig) {
     let s = ReplayServer::with_store(cfg(8), algo.clone()).unwrap();
     let c = chunk(id(1, 0), 3, 7);
     s.insert(&c).unwrap();
+    // The scale the server used: that of a fresh scaler after this one chunk (1 when off).
+    let scale = if algo.normalize_returns {
+        let mut sc = hippo_replay::normalize::ReturnScaler::new(algo.gamma as f64);
+        let sc_scale = sc.observe_chunk(&c, |st| hippo_replay::targets::rpa_reward(st, algo));
+        assert!(sc_scale != 1.0, "the test must see a real scale");
+        sc_scale
+    } else {
+        1.0
+    };
     let mut want = [hippo_replay::targets::StepTargets::default(); hippo_proto::CHUNK_LEN];
-    hippo_replay::targets::chunk_targets(&c, &algo, &mut want).unwrap();
+    hippo_replay::targets::chunk_targets(&c, algo, scale, &mut want).unwrap();
     let mut b = boxed_zeroed::<SampledBatch>();
     assert_eq!(s.sample(&req(64, 7), &mut b), BatchStatus::Ok);
     for t in b.valid_items() {

@@ -3,7 +3,12 @@
 //! One step: validate the action → safety override (Algorithm 1, on the target seen in the
 //! previous observation) → kinematics (translation, then the wires) clamped so the tip never
 //! pushes deeper than the physics' penetration bound nor backs out past the start → rapier
-//! contacts → render → target detection → base reward and termination → metrics.
+//! contacts → render → target detection → base reward and termination → progress reward →
+//! metrics.
+//!
+//! The reward returned is eq. 1 + its terminal term + the progress reward (see `reward`); the
+//! parts are in [`StepInfo`]. With [`ColonSpec::Family`] every reset builds a new colon (and its
+//! wall and rapier world); the other specs keep one colon for the env's life.
 //!
 //! The hot path does not allocate: the observation buffers, the safety buffers, the metrics and
 //! the `Step` itself are allocated once and reused (rendered frames are swapped into place).
@@ -16,7 +21,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::colon::{Colon, ColonError, Complexity, Segment};
+use crate::colon::{Colon, ColonError, Complexity, FamilyComplexity, Segment};
 use crate::endoscope::{Action, ActionError, Endoscope, EndoscopeConfig};
 use crate::metrics::{EpisodeMetrics, MetricsAccumulator, MetricsConfig, StepSample};
 use crate::physics::{
@@ -42,6 +47,17 @@ pub enum ColonSpec {
         seed: u64,
         /// Tortuosity.
         complexity: Complexity,
+    },
+    /// A fresh procedural colon at every [`Env::reset`], built from a hash of (`seed`, reset
+    /// seed): never a preset seed (preset 3 is the test colon), never the test colon's or the
+    /// real mesh's texture (see `colon::family_member`). Before the first reset the env holds
+    /// the member of reset seed 0.
+    Family {
+        /// Family seed.
+        seed: u64,
+        /// Tortuosity of the members. Default `mixed`.
+        #[serde(default)]
+        complexity: FamilyComplexity,
     },
     /// The bundled HuBMAP visible-human colon, inflated to at least `min_radius_m`.
     RealVhm {
@@ -77,6 +93,9 @@ impl ColonSpec {
         match self {
             ColonSpec::Preset { id } => Colon::preset(*id),
             ColonSpec::Procedural { seed, complexity } => Colon::procedural(*seed, *complexity),
+            ColonSpec::Family { seed, complexity } => {
+                Colon::family(*seed, 0, *complexity).map(|(colon, _)| colon)
+            }
             ColonSpec::RealVhm { min_radius_m } => Colon::real_vhm(*min_radius_m),
             ColonSpec::MeshFiles {
                 mesh,
@@ -211,6 +230,14 @@ pub struct StepInfo {
     pub target_px: [f32; 2],
     /// How the episode stands after this step.
     pub outcome: Outcome,
+    /// The paper's part of the reward: eq. 1 plus the terminal bonus or penalty.
+    pub base_reward: f32,
+    /// The progress part of the reward (newly reached arc length, see
+    /// [`reward::progress_reward`]); `Step::reward = base_reward + progress_reward + wall_reward`.
+    pub progress_reward: f32,
+    /// The wall term ([`reward::wall_reward`]): `reward.wall_penalty` while closer to the wall
+    /// than the safety distance, else 0.
+    pub wall_reward: f32,
 }
 
 /// Result of one step (reused by the env; copy out what you keep).
@@ -218,7 +245,8 @@ pub struct StepInfo {
 pub struct Step {
     /// The new observation.
     pub obs: Observation,
-    /// The paper's base reward r_t (eq. 1 plus terminal terms; no RPA).
+    /// The reward r_t: eq. 1 plus terminal terms plus the progress and wall terms (no RPA); the
+    /// parts are `info.base_reward`, `info.progress_reward` and `info.wall_reward`.
     pub reward: f32,
     /// Terminal state (cecum reached, returned to start, perforation).
     pub terminated: bool,
@@ -239,6 +267,8 @@ pub struct Privileged<'a> {
     pub endoscope: &'a Endoscope,
     /// Its kinematic constants.
     pub endoscope_cfg: &'a EndoscopeConfig,
+    /// Radius of the tip ball (the physics' `tip_radius_m`), m.
+    pub tip_radius_m: f64,
     /// Arc length of the tip, m.
     pub s_m: f64,
     /// Distance from the tip to the centreline, m.
@@ -270,6 +300,9 @@ pub struct Env {
     steps: u32,
     running: bool,
     rejected_actions: u64,
+    /// (family seed, reset seed) of the colon held, for [`ColonSpec::Family`].
+    family_key: Option<(u64, u64)>,
+    colon_build_failures: u64,
     last: Step,
 }
 
@@ -326,6 +359,9 @@ impl Env {
             target_visible: false,
             target_px: [0.0; 2],
             outcome: Outcome::Running,
+            base_reward: 0.0,
+            progress_reward: 0.0,
+            wall_reward: 0.0,
         };
         Env {
             physics: Physics::new(wall, cfg.physics.clone()),
@@ -343,6 +379,8 @@ impl Env {
             steps: 0,
             running: false,
             rejected_actions: 0,
+            family_key: None,
+            colon_build_failures: 0,
             last: Step {
                 obs,
                 reward: 0.0,
@@ -407,6 +445,7 @@ impl Env {
             colon: &self.colon,
             endoscope: &self.endo,
             endoscope_cfg: &self.cfg.endoscope,
+            tip_radius_m: self.cfg.physics.tip_radius_m,
             s_m: self.s_m,
             axis_distance_m: self.axis_distance_m,
             clearance_m: self.contact.clearance_m,
@@ -425,8 +464,68 @@ impl Env {
         (self.max_s_m / self.colon.length_m()).clamp(0.0, 1.0)
     }
 
-    /// Starts an episode; the seed fixes the start pose jitter.
+    /// Times a [`ColonSpec::Family`] member could not be built at reset (the env then fell back
+    /// to a training preset, see [`Env::reset`]).
+    pub fn colon_build_failures(&self) -> u64 {
+        self.colon_build_failures
+    }
+
+    /// For [`ColonSpec::Family`]: builds the member of `seed` with its wall and a new rapier
+    /// world, unless it is already held. Everything else that depends on the colon (renderer
+    /// ring hint, projection hints, safety buffers, metrics) is reset by `reset` itself.
+    fn load_family_colon(&mut self, seed: u64) {
+        let ColonSpec::Family {
+            seed: family_seed,
+            complexity,
+        } = self.cfg.colon
+        else {
+            return;
+        };
+        if self.family_key == Some((family_seed, seed)) {
+            return;
+        }
+        let with_wall = |colon: Colon| -> Result<(Colon, Wall), EnvError> {
+            let wall = Wall::from_colon(&colon)?;
+            Ok((colon, wall))
+        };
+        let built = Colon::family(family_seed, seed, complexity)
+            .map_err(EnvError::from)
+            .and_then(|(colon, _)| with_wall(colon));
+        let (colon, wall) = match built {
+            Ok(cw) => cw,
+            Err(e) => {
+                // Practically unreachable (16 draws of 64 generator attempts each). A training
+                // preset keeps the episode deterministic and off the test colon.
+                self.colon_build_failures += 1;
+                let preset = if complexity == FamilyComplexity::Simple {
+                    1
+                } else {
+                    2
+                };
+                tracing::warn!(
+                    "family colon ({family_seed}, {seed}) failed: {e}; using preset {preset}"
+                );
+                match Colon::preset(preset)
+                    .map_err(EnvError::from)
+                    .and_then(with_wall)
+                {
+                    Ok(cw) => cw,
+                    // Keep the colon held: the env stays usable.
+                    Err(_) => return,
+                }
+            }
+        };
+        self.colon = Arc::new(colon);
+        self.physics = Physics::new(wall, self.cfg.physics.clone());
+        self.family_key = Some((family_seed, seed));
+    }
+
+    /// Starts an episode; the seed fixes the start pose jitter (and, for
+    /// [`ColonSpec::Family`], the colon). Infallible: a family member that cannot be built
+    /// (never seen) is replaced by training preset 1 (simple family) or 2 and counted in
+    /// [`Env::colon_build_failures`].
     pub fn reset(&mut self, seed: u64) -> &Observation {
+        self.load_family_colon(seed);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let pose = self.colon.start_pose();
         let st = &self.cfg.start;
@@ -491,6 +590,9 @@ impl Env {
             target_visible: self.target.visible,
             target_px: self.target.p_px,
             outcome: Outcome::Running,
+            base_reward: 0.0,
+            progress_reward: 0.0,
+            wall_reward: 0.0,
         }
     }
 
@@ -533,6 +635,7 @@ impl Env {
             .place(&tip, || colon.wall_distance_m(&tip, Some(proj.s_m)));
         self.s_m = proj.s_m;
         self.axis_distance_m = proj.distance_m;
+        let max_s_old_m = self.max_s_m;
         self.max_s_m = self.max_s_m.max(proj.s_m);
         self.steps += 1;
         self.observe();
@@ -549,12 +652,26 @@ impl Env {
             },
             &self.cfg.reward,
         );
-        let reward = reward::step_reward(
+        let base_reward = reward::step_reward(
             self.target.visible,
             self.target.p_px,
             outcome,
             &self.cfg.reward,
         );
+        let progress_reward = reward::progress_reward(
+            max_s_old_m,
+            self.max_s_m,
+            self.start_s_m,
+            self.colon.length_m(),
+            &self.cfg.reward,
+        );
+        let wall_reward = reward::wall_reward(
+            self.contact.clearance_m,
+            self.colon.radius_at(self.s_m),
+            self.cfg.physics.tip_radius_m,
+            &self.cfg.reward,
+        );
+        let reward = base_reward + progress_reward + wall_reward;
         let per_step = self.metrics.push(&StepSample {
             position_m: self.endo.tip,
             axis_distance_m: self.axis_distance_m,
@@ -587,6 +704,9 @@ impl Env {
             target_visible: self.target.visible,
             target_px: self.target.p_px,
             outcome,
+            base_reward,
+            progress_reward,
+            wall_reward,
         };
         self.last.reward = reward;
         self.last.terminated = outcome.terminated();
@@ -921,6 +1041,213 @@ mod tests {
         let m = env.last_step().episode.unwrap();
         assert_eq!(m.length_steps, 7);
         assert!(!m.success);
+    }
+
+    #[test]
+    fn the_reward_is_eq1_plus_progress_on_new_arc_length_only() {
+        let mut env = env_with(|c| {
+            c.start.max_tilt_rad = 0.0;
+            c.start.max_offset_m = 0.0;
+        });
+        env.reset(0);
+        let span = env.colon().length_m() - env.start_s_m;
+        let fwd = Action::translate([0.0, 0.0, 1.0]);
+        let back = Action::translate([0.0, 0.0, -1.0]);
+        let mut max_s = env.start_s_m;
+        let mut check = |env: &mut Env, a: &Action| -> f32 {
+            let (r, i) = {
+                let s = env.step(a, false).unwrap();
+                (s.reward, s.info)
+            };
+            let eq1 = reward::target_reward(i.target_visible, i.target_px, &env.cfg.reward);
+            assert_eq!(i.base_reward, eq1);
+            assert_eq!(r, i.base_reward + i.progress_reward + i.wall_reward);
+            let expect = 600.0 * (i.s_m.max(max_s) - max_s) / span;
+            assert!((f64::from(i.progress_reward) - expect).abs() < 1e-6);
+            max_s = max_s.max(i.s_m);
+            i.progress_reward
+        };
+        // On the straight start, 1 mm forward is 1 mm of arc length: 600 * 0.001 / span.
+        let first = check(&mut env, &fwd);
+        assert!((f64::from(first) - 0.6 / span).abs() < 1e-4, "{first}");
+        for _ in 0..4 {
+            assert!(check(&mut env, &fwd) > 0.3);
+        }
+        // Back and forth over reached ground pays nothing.
+        for _ in 0..3 {
+            assert_eq!(check(&mut env, &back), 0.0);
+        }
+        for _ in 0..3 {
+            assert!(check(&mut env, &fwd) < 1e-5);
+        }
+        // New ground pays again.
+        assert!(check(&mut env, &fwd) > 0.3);
+        // progress_reward_total = 0: the paper's eq. 1 exactly.
+        let mut paper = env_with(|c| c.reward.progress_reward_total = 0.0);
+        paper.reset(0);
+        for _ in 0..5 {
+            let (r, i) = {
+                let s = paper.step(&fwd, false).unwrap();
+                (s.reward, s.info)
+            };
+            let eq1 = reward::target_reward(i.target_visible, i.target_px, &paper.cfg.reward);
+            assert_eq!((r, i.progress_reward), (eq1, 0.0));
+        }
+    }
+
+    #[test]
+    fn the_wall_term_charges_exactly_the_steps_closer_than_the_safety_distance() {
+        // Slide sideways into the wall and back: every step's wall term is -1 exactly when its
+        // clearance is below min(5 mm, half the on-axis clearance), and the total reward is the
+        // sum of the three parts.
+        let mut env = env_with(|c| c.start.max_tilt_rad = 0.0);
+        env.reset(0);
+        let (mut near, mut far) = (0, 0);
+        for i in 0..60 {
+            let x = if i < 30 { 1.0 } else { -1.0 };
+            let s = env.step(&Action::translate([x, 0.0, 0.2]), false).unwrap();
+            let (info, total) = (s.info, s.reward);
+            let d = reward::effective_wall_distance_m(
+                0.005,
+                0.5,
+                env.colon().radius_at(info.s_m),
+                env.config().physics.tip_radius_m,
+            );
+            let want = if info.clearance_m < d { -1.0 } else { 0.0 };
+            assert_eq!(info.wall_reward, want, "step {i}: clearance {}", info.clearance_m);
+            assert_eq!(total, info.base_reward + info.progress_reward + info.wall_reward);
+            if want < 0.0 {
+                near += 1;
+            } else {
+                far += 1;
+            }
+        }
+        assert!(near > 5 && far > 5, "the test must see both: {near} near, {far} far");
+    }
+
+    #[test]
+    fn the_freeze_lets_the_tip_back_off() {
+        let mut env = env_with(|c| c.start.max_tilt_rad = 0.0);
+        env.reset(0);
+        for _ in 0..40 {
+            env.step(&Action::translate([0.0, 0.0, 1.0]), false)
+                .unwrap();
+        }
+        look_at_wall(&mut env);
+        let v = env.endoscope().view_dir();
+        let before = env.endoscope().tip;
+        let info = env
+            .step(&Action::translate([0.0, 0.0, -1.0]), false)
+            .unwrap()
+            .info;
+        assert_eq!(info.safety_mode, SafetyMode::Frozen);
+        assert_eq!(info.executed.translation, [0.0, 0.0, -1.0]);
+        let moved = env.endoscope().tip - before;
+        assert!(moved.dot(&v) < -0.0005, "{moved:?}");
+        // The old behaviour on request.
+        let mut env = env_with(|c| {
+            c.start.max_tilt_rad = 0.0;
+            c.safety.freeze = crate::safety::FreezeMode::All;
+        });
+        env.reset(0);
+        look_at_wall(&mut env);
+        let before = env.endoscope().tip;
+        let info = env
+            .step(&Action::translate([0.0, 0.0, -1.0]), false)
+            .unwrap()
+            .info;
+        assert_eq!(info.executed.translation, [0.0; 3]);
+        assert_eq!(env.endoscope().tip, before);
+    }
+
+    fn family_cfg(seed: u64, complexity: FamilyComplexity) -> EnvConfig {
+        EnvConfig {
+            colon: ColonSpec::Family { seed, complexity },
+            ..EnvConfig::default()
+        }
+    }
+
+    /// 150 steps of the expert mixed with arbitrary actions (wall contacts and bends), as
+    /// digests of every observation and the step infos.
+    fn family_script(env: &mut Env, seed: u64) -> (Vec<u64>, Vec<(StepInfo, f32)>) {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xABC);
+        let mut digests = vec![digest(env.reset(seed))];
+        let mut infos = Vec::new();
+        for i in 0..150 {
+            let a = mixed_actions(env, i, &mut rng);
+            let s = env.step(&a, false).unwrap();
+            digests.push(digest(&s.obs));
+            infos.push((s.info, s.reward));
+            if s.episode.is_some() {
+                break;
+            }
+        }
+        (digests, infos)
+    }
+
+    #[test]
+    fn a_family_env_builds_a_new_colon_per_reset_deterministically() {
+        let cfg = family_cfg(42, FamilyComplexity::Mixed);
+        let mut a = Env::new(cfg.clone()).unwrap();
+        a.reset(5);
+        let (len5, name5) = (a.colon().length_m(), a.colon().name());
+        // Timed for the report only (a texture variant's first use adds its generation).
+        let t = std::time::Instant::now();
+        a.reset(6);
+        let rebuild_ms = t.elapsed().as_secs_f64() * 1e3;
+        assert_ne!(
+            a.colon().length_m(),
+            len5,
+            "another reset seed, another colon"
+        );
+        let (m5, _) = Colon::family(42, 5, FamilyComplexity::Mixed).unwrap();
+        assert_eq!(name5, m5.name());
+        assert!(!name5.starts_with("preset"));
+        // Same family seed and reset seed: bit-identical episodes, whatever came before.
+        let reference = family_script(&mut a, 5);
+        let mut b = Env::new(cfg).unwrap();
+        family_script(&mut b, 9);
+        let again = family_script(&mut b, 5);
+        assert_eq!(again, reference);
+        assert!(reference.1.len() > 100);
+        // A reset with the seed already held keeps the colon.
+        let held = Arc::clone(b.colon_arc());
+        b.reset(5);
+        assert!(Arc::ptr_eq(&held, b.colon_arc()));
+        assert_eq!(b.colon_build_failures(), 0);
+        // Another family seed gives other colons.
+        let mut c = Env::new(family_cfg(43, FamilyComplexity::Mixed)).unwrap();
+        c.reset(5);
+        assert_ne!(c.colon().length_m(), len5);
+        eprintln!("family colon rebuild (colon + wall + rapier world + reset): {rebuild_ms:.1} ms");
+    }
+
+    #[test]
+    fn a_reset_after_a_family_episode_keeps_nothing_of_the_old_colon() {
+        // An episode that ends lost and retracting on one colon, then the next colon: the
+        // renderer's ring hint, the projection hints and the safety buffers start afresh.
+        let cfg = family_cfg(7, FamilyComplexity::Complex);
+        let mut used = Env::new(cfg.clone()).unwrap();
+        used.reset(1);
+        for _ in 0..60 {
+            used.step(&Action::translate([0.0, 0.0, 1.0]), false)
+                .unwrap();
+        }
+        look_at_wall(&mut used);
+        for _ in 0..55 {
+            used.step(&Action::IDLE, false).unwrap();
+        }
+        assert_eq!(used.last_step().info.safety_mode, SafetyMode::Retracting);
+        let mut fresh = Env::new(cfg).unwrap();
+        assert_eq!(family_script(&mut used, 2), family_script(&mut fresh, 2));
+        // And the family colons' config round-trips.
+        let text = toml::to_string(&family_cfg(7, FamilyComplexity::Complex)).unwrap();
+        let back: EnvConfig = toml::from_str(&text).unwrap();
+        assert_eq!(back.colon, family_cfg(7, FamilyComplexity::Complex).colon);
+        let part: EnvConfig =
+            toml::from_str("[colon]\nkind = \"family\"\nseed = 3\ncomplexity = \"mixed\"\n")
+                .unwrap();
+        assert_eq!(part.colon, family_cfg(3, FamilyComplexity::Mixed).colon);
     }
 
     /// Turns the camera to the wall until the target is lost; returns the bends used.

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use hippo_sim::colon::Segment;
+use hippo_sim::colon::{Colon, FamilyComplexity, Segment, TEXTURE_VARIANTS, texture_variant};
 use hippo_sim::endoscope::Action;
 use hippo_sim::env::{ColonSpec, DEFAULT_REAL_MIN_RADIUS_M, Env, EnvConfig, Step};
 use hippo_sim::expert::{Expert, ExpertConfig, run_episode};
@@ -72,6 +72,10 @@ enum Cmd {
         /// Envs in the VecEnv run (default: 2 per rayon thread).
         #[arg(long)]
         envs: Option<usize>,
+        /// Also time this many resets of a `Family` env (a new colon, wall and rapier world per
+        /// reset; texture variants generated beforehand). 0: skip.
+        #[arg(long, default_value_t = 0)]
+        family_resets: usize,
     },
 }
 
@@ -130,7 +134,12 @@ fn main() -> Result<()> {
             steps,
             vec_steps,
             envs,
-        } => bench(load_config(&cli.config, colon)?, *steps, *vec_steps, *envs),
+            family_resets,
+        } => {
+            let cfg = load_config(&cli.config, colon)?;
+            let family = family_bench(&cfg, *family_resets)?;
+            bench(cfg, *steps, *vec_steps, *envs, family)
+        }
     }
 }
 
@@ -292,7 +301,54 @@ fn percentile(v: &mut [f64], q: f64) -> f64 {
     v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
-fn bench(cfg: EnvConfig, steps: usize, vec_steps: usize, envs: Option<usize>) -> Result<()> {
+/// Times `resets` family resets and their parts (colon, wall); `None` when `resets` is 0.
+fn family_bench(cfg: &EnvConfig, resets: usize) -> Result<Option<serde_json::Value>> {
+    if resets == 0 {
+        return Ok(None);
+    }
+    for k in 0..TEXTURE_VARIANTS {
+        std::hint::black_box(texture_variant(k));
+    }
+    let mut fam = cfg.clone();
+    fam.colon = ColonSpec::Family {
+        seed: 1,
+        complexity: FamilyComplexity::Mixed,
+    };
+    let mut env = Env::new(fam)?;
+    let (mut reset_ms, mut colon_ms, mut wall_ms) = (Vec::new(), Vec::new(), Vec::new());
+    for seed in 1..=resets as u64 {
+        let t = Instant::now();
+        env.reset(seed);
+        reset_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        let (colon, _) = Colon::family(1, seed, FamilyComplexity::Mixed)?;
+        colon_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        std::hint::black_box(Wall::from_colon(&colon)?);
+        wall_ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    println!(
+        "family reset: {:.1} ms p50 (colon {:.1} ms, wall {:.1} ms)",
+        percentile(&mut reset_ms.clone(), 0.5),
+        percentile(&mut colon_ms.clone(), 0.5),
+        percentile(&mut wall_ms.clone(), 0.5)
+    );
+    Ok(Some(serde_json::json!({
+        "family_resets": resets,
+        "family_reset_ms_p50": percentile(&mut reset_ms, 0.5),
+        "family_reset_ms_max": percentile(&mut reset_ms, 1.0),
+        "family_colon_ms_p50": percentile(&mut colon_ms, 0.5),
+        "family_wall_ms_p50": percentile(&mut wall_ms, 0.5),
+    })))
+}
+
+fn bench(
+    cfg: EnvConfig,
+    steps: usize,
+    vec_steps: usize,
+    envs: Option<usize>,
+    family: Option<serde_json::Value>,
+) -> Result<()> {
     if steps == 0 {
         bail!("--steps must be positive");
     }
@@ -390,7 +446,7 @@ fn bench(cfg: EnvConfig, steps: usize, vec_steps: usize, envs: Option<usize>) ->
         }
     }
     let vec_rate = (n * vec_steps) as f64 / vec_time.max(1e-9);
-    let json = serde_json::json!({
+    let mut json = serde_json::json!({
         "colon": colon_name,
         "env_steps_per_s_per_core": single,
         "step_us_p50": percentile(&mut step_us, 0.5),
@@ -406,6 +462,9 @@ fn bench(cfg: EnvConfig, steps: usize, vec_steps: usize, envs: Option<usize>) ->
         "threads": threads,
         "steps": steps,
     });
+    if let (Some(serde_json::Value::Object(f)), Some(obj)) = (family, json.as_object_mut()) {
+        obj.extend(f);
+    }
     println!(
         "single thread: {single:.0} env steps/s; vecenv ({n} envs, {threads} threads): {vec_rate:.0} steps/s"
     );

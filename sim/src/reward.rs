@@ -4,6 +4,12 @@
 //! `+10` on reaching the cecum end, `-10` on returning to the start without a human in control.
 //! The Reward-Penalty Adjustment (RPA, -2.5 at intervention onset) is *not* applied here: the
 //! learner adds it, because only it knows the intervention mask it trains with.
+//!
+//! On top of eq. 1 the env pays a progress reward ([`progress_reward`]): eq. 1 alone pays about 1
+//! per step for standing still with the lumen centred, while the +10 at the cecum is ~1,500 steps
+//! away and worth nothing after discounting, so a policy learns to stand still. The progress term
+//! pays `progress_reward_total` over a full traversal, only for newly reached arc length, so
+//! moving back and forth earns nothing. `progress_reward_total = 0` gives the paper's eq. 1.
 
 use serde::{Deserialize, Serialize};
 
@@ -38,6 +44,29 @@ pub struct RewardConfig {
     /// Default `None` (off). The tip is never pushed deeper than the physics' penetration bound,
     /// so the force cannot exceed `stiffness × max_penetration` anyway.
     pub perforation_force_n: Option<f64>,
+    /// Reward units paid for a full traversal from the start arc length to the centreline's end,
+    /// paid per step for newly reached arc length (see [`progress_reward`]). Default 600.0: with
+    /// about 1 mm per step that is about 0.4 per forward millimetre on the presets (1.4-1.6 m),
+    /// the same order as the centring reward of eq. 1, so moving forward pays as much as staying
+    /// centred. 0.0 gives the paper's exact eq. 1.
+    pub progress_reward_total: f32,
+    /// Reward per step while the tip is closer to the wall than the safety distance (see
+    /// [`wall_reward`]); <= 0. Default -1.0: as much as the best centring reward, so that the
+    /// progress reward cannot be bought by sliding along the wall (the policy did, S ~ 0.5,
+    /// once interventions, and with them the paper's only safety signal, stopped). 0.0 turns it
+    /// off (the paper's reward).
+    pub wall_penalty: f32,
+    /// Safety distance D of the wall term: tip-surface-to-wall clearance, m. Default 0.005 (the
+    /// paper's violation distance of the Security score).
+    pub wall_distance_m: f64,
+    /// The distance is lowered to this fraction of the on-axis clearance where the lumen is
+    /// narrower than that (a fold of 10 mm radius leaves 4 mm around a 6 mm tip on its axis: no
+    /// one could keep 5 mm there), as the supervisor's wall trigger does. Default 0.5.
+    pub wall_distance_fraction: f64,
+    /// The paper's reward exactly (eq. 1 and the terminal terms): the progress and wall terms
+    /// pay 0 whatever their weights. One setting away from the default on purpose. Default
+    /// false (see ARCHITECTURE.md, "Reward": the paper's reward gives no reason to advance).
+    pub paper: bool,
 }
 
 impl Default for RewardConfig {
@@ -53,6 +82,11 @@ impl Default for RewardConfig {
             start_arm_m: 0.03,
             max_episode_steps: 6000,
             perforation_force_n: None,
+            progress_reward_total: 600.0,
+            wall_penalty: -1.0,
+            wall_distance_m: 0.005,
+            wall_distance_fraction: 0.5,
+            paper: false,
         }
     }
 }
@@ -151,9 +185,92 @@ pub fn step_reward(
     }
 }
 
+/// The anatomy-aware safety distance: `min(D, fraction * max(r - r_tip, 0))`, m, where r is the
+/// lumen radius at the tip and r_tip the tip radius (on the axis the clearance is r - r_tip).
+pub fn effective_wall_distance_m(
+    d_m: f64,
+    fraction: f64,
+    lumen_radius_m: f64,
+    tip_radius_m: f64,
+) -> f64 {
+    let on_axis_clearance_m = (lumen_radius_m - tip_radius_m).max(0.0);
+    d_m.min(fraction * on_axis_clearance_m)
+}
+
+/// The wall term of a step: `wall_penalty` when the clearance (m) is below the effective safety
+/// distance ([`effective_wall_distance_m`] with `wall_distance_m` and `wall_distance_fraction`),
+/// else 0.
+pub fn wall_reward(
+    clearance_m: f64,
+    lumen_radius_m: f64,
+    tip_radius_m: f64,
+    cfg: &RewardConfig,
+) -> f32 {
+    let d = effective_wall_distance_m(
+        cfg.wall_distance_m,
+        cfg.wall_distance_fraction,
+        lumen_radius_m,
+        tip_radius_m,
+    );
+    if !cfg.paper && clearance_m < d {
+        cfg.wall_penalty
+    } else {
+        0.0
+    }
+}
+
+/// The progress reward of a step:
+/// `progress_reward_total * (max_s_new - max_s_old) / (length_m - start_s_m)`, where `max_s` is the
+/// largest arc length reached so far in the episode (m). Only newly reached arc length pays (a
+/// step that does not beat the record pays 0, never a negative amount); a degenerate colon
+/// (`length_m <= start_s_m`) pays 0.
+pub fn progress_reward(
+    max_s_old_m: f64,
+    max_s_new_m: f64,
+    start_s_m: f64,
+    length_m: f64,
+    cfg: &RewardConfig,
+) -> f32 {
+    let span = length_m - start_s_m;
+    let gained = max_s_new_m - max_s_old_m;
+    if cfg.paper || span.is_nan() || gained.is_nan() || span <= 0.0 || gained <= 0.0 {
+        return 0.0;
+    }
+    (f64::from(cfg.progress_reward_total) * gained / span) as f32
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn wall_term_uses_the_anatomy_aware_distance() {
+        let cfg = RewardConfig::default();
+        // Wide lumen (r 20 mm, tip 6 mm: on-axis 14 mm, half is 7 mm > 5 mm): D = 5 mm.
+        assert_eq!(effective_wall_distance_m(0.005, 0.5, 0.020, 0.006), 0.005);
+        assert_eq!(wall_reward(0.0049, 0.020, 0.006, &cfg), -1.0);
+        assert_eq!(wall_reward(0.0051, 0.020, 0.006, &cfg), 0.0);
+        // Narrow fold (r 10 mm: on-axis 4 mm, half is 2 mm): D = 2 mm, so 3 mm is safe there.
+        assert!((effective_wall_distance_m(0.005, 0.5, 0.010, 0.006) - 0.002).abs() < 1e-12);
+        assert_eq!(wall_reward(0.003, 0.010, 0.006, &cfg), 0.0);
+        assert_eq!(wall_reward(0.0015, 0.010, 0.006, &cfg), -1.0);
+        // A lumen no wider than the tip: D = 0, never charged (nothing to avoid).
+        assert_eq!(wall_reward(0.0, 0.005, 0.006, &cfg), 0.0);
+        // The paper's reward: no wall term.
+        let paper = RewardConfig {
+            paper: true,
+            ..RewardConfig::default()
+        };
+        assert_eq!(wall_reward(0.0, 0.020, 0.006, &paper), 0.0);
+        assert_eq!(progress_reward(0.1, 0.2, 0.0, 1.0, &paper), 0.0);
+        assert!(progress_reward(0.1, 0.2, 0.0, 1.0, &cfg) > 0.0);
+        // Off.
+        let off = RewardConfig {
+            wall_penalty: 0.0,
+            ..RewardConfig::default()
+        };
+        assert_eq!(wall_reward(0.0, 0.020, 0.006, &off), 0.0);
+    }
 
     fn progress(s: f64) -> Progress {
         Progress {
@@ -201,6 +318,31 @@ mod tests {
             step_reward(true, [96.0, 64.0], Outcome::Perforation, &cfg),
             0.5
         );
+    }
+
+    #[test]
+    fn progress_reward_values() {
+        let cfg = RewardConfig::default();
+        assert_eq!(cfg.progress_reward_total, 600.0);
+        // 1 mm of new arc length on a 1.51 m colon starting at 0.01 m: 600 * 0.001 / 1.5 = 0.4.
+        let r = progress_reward(0.200, 0.201, 0.01, 1.51, &cfg);
+        assert!((r - 0.4).abs() < 1e-5, "{r}");
+        // 2.5 mm: 600 * 0.0025 / 1.5 = 1.0.
+        let r = progress_reward(0.300, 0.3025, 0.01, 1.51, &cfg);
+        assert!((r - 1.0).abs() < 1e-5, "{r}");
+        // No new record (moving back, or forward below the record): nothing, never negative.
+        assert_eq!(progress_reward(0.300, 0.300, 0.01, 1.51, &cfg), 0.0);
+        assert_eq!(progress_reward(0.300, 0.299, 0.01, 1.51, &cfg), 0.0);
+        // The whole traversal pays the total: 600 * 1.5 / 1.5.
+        let r = progress_reward(0.01, 1.51, 0.01, 1.51, &cfg);
+        assert!((r - 600.0).abs() < 1e-3, "{r}");
+        // Degenerate colon and the paper's exact eq. 1.
+        assert_eq!(progress_reward(0.0, 0.1, 0.5, 0.5, &cfg), 0.0);
+        let off = RewardConfig {
+            progress_reward_total: 0.0,
+            ..RewardConfig::default()
+        };
+        assert_eq!(progress_reward(0.200, 0.201, 0.01, 1.51, &off), 0.0);
     }
 
     #[test]

@@ -1,10 +1,17 @@
 //! Safety override of the paper's Algorithm 1.
 //!
-//! When the target is lost (L = 0) the translation is frozen (bending stays allowed) and a timer
-//! τ accumulates dt. Once τ ≥ 5 s the tip retracts along a smoothed path of its last 50
+//! When the target is lost (L = 0) the insertion speed is frozen (bending stays allowed) and a
+//! timer τ accumulates dt. Once τ ≥ 5 s the tip retracts along a smoothed path of its last 50
 //! pre-action positions, at no more than 0.5 mm/s, until the target is visible again (τ := 0) or
 //! a safe zone is reached. It applies to the agent's and the human's actions alike (Algorithm 1
 //! overrides `a_t` whoever chose it).
+//!
+//! What "frozen" means is [`FreezeMode`]: by default ([`FreezeMode::Insertion`], as Algorithm 1
+//! says) only the insertion component is clamped: the translation is in the camera frame with +z
+//! the viewing (insertion) axis, so z is clamped to ≤ 0 and lateral and backward motion pass, and
+//! the agent can back off or look sideways to find the lumen again. [`FreezeMode::All`] zeroes
+//! the whole translation (the earlier behaviour). Retraction and `Hold` are unchanged by the
+//! mode: the retraction replaces the translation, `Hold` zeroes it.
 //!
 //! Choices the paper leaves open (documented here and in the config):
 //! * τ is incremented before the test, as in Algorithm 1, so with dt = 0.1 s the 50th consecutive
@@ -28,6 +35,28 @@ use serde::{Deserialize, Serialize};
 
 use crate::endoscope::{Action, EndoscopeConfig};
 
+/// Which part of the translation the freeze (L = 0, τ below the timeout) stops.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FreezeMode {
+    /// Only insertion: the camera-frame z component is clamped to ≤ 0; lateral and backward
+    /// motion pass (the paper's Algorithm 1 freezes the insertion speed).
+    #[default]
+    Insertion,
+    /// The whole translation is zeroed (no way to back off while frozen).
+    All,
+}
+
+impl FreezeMode {
+    /// The translation this mode lets through while frozen.
+    pub fn apply(self, translation: [f32; 3]) -> [f32; 3] {
+        match self {
+            FreezeMode::Insertion => [translation[0], translation[1], translation[2].min(0.0)],
+            FreezeMode::All => [0.0; 3],
+        }
+    }
+}
+
 /// Constants of the override.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -46,6 +75,8 @@ pub struct SafetyConfig {
     pub retract_speed_m_per_s: f64,
     /// Safe zone: tip-surface-to-wall gap at which retraction stops, m. Default 0.010.
     pub safe_clearance_m: f64,
+    /// What the freeze stops. Default [`FreezeMode::Insertion`] (Algorithm 1).
+    pub freeze: FreezeMode,
 }
 
 impl Default for SafetyConfig {
@@ -58,6 +89,7 @@ impl Default for SafetyConfig {
             smoothing_window: 5,
             retract_speed_m_per_s: 0.0005,
             safe_clearance_m: 0.010,
+            freeze: FreezeMode::Insertion,
         }
     }
 }
@@ -68,7 +100,8 @@ pub enum SafetyMode {
     /// Target visible (or override disabled): the action passes unchanged.
     #[default]
     Normal,
-    /// Target lost for less than the timeout: translation frozen.
+    /// Target lost for less than the timeout: insertion (or all translation, see
+    /// [`FreezeMode`]) frozen.
     Frozen,
     /// Retracting along the smoothed path.
     Retracting,
@@ -165,7 +198,11 @@ impl SafetyOverride {
             bend: action.bend,
         };
         if self.lost_steps < self.timeout_steps {
-            return (frozen, SafetyMode::Frozen);
+            let partial = Action {
+                translation: self.cfg.freeze.apply(action.translation),
+                bend: action.bend,
+            };
+            return (partial, SafetyMode::Frozen);
         }
         if self.cursor.is_none() {
             self.snapshot_path();
@@ -288,7 +325,8 @@ mod tests {
         for i in 1..=49 {
             let (a, mode) = s.apply(&push, false, &p, &ident(), false);
             assert_eq!(mode, SafetyMode::Frozen, "lost step {i}");
-            assert_eq!(a.translation, [0.0; 3]);
+            // Insertion frozen, the lateral part passes.
+            assert_eq!(a.translation, [0.3, 0.0, 0.0]);
             assert!((s.timer_s() - 0.1 * i as f64).abs() < 1e-12);
         }
         // Bending is still allowed while frozen.
@@ -365,6 +403,48 @@ mod tests {
             s.apply(&Action::IDLE, false, &p, &ident(), false);
         }
         assert_eq!(s.ordered(0), oldest);
+    }
+
+    #[test]
+    fn freeze_modes_clamp_insertion_or_everything() {
+        // Insertion: z clamped to <= 0, x and y pass; backward motion passes whole.
+        let ins = FreezeMode::Insertion;
+        assert_eq!(ins.apply([0.3, -0.2, 1.0]), [0.3, -0.2, 0.0]);
+        assert_eq!(ins.apply([0.0, 0.5, -0.7]), [0.0, 0.5, -0.7]);
+        assert_eq!(FreezeMode::All.apply([0.3, -0.2, -1.0]), [0.0; 3]);
+        assert_eq!(SafetyConfig::default().freeze, FreezeMode::Insertion);
+        // Serde names.
+        let cfg: SafetyConfig = toml::from_str("freeze = \"all\"").unwrap();
+        assert_eq!(cfg.freeze, FreezeMode::All);
+        let cfg: SafetyConfig = toml::from_str("freeze = \"insertion\"").unwrap();
+        assert_eq!(cfg.freeze, FreezeMode::Insertion);
+
+        // In the override: a backing-off action passes while frozen under Insertion ...
+        let (mut s, p) = primed();
+        let back = Action::translate([0.2, 0.0, -1.0]);
+        let (a, mode) = s.apply(&back, false, &p, &ident(), false);
+        assert_eq!((a, mode), (back, SafetyMode::Frozen));
+        // ... and is zeroed under All (the old behaviour).
+        let mut s = SafetyOverride::new(
+            SafetyConfig {
+                freeze: FreezeMode::All,
+                ..SafetyConfig::default()
+            },
+            &EndoscopeConfig::default(),
+        );
+        let (a, mode) = s.apply(&back, false, &p, &ident(), false);
+        assert_eq!((a.translation, mode), ([0.0; 3], SafetyMode::Frozen));
+    }
+
+    #[test]
+    fn hold_zeroes_translation_in_either_mode() {
+        let (mut s, p) = primed();
+        for _ in 0..49 {
+            s.apply(&Action::IDLE, false, &p, &ident(), false);
+        }
+        let back = Action::translate([0.2, 0.0, -1.0]);
+        let (a, mode) = s.apply(&back, false, &p, &ident(), true);
+        assert_eq!((a.translation, mode), ([0.0; 3], SafetyMode::Hold));
     }
 
     #[test]

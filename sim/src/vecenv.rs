@@ -2,6 +2,8 @@
 //!
 //! The colon and its wall mesh are built once and shared (`Arc`); each env keeps its own rapier
 //! world, renderer buffers and state, so the envs are independent and each is deterministic.
+//! With [`crate::env::ColonSpec::Family`] the shared colon is only a placeholder: every env
+//! builds its own colon (and wall) at each reset, in parallel in [`VecEnv::reset`].
 
 use std::sync::Arc;
 
@@ -44,7 +46,8 @@ pub struct VecEnv {
 }
 
 impl VecEnv {
-    /// `n` envs with the same configuration on one shared colon.
+    /// `n` envs with the same configuration on one shared colon (for a family spec: the member of
+    /// reset seed 0, replaced by each env at its resets).
     pub fn new(cfg: EnvConfig, n: usize) -> Result<VecEnv, VecEnvError> {
         let colon = Arc::new(cfg.colon.build().map_err(EnvError::from)?);
         let wall = Wall::from_colon(&colon).map_err(EnvError::from)?;
@@ -161,6 +164,41 @@ mod tests {
             vec.last_step(0).unwrap().info,
             vec.last_step(1).unwrap().info
         );
+    }
+
+    #[test]
+    fn family_envs_get_their_own_colons() {
+        use crate::colon::FamilyComplexity;
+        use crate::env::ColonSpec;
+        let cfg = EnvConfig {
+            colon: ColonSpec::Family {
+                seed: 1,
+                complexity: FamilyComplexity::Simple,
+            },
+            ..EnvConfig::default()
+        };
+        let mut vec = VecEnv::new(cfg.clone(), 3).unwrap();
+        vec.reset(&[4, 9, 4]).unwrap();
+        let len = |i: usize| vec.envs()[i].colon().length_m();
+        assert_eq!(len(0), len(2));
+        assert_ne!(len(0), len(1));
+        let mut single = Env::new(cfg).unwrap();
+        single.reset(9);
+        assert_eq!(
+            single.colon().centerline(),
+            vec.envs()[1].colon().centerline()
+        );
+        for _ in 0..20 {
+            let actions: Vec<Action> = vec
+                .envs()
+                .iter()
+                .map(|e| Expert::default().act(&e.privileged()))
+                .collect();
+            vec.step(&actions, &[false; 3]).unwrap();
+            let s = single.step(&actions[1], false).unwrap();
+            assert_eq!(vec.last_step(1).unwrap().info, s.info);
+            assert_eq!(vec.last_step(1).unwrap().obs, s.obs);
+        }
     }
 
     #[test]

@@ -39,6 +39,8 @@ pub fn fill(c: &mut Chunk, seed: u64, actor: u32, incarnation: u64, seq: u64) {
     for k in 0..len as usize {
         let key = step_key(seed, actor, incarnation, seq, k);
         fill_step(&mut c.steps[k], key, k + 1 == len as usize);
+        // Versions rise inside a chunk (chunks span the learner's publications).
+        c.steps[k].policy_version = seq / 100 + (k as u64) / 5;
     }
 }
 
@@ -54,8 +56,10 @@ fn fill_step(s: &mut StepRecord, key: u64, last: bool) {
     s.exec_translation = [f(20), f(28), f(36)];
     s.human_translation = [0.0; 3];
     s.policy_logp = -f(44).abs() - 0.1;
+    s.policy_logp_bend = -f(60).abs();
     s.reward = f(52);
     s.value = f(12);
+    s.value_agent = f(2);
     s.wall_distance_m = 0.001 + f(4).abs() * 0.01;
     s.contact_force_n = f(8).abs();
     s.policy_bend = (key % NUM_BENDS as u64) as u8;
@@ -102,16 +106,21 @@ pub fn check(c: &Chunk, seed: u64) -> Result<(), String> {
             && bits(&got.policy_translation_raw) == bits(&want.policy_translation_raw)
             && bits(&got.exec_translation) == bits(&want.exec_translation)
             && bits(&got.human_translation) == bits(&want.human_translation)
+            && got.policy_version == h.policy_version + (k as u64) / 5
             && bits(&[
                 got.policy_logp,
+                got.policy_logp_bend,
                 got.reward,
                 got.value,
+                got.value_agent,
                 got.wall_distance_m,
                 got.contact_force_n,
             ]) == bits(&[
                 want.policy_logp,
+                want.policy_logp_bend,
                 want.reward,
                 want.value,
+                want.value_agent,
                 want.wall_distance_m,
                 want.contact_force_n,
             ])

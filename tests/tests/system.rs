@@ -140,6 +140,26 @@ fn pipeline_counts_agree_at_every_hop_and_prometheus_scrapes_every_process() {
         assert_eq!(num(st, "missing"), 0.0);
     }
     assert_eq!(num(counts, "received_chunks"), sent_total);
+    // Chunks keep their full length T = 16 while the learner publishes new versions: only an
+    // episode's last chunk is shorter, so short chunks are at most one per finished episode, and
+    // chunks whose steps were sampled by several versions exist (versions changed mid-chunk).
+    let episodes: f64 = (0..2)
+        .map(|a| num(&run.summary_of(&format!("actor{a}")), "episodes"))
+        .sum();
+    let learner_updates = num(&run.summary_of("learner"), "updates");
+    assert!(learner_updates >= 10.0, "too few versions to test: {learner_updates}");
+    assert!(
+        num(counts, "short_chunks") <= episodes,
+        "short chunks {} > episodes {episodes}: chunks are cut at version changes ({counts})",
+        num(counts, "short_chunks")
+    );
+    assert!(num(counts, "full_length_chunks") > 0.0, "{counts}");
+    assert!(num(counts, "multi_version_chunks") > 0.0, "{counts}");
+    assert_eq!(
+        num(counts, "full_length_chunks") + num(counts, "short_chunks"),
+        num(counts, "stored_chunks")
+    );
+
     // Chunks that arrived already past the lag limit are counted, not stored.
     assert_eq!(
         num(counts, "stored_chunks") + num(counts, "too_old_chunks"),

@@ -51,8 +51,12 @@ fn synthetic_items(n: usize, rng: &mut ChaCha8Rng) -> Vec<SampledTransition> {
         }
         t.step.policy_bend = rng.random_range(0..5);
         t.step.human_bend = rng.random_range(0..5);
-        t.step.policy_logp = rng.random_range(-6.0..-2.0);
+        // The bend part is at most the joint's share: log pi(bend) in [-1.6, 0].
+        t.step.policy_logp_bend = rng.random_range(-1.6..0.0);
+        t.step.policy_logp = t.step.policy_logp_bend + rng.random_range(-4.5..-0.5);
         t.step.value = rng.random_range(-1.0..1.0);
+        t.step.value_agent = t.step.value + rng.random_range(-0.2..0.2);
+        t.reward_rpa = rng.random_range(-0.5..1.0);
         if i % 4 == 0 {
             t.step.flags = flags::INTERVENTION;
             t.adv_h = rng.random_range(-1.0..2.0);

@@ -27,6 +27,12 @@ pub struct ModelConfig {
     /// Initial value of the state-independent log standard deviation of the pre-tanh Gaussian
     /// (natural log, dimensionless). Default -0.5 (sigma ~ 0.61).
     pub log_std_init: f32,
+    /// Initial probability of the "no bend" code (the only one that translates), set through the
+    /// bend head's bias; the four bends share the rest. A bend persists (the wires hold it) and
+    /// is mode-exclusive with translation, so a uniform start (0.2) bends 80 % of the steps,
+    /// turns the camera into the wall within a few dozen steps and never advances: the
+    /// supervisor then holds control almost all the time. Must be in (0, 1). Default 0.8.
+    pub bend_none_prior: f64,
 }
 
 impl Default for ModelConfig {
@@ -37,6 +43,7 @@ impl Default for ModelConfig {
             feature_dim: 128,
             hidden_dim: 128,
             log_std_init: -0.5,
+            bend_none_prior: 0.8,
         }
     }
 }
@@ -50,6 +57,7 @@ impl ModelConfig {
             feature_dim: 16,
             hidden_dim: 32,
             log_std_init: -0.5,
+            bend_none_prior: 0.2,
         }
     }
 
@@ -84,6 +92,9 @@ impl ModelConfig {
         }
         if !self.log_std_init.is_finite() {
             return Err(ModelError::Config("log_std_init must be finite".into()));
+        }
+        if !(self.bend_none_prior > 0.0 && self.bend_none_prior < 1.0) {
+            return Err(ModelError::Config("bend_none_prior must be in (0, 1)".into()));
         }
         Ok(())
     }

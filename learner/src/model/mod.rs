@@ -2,17 +2,19 @@
 //!
 //! Architecture (paper sec. 3.1): a Nature-style CNN (conv 8/4, 4/2, 3/2, ReLU, linear to 128)
 //! on the 128x128 RGB image scaled to [0, 1], concatenated with the 4-d target vector into the
-//! 132-d state, a shared ReLU layer, and three heads:
+//! 132-d state, a shared ReLU layer, and four heads:
 //! - translation: a Gaussian over the pre-squash u in R^3 whose mean is a linear head and whose
 //!   log standard deviation is one state-independent parameter per dimension (as in PPO's
 //!   continuous-control setups: simple, stable, and its entropy is a plain function of it);
 //!   the executed translation is tanh(u) in [-1, 1]^3, with the exact density including the tanh
 //!   Jacobian (see [`dist`]);
 //! - bend: a categorical over 0 forward, 1 backward, 2 left, 3 right, 4 none;
-//! - value: V(s).
+//! - value: V(s), and the agent-only value V^A(s) (trained on agent steps only; the baseline of
+//!   the human advantage A^H).
 
 pub mod config;
 pub mod dist;
+pub mod drive;
 pub mod net;
 pub mod policy;
 pub mod weights;

@@ -1,5 +1,6 @@
 //! The actor-critic network: CNN encoder on the image, concatenated with the target vector
-//! (paper: 128 + 4 = 132-d state), an optional shared ReLU layer, and three heads.
+//! (paper: 128 + 4 = 132-d state), an optional shared ReLU layer, and four heads: translation
+//! mean, bend logits, the value V(s) and the agent-only value V^A(s).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -25,8 +26,12 @@ pub struct PolicyOutput {
     pub log_std: Tensor,
     /// Unnormalised log-probabilities of the bends, [B, 5].
     pub logits: Tensor,
-    /// V(s), [B].
+    /// V(s), [B]: the critic of every step (agent and human), the baseline of A^RL.
     pub value: Tensor,
+    /// V^A(s), [B]: the agent-only value head, trained on agent steps (M_t = 0) only, so it
+    /// estimates what the agent alone is expected to get from s. The replay server uses the
+    /// behaviour network's V^A as the baseline of A^H on human steps.
+    pub value_agent: Tensor,
 }
 
 /// The network and its parameters.
@@ -43,6 +48,7 @@ pub struct PolicyNet {
     mean_head: nn::Linear,
     bend_head: nn::Linear,
     value_head: nn::Linear,
+    value_agent_head: nn::Linear,
     log_std: Tensor,
 }
 
@@ -87,6 +93,9 @@ impl PolicyNet {
         let mean_head = lin("mean", TRANSLATION_DIM as i64);
         let bend_head = lin("bend", NUM_BENDS as i64);
         let value_head = lin("value", 1);
+        // Named so it sorts after every other parameter ("value." < "value_"): the seeded
+        // initialisation of all the others is the same as before this head existed.
+        let value_agent_head = lin("value_agent", 1);
         let log_std = root.var(
             "log_std",
             &[TRANSLATION_DIM as i64],
@@ -101,6 +110,7 @@ impl PolicyNet {
             mean_head,
             bend_head,
             value_head,
+            value_agent_head,
             log_std,
         };
         net.init_params(seed);
@@ -108,8 +118,10 @@ impl PolicyNet {
     }
 
     /// Uniform fan-in initialisation U(-g sqrt(3 / fan_in), +g sqrt(3 / fan_in)) with gain g:
-    /// sqrt(2) for ReLU layers, 0.01 for the policy heads (a near-uniform initial policy, as
-    /// PPO implementations do), 1 for the value head; biases 0; log_std at its configured value.
+    /// sqrt(2) for ReLU layers, 0.01 for the policy heads (a near-constant initial policy, as
+    /// PPO implementations do), 1 for both value heads; biases 0 except the bend head's, which
+    /// sets the initial probability of "no bend" (`bend_none_prior`); log_std at its configured
+    /// value.
     fn init_params(&self, seed: u64) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let _guard = tch::no_grad_guard();
@@ -119,13 +131,24 @@ impl PolicyNet {
                 let _ = t.fill_(self.cfg.log_std_init as f64);
                 continue;
             }
+            if name == "bend.bias" {
+                // softmax(b)_none = p with b_none = ln(4 p / (1 - p)) and the four bends at 0.
+                let p = self.cfg.bend_none_prior;
+                let mut b = vec![0f32; dims.iter().product::<i64>() as usize];
+                if let Some(last) = b.get_mut(hippo_proto::BEND_NONE as usize) {
+                    *last = (4.0 * p / (1.0 - p)).ln() as f32;
+                }
+                let src = Tensor::from_slice(&b).to_device(t.device());
+                t.copy_(&src);
+                continue;
+            }
             if name.ends_with(".bias") {
                 let _ = t.zero_();
                 continue;
             }
             let gain = if name.starts_with("mean.") || name.starts_with("bend.") {
                 0.01
-            } else if name.starts_with("value.") {
+            } else if name.starts_with("value.") || name.starts_with("value_agent.") {
                 1.0
             } else {
                 std::f64::consts::SQRT_2
@@ -192,6 +215,7 @@ impl PolicyNet {
             log_std: self.log_std.clamp(LOG_STD_MIN, LOG_STD_MAX),
             logits: self.bend_head.forward(&h),
             value: self.value_head.forward(&h).squeeze_dim(1),
+            value_agent: self.value_agent_head.forward(&h).squeeze_dim(1),
         }
     }
 

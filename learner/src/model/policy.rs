@@ -38,10 +38,16 @@ pub struct ActOutput {
     /// The sampled bend, 0..NUM_BENDS.
     pub bend: Vec<u8>,
     /// log pi(tanh(u), bend | s): translation density with the tanh Jacobian, plus the bend's
-    /// log-probability.
+    /// log-probability (what `StepRecord::policy_logp` stores).
     pub logp: Vec<f32>,
+    /// log pi(bend | s), the bend's part of `logp` (what `StepRecord::policy_logp_bend` stores):
+    /// the learner counts the translation part `logp - logp_bend` only on steps where the
+    /// translation acted (bend "none", no safety override).
+    pub logp_bend: Vec<f32>,
     /// V(s).
     pub value: Vec<f32>,
+    /// V^A(s), the agent-only value head (what `StepRecord::value_agent` stores).
+    pub value_agent: Vec<f32>,
 }
 
 /// RNG position, enough to continue the exact same random stream.
@@ -146,7 +152,7 @@ impl Policy {
     }
 
     /// Forward pass without gradients on a batch, returned as host vectors
-    /// (mean [B*3], log_std [3], logits [B*5], value [B]).
+    /// (mean [B*3], log_std [3], logits [B*5], value [B], value_agent [B]).
     fn forward_host(&self, obs: &ObsBatch) -> Result<HostOutput, ModelError> {
         let b = obs.target.len();
         let per = self.net.config().obs_bytes();
@@ -173,6 +179,7 @@ impl Policy {
             log_std: to_vec(&out.log_std)?,
             logits: to_vec(&out.logits)?,
             value: to_vec(&out.value)?,
+            value_agent: to_vec(&out.value_agent)?,
         })
     }
 
@@ -186,7 +193,9 @@ impl Policy {
             action: Vec::with_capacity(b),
             bend: Vec::with_capacity(b),
             logp: Vec::with_capacity(b),
+            logp_bend: Vec::with_capacity(b),
             value: h.value.clone(),
+            value_agent: h.value_agent.clone(),
         };
         for i in 0..b {
             let mut u = [0f32; TRANSLATION_DIM];
@@ -201,7 +210,7 @@ impl Policy {
             out.action.push(a);
             out.bend.push(bend);
         }
-        out.logp = self.log_prob_host(&h, &out.raw, &out.bend)?;
+        self.fill_log_probs(&h, &mut out)?;
         Ok(out)
     }
 
@@ -213,6 +222,7 @@ impl Policy {
         let k = NUM_BENDS as usize;
         let mut out = ActOutput {
             value: h.value.clone(),
+            value_agent: h.value_agent.clone(),
             ..Default::default()
         };
         for i in 0..b {
@@ -229,17 +239,26 @@ impl Policy {
             }
             out.bend.push(best as u8);
         }
-        out.logp = self.log_prob_host(&h, &out.raw, &out.bend)?;
+        self.fill_log_probs(&h, &mut out)?;
         Ok(out)
     }
 
-    /// Joint log-probability with the same tensor formulas as the learner's loss.
+    /// Sets `out.logp` and `out.logp_bend` for the action in `out.raw` / `out.bend`.
+    fn fill_log_probs(&self, h: &HostOutput, out: &mut ActOutput) -> Result<(), ModelError> {
+        let (joint, bend) = self.log_prob_host(h, &out.raw, &out.bend)?;
+        out.logp = joint;
+        out.logp_bend = bend;
+        Ok(())
+    }
+
+    /// Joint log-probability and its bend part, with the same tensor formulas as the learner's
+    /// loss.
     fn log_prob_host(
         &self,
         h: &HostOutput,
         raw: &[[f32; TRANSLATION_DIM]],
         bend: &[u8],
-    ) -> Result<Vec<f32>, ModelError> {
+    ) -> Result<(Vec<f32>, Vec<f32>), ModelError> {
         let b = raw.len() as i64;
         let _guard = tch::no_grad_guard();
         let flat: Vec<f32> = raw.iter().flatten().copied().collect();
@@ -249,9 +268,57 @@ impl Policy {
         let logits = Tensor::f_from_slice(&h.logits)?.f_view([b, NUM_BENDS as i64])?;
         let idx: Vec<i64> = bend.iter().map(|x| *x as i64).collect();
         let idx = Tensor::f_from_slice(&idx)?;
-        let lp = dist::tanh_gaussian_log_prob(&u, &mean, &log_std)
-            + dist::categorical_log_prob(&logits, &idx);
-        to_vec(&lp)
+        let lp_bend = dist::categorical_log_prob(&logits, &idx);
+        // The bend part is reported on its own: the loss counts the translation part
+        // (joint - bend) only where the translation acted.
+        let lp = dist::tanh_gaussian_log_prob(&u, &mean, &log_std) + &lp_bend;
+        Ok((to_vec(&lp)?, to_vec(&lp_bend)?))
+    }
+
+    /// The deterministic action that drives (evaluation of the policy alone): translation
+    /// tanh(mean), bend by error diffusion over the bend probabilities ([`super::drive`]), so
+    /// the tip translates as often as under [`Policy::act`] (the argmax bend of
+    /// [`Policy::act_greedy`] may never translate). `state` holds one accumulator per
+    /// observation; reset an env's entry when its episode restarts. No RNG is used. The
+    /// log-probability reported is that of this action.
+    pub fn act_deterministic(
+        &self,
+        obs: &ObsBatch,
+        state: &mut [super::drive::DriveState],
+    ) -> Result<ActOutput, ModelError> {
+        if state.len() != obs.target.len() {
+            return Err(ModelError::Input(format!(
+                "{} drive states for {} observations",
+                state.len(),
+                obs.target.len()
+            )));
+        }
+        let h = self.forward_host(obs)?;
+        let mut out = ActOutput {
+            value: h.value.clone(),
+            value_agent: h.value_agent.clone(),
+            ..Default::default()
+        };
+        for (i, st) in state.iter_mut().enumerate() {
+            let mut u = [0f32; TRANSLATION_DIM];
+            u.copy_from_slice(&h.mean[i * TRANSLATION_DIM..(i + 1) * TRANSLATION_DIM]);
+            out.raw.push(u);
+            out.action.push(u.map(f32::tanh));
+            let bend = st
+                .choose(&Self::bend_probabilities(&h, i))
+                .map_err(|e| ModelError::Input(e.to_string()))?;
+            out.bend.push(bend);
+        }
+        self.fill_log_probs(&h, &mut out)?;
+        Ok(out)
+    }
+
+    /// Softmax of row `i` of the forward pass's bend logits.
+    fn bend_probabilities(h: &HostOutput, i: usize) -> [f64; NUM_BENDS as usize] {
+        let k = NUM_BENDS as usize;
+        let mut row = [0f32; NUM_BENDS as usize];
+        row.copy_from_slice(&h.logits[i * k..(i + 1) * k]);
+        super::drive::softmax(&row)
     }
 }
 
@@ -260,6 +327,7 @@ struct HostOutput {
     log_std: Vec<f32>,
     logits: Vec<f32>,
     value: Vec<f32>,
+    value_agent: Vec<f32>,
 }
 
 /// Copies a tensor to a host vector of f32.

@@ -39,19 +39,44 @@ pub fn batch_of(rows: &[Row]) -> (TrainBatch, BatchInfo) {
     c.into_batch(obs, Device::Cpu).unwrap()
 }
 
-/// Leaf tensors for the network outputs, with gradients.
+/// Leaf tensors for the network outputs, with gradients; V^A equals V (see
+/// [`outputs_with_agent`]).
 pub fn outputs(
     mean: &[[f64; 3]],
     log_std: [f64; 3],
     logits: &[[f64; 5]],
     value: &[f64],
 ) -> PolicyOutput {
+    outputs_with_agent(mean, log_std, logits, value, value)
+}
+
+/// Leaf tensors for the network outputs, with gradients, and a separate agent value V^A.
+pub fn outputs_with_agent(
+    mean: &[[f64; 3]],
+    log_std: [f64; 3],
+    logits: &[[f64; 5]],
+    value: &[f64],
+    value_agent: &[f64],
+) -> PolicyOutput {
     PolicyOutput {
         mean: t2(mean).set_requires_grad(true),
         log_std: t1(&log_std).set_requires_grad(true),
         logits: t2k(logits).set_requires_grad(true),
         value: t1(value).set_requires_grad(true),
+        value_agent: t1(value_agent).set_requires_grad(true),
     }
+}
+
+/// The translation part of `joint_logp`: log N(u; m, s) with the tanh correction.
+pub fn trans_logp(u: [f64; 3], m: [f64; 3], ls: [f64; 3]) -> f64 {
+    let mut lp = 0.0;
+    for d in 0..3 {
+        let s = ls[d].exp();
+        let z = (u[d] - m[d]) / s;
+        lp += -0.5 * z * z - ls[d] - 0.5 * LN_2PI;
+        lp -= (1.0 - u[d].tanh().powi(2)).ln();
+    }
+    lp
 }
 
 // --- hand formulas in f64, independent of the tensor code ---------------------------------

@@ -10,6 +10,7 @@
 
 mod build;
 mod error;
+mod family;
 mod inflate;
 mod lod;
 mod mesh_io;
@@ -27,6 +28,10 @@ use std::sync::Arc;
 use nalgebra::{Isometry3, Point3, Rotation3, UnitQuaternion, Vector3};
 
 pub use error::ColonError;
+pub use family::{
+    FAMILY_DRAWS, FamilyComplexity, FamilyMember, HELD_OUT_TEXTURE_VARIANTS, family_member,
+    is_held_out_seed,
+};
 pub use inflate::{InflationConfig, InflationReport, inflate, measure_radius_profile};
 pub use lod::{LOD_LEVELS, LodTables};
 pub use mesh_io::{
@@ -118,7 +123,7 @@ pub struct Colon {
 }
 
 /// Seeds of the presets (fixed forever: changing one changes the benchmark colons).
-const PRESET_SEEDS: [u64; 3] = [0x1001, 0x2002, 0x3003];
+pub const PRESET_SEEDS: [u64; 3] = [0x1001, 0x2002, 0x3003];
 
 impl Colon {
     /// Preset colons: 1 simple (training), 2 complex (training), 3 complex (test only).

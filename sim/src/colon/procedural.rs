@@ -279,8 +279,24 @@ struct Candidate {
     profile: RadiusProfile,
 }
 
+/// Multiplier of the seed in the generator's per-attempt RNG seed.
+pub(crate) const ATTEMPT_SEED_MUL: u64 = 0x9E37_79B9;
+
+/// The RNG seed of a seed's attempt.
+fn attempt_rng_seed(seed: u64, attempt: u64) -> u64 {
+    seed.wrapping_mul(ATTEMPT_SEED_MUL).wrapping_add(attempt)
+}
+
+/// Whether some attempt of `a` draws the same candidate as some attempt of `b` (then `a` could
+/// generate `b`'s colon). The multiplier is odd, so this happens only for the 2 × 64 - 1 seeds
+/// with `(a - b) × multiplier` within `MAX_ATTEMPTS` of 0.
+pub(crate) fn shares_candidates(a: u64, b: u64) -> bool {
+    let diff = attempt_rng_seed(a, 0).wrapping_sub(attempt_rng_seed(b, 0)) as i64;
+    diff.unsigned_abs() < MAX_ATTEMPTS
+}
+
 fn candidate(seed: u64, attempt: u64, complexity: Complexity) -> Result<Candidate, String> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9).wrapping_add(attempt));
+    let mut rng = ChaCha8Rng::seed_from_u64(attempt_rng_seed(seed, attempt));
     let complex = complexity == Complexity::Complex;
     let mut lengths = [0.0; 6];
     let mut base = [0.0; 6];

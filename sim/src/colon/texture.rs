@@ -76,8 +76,10 @@ fn tiled(u: u32, v: u32, u_size: u32) -> usize {
     ((((v >> 3) * (u_size >> 3) + (u >> 3)) << 6) | ((v & 7) << 3) | (u & 7)) as usize
 }
 
-/// Number of distinct textures (generated once per process, shared by every colon).
-pub const TEXTURE_VARIANTS: usize = 4;
+/// Number of distinct textures (each generated once per process on first use, shared by every
+/// colon). 0-2: procedural colons (preset k gets k - 1; 2 is the test colon's), 3: the real mesh,
+/// 4-15: only family colons (`Colon::family`), which use every variant but 2 and 3.
+pub const TEXTURE_VARIANTS: usize = 16;
 
 /// Texture variant `k % TEXTURE_VARIANTS`, generated on first use (about 0.1 s) and shared.
 pub fn texture_variant(k: usize) -> std::sync::Arc<Texture> {
