@@ -97,6 +97,36 @@ pub fn effective_config(
     Ok((table, launch, run))
 }
 
+/// An append-only JSON-lines file that never stops the run: a failed write is logged once and
+/// the file is given up (the progress line on stdout has the same figures).
+struct JsonLines {
+    file: Option<std::io::BufWriter<std::fs::File>>,
+}
+
+impl JsonLines {
+    fn create(path: &Path) -> JsonLines {
+        let file = match std::fs::File::create(path) {
+            Ok(f) => Some(std::io::BufWriter::new(f)),
+            Err(e) => {
+                tracing::warn!(path = %path.display(), error = %e, "cannot write the progress log");
+                None
+            }
+        };
+        JsonLines { file }
+    }
+
+    fn write(&mut self, v: &serde_json::Value) {
+        use std::io::Write;
+        let Some(f) = self.file.as_mut() else {
+            return;
+        };
+        if let Err(e) = writeln!(f, "{v}").and_then(|_| f.flush()) {
+            tracing::warn!(error = %e, "progress log write failed; giving it up");
+            self.file = None;
+        }
+    }
+}
+
 /// Prioritized replay's importance exponent beta_IS should reach 1 at the end of the run, which
 /// only the launcher knows: when `learner.beta_is_anneal_s` is 0 (its default: "no duration
 /// given") and the run has a planned duration, the learner anneals over that duration.
@@ -280,6 +310,7 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     };
     let mut last = Snapshot::default();
     let mut series = vec![SeriesPoint::default()];
+    let mut progress_log = JsonLines::create(&run.progress_log());
     let mut abort: Option<String> = None;
 
     while !signals::stop_requested() && abort.is_none() {
@@ -333,6 +364,7 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
             let snap = scrape_all(&host, &procs);
             let t = now.duration_since(t0).as_secs_f64();
             println!("{}", snap.line(t, &last));
+            progress_log.write(&snap.json(t, &last));
             series.push(SeriesPoint::of(t, &snap));
             last = snap;
             next_progress = now + Duration::from_secs_f64(launch.progress_interval_s);

@@ -78,6 +78,11 @@ impl RunDir {
         self.root.join("eval.json")
     }
     /// The evaluator's log: one JSON line per policy-alone episode during training.
+    /// One JSON line per progress line (`Snapshot::json`).
+    pub fn progress_log(&self) -> PathBuf {
+        self.root.join("progress.jsonl")
+    }
+
     pub fn eval_during_log(&self) -> PathBuf {
         self.root.join("eval_during.jsonl")
     }

@@ -27,6 +27,9 @@ pub mod names {
     pub const ACTOR_REWARD: &str = "hippo_actor_reward_total";
     pub const ACTOR_MEAN_PROGRESS: &str = "hippo_actor_mean_progress";
     pub const REPLAY_INSERTED: &str = "hippo_replay_inserted_transitions_total";
+    pub const REPLAY_CHUNK_LEN_SUM: &str = "hippo_replay_chunk_length_sum";
+    pub const REPLAY_CHUNK_LEN_COUNT: &str = "hippo_replay_chunk_length_count";
+    pub const ACTOR_PROGRESS_REWARD: &str = "hippo_actor_progress_reward_total";
     pub const REPLAY_SIZE: &str = "hippo_replay_size";
     pub const LEARNER_UPDATES: &str = "hippo_learner_updates_total";
     pub const LEARNER_SAMPLES: &str = "hippo_learner_samples_total";
@@ -69,6 +72,11 @@ pub struct Snapshot {
     pub progress_sum: f64,
     pub actors: f64,
     pub inserted: f64,
+    /// Sum and count of the replay's chunk-length histogram (mean chunk length).
+    pub chunk_len_sum: f64,
+    pub chunk_len_count: f64,
+    /// Reward of the actors' progress term, summed.
+    pub progress_reward: f64,
     pub replay_size: f64,
     pub updates: f64,
     pub samples: f64,
@@ -127,6 +135,9 @@ impl Snapshot {
             self.actors += 1.0;
         }
         self.inserted += get(names::REPLAY_INSERTED);
+        self.chunk_len_sum += get(names::REPLAY_CHUNK_LEN_SUM);
+        self.chunk_len_count += get(names::REPLAY_CHUNK_LEN_COUNT);
+        self.progress_reward += get(names::ACTOR_PROGRESS_REWARD);
         self.replay_size += get(names::REPLAY_SIZE);
         self.updates += get(names::LEARNER_UPDATES);
         self.samples += get(names::LEARNER_SAMPLES);
@@ -183,6 +194,53 @@ impl Snapshot {
         Some(format!("policy alone v{version:.0}: {}", per.join(", ")))
     }
 
+    /// The figures of one progress line as one JSON object (a line of `progress.jsonl`): the
+    /// learning diagnostics that live in the actors and the replay (reward per step, progress,
+    /// intervention and would-intervene rates of the interval, chunk length), beside the
+    /// learner's own in `train.jsonl`.
+    pub fn json(&self, elapsed_s: f64, prev: &Snapshot) -> serde_json::Value {
+        let steps = self.env_steps - prev.env_steps;
+        let eval: serde_json::Map<String, serde_json::Value> = self
+            .eval
+            .iter()
+            .map(|(c, r)| {
+                (
+                    format!("colon{c}"),
+                    serde_json::json!({
+                        "policy_version": r.version,
+                        "success_rate": r.success_rate,
+                        "progress": r.progress,
+                        "ate_mm": r.ate_mm,
+                        "security": r.security,
+                    }),
+                )
+            })
+            .collect();
+        serde_json::json!({
+            "t_s": elapsed_s,
+            "env_steps": self.env_steps,
+            "updates": self.updates,
+            "policy_version": self.version,
+            "reward_per_step": rate(self.reward - prev.reward, steps),
+            "progress_reward_per_step": rate(self.progress_reward - prev.progress_reward, steps),
+            "mean_progress": rate(self.progress_sum, self.actors),
+            "intervention_rate": rate(self.intervention_steps - prev.intervention_steps, steps),
+            "would_intervene_rate": rate(
+                self.would_intervene_steps - prev.would_intervene_steps,
+                steps
+            ),
+            "mean_chunk_length": rate(
+                self.chunk_len_sum - prev.chunk_len_sum,
+                self.chunk_len_count - prev.chunk_len_count
+            ),
+            "episodes": self.episodes,
+            "episodes_reached_cecum_incl_assisted": self.successes,
+            "unassisted_episodes": self.unassisted_episodes,
+            "unassisted_successes": self.unassisted_successes,
+            "policy_alone_deterministic": eval,
+        })
+    }
+
     /// One progress line; `prev` is the previous line's snapshot, for the figures of the
     /// interval (reward per step shows learning before episodes end; the would-intervene rate
     /// is the policy's need for help now).
@@ -223,6 +281,36 @@ impl Snapshot {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_json_line_has_the_interval_rates() {
+        let prev = Snapshot {
+            env_steps: 100.0,
+            reward: 50.0,
+            would_intervene_steps: 10.0,
+            intervention_steps: 5.0,
+            chunk_len_sum: 160.0,
+            chunk_len_count: 10.0,
+            ..Default::default()
+        };
+        let now = Snapshot {
+            env_steps: 300.0,
+            reward: 150.0,
+            would_intervene_steps: 60.0,
+            intervention_steps: 25.0,
+            chunk_len_sum: 160.0 + 16.0 * 3.0 + 4.0,
+            chunk_len_count: 14.0,
+            ..prev.clone()
+        };
+        let j = now.json(12.5, &prev);
+        // 100 reward over 200 steps; 50 / 200 would-intervene; 20 / 200 intervened; chunks
+        // (48 + 4) / 4 = 13 steps.
+        assert_eq!(j["reward_per_step"], 0.5);
+        assert_eq!(j["would_intervene_rate"], 0.25);
+        assert_eq!(j["intervention_rate"], 0.1);
+        assert_eq!(j["mean_chunk_length"], 13.0);
+        assert_eq!(j["t_s"], 12.5);
+    }
 
     fn actor_totals(steps: f64, version: f64) -> BTreeMap<String, f64> {
         let mut a = BTreeMap::new();

@@ -305,6 +305,47 @@ mod tests {
     }
 
     #[test]
+    fn the_exploration_cap_falls_from_the_initial_std_to_the_final_one() {
+        // log_std_init -0.5, final sigma 0.2 (ln = -1.6094), horizon 900 s:
+        // cap(t) = -0.5 + (-1.6094 + 0.5) * t / 900.
+        let mut c = LearnerConfig {
+            beta_is_anneal_s: 900.0,
+            exploration_std_final: 0.2,
+            ..Default::default()
+        };
+        c.model.log_std_init = -0.5;
+        assert_eq!(c.log_std_cap(0, 0.0), Some(-0.5));
+        let half = c.log_std_cap(0, 450.0).unwrap();
+        assert!(
+            (half - (-0.5 + (0.2f64.ln() + 0.5) * 0.5)).abs() < 1e-12,
+            "{half}"
+        );
+        assert!((c.log_std_cap(0, 900.0).unwrap() - 0.2f64.ln()).abs() < 1e-12);
+        assert!((c.log_std_cap(0, 9000.0).unwrap() - 0.2f64.ln()).abs() < 1e-12);
+        // Off, or no horizon: no cap.
+        c.exploration_std_final = 0.0;
+        assert_eq!(c.log_std_cap(0, 450.0), None);
+        let none = LearnerConfig {
+            beta_is_anneal_s: 0.0,
+            beta_is_anneal_updates: 0,
+            ..Default::default()
+        };
+        assert_eq!(none.log_std_cap(10, 10.0), None);
+        // The projection lowers the parameter and leaves a smaller one alone.
+        let net =
+            crate::model::PolicyNet::new(&crate::model::ModelConfig::tiny(), tch::Device::Cpu, 0)
+                .unwrap();
+        net.cap_log_std(-1.0);
+        let x = tch::Tensor::zeros([1, 36, 36, 3], (tch::Kind::Uint8, tch::Device::Cpu));
+        let t = tch::Tensor::zeros([1, 4], (tch::Kind::Float, tch::Device::Cpu));
+        let ls = tch::no_grad(|| net.forward(&x, &t)).log_std;
+        assert_eq!(ls.double_value(&[0]), -1.0);
+        net.cap_log_std(0.0);
+        let ls = tch::no_grad(|| net.forward(&x, &t)).log_std;
+        assert_eq!(ls.double_value(&[1]), -1.0);
+    }
+
+    #[test]
     fn beta_is_anneals_over_wall_time_when_a_duration_is_set() {
         // beta_is_anneal_s = 900 (a 15-minute run), start 0.4: beta = 0.4 + 0.6 * t / 900; the
         // update count (here far past beta_is_anneal_updates) no longer matters.

@@ -85,6 +85,12 @@ pub struct LearnerConfig {
     /// planned duration, so beta_IS reaches 1 at the run's end whatever the update rate. A
     /// resumed learner starts the clock again. Default 0.0 (use the update count).
     pub beta_is_anneal_s: f64,
+    /// Exploration annealing: the translation's pre-squash standard deviation is capped at a
+    /// bound that falls from exp(`model.log_std_init`) at the start to this value at the end of
+    /// the run (the beta_IS horizon), geometrically. A policy trained with large noise learns to
+    /// rely on it: its mean action (the deterministic policy) drifted into the wall and parked
+    /// there while the sampled one got through. 0 turns the cap off. Default 0.2.
+    pub exploration_std_final: f64,
     /// Broadcast the weights every this many updates (and once at start). Default 1.
     pub broadcast_every: u64,
     /// Write a checkpoint every this many updates (and on SIGTERM); 0: only on exit. Default 500.
@@ -138,6 +144,7 @@ impl Default for LearnerConfig {
             beta_is_start: 0.4,
             beta_is_anneal_updates: 3_000,
             beta_is_anneal_s: 0.0,
+            exploration_std_final: 0.2,
             broadcast_every: 1,
             checkpoint_every: 500,
             checkpoint_path: PathBuf::from("runs/learner/checkpoint.hck"),
@@ -230,6 +237,13 @@ impl LearnerConfig {
                 "must be finite and >= 0",
             );
         }
+        if !(self.exploration_std_final >= 0.0 && self.exploration_std_final.is_finite()) {
+            return bad(
+                "exploration_std_final",
+                self.exploration_std_final,
+                "must be finite and >= 0",
+            );
+        }
         if self.broadcast_every == 0 {
             return bad("broadcast_every", self.broadcast_every, "must be >= 1");
         }
@@ -278,14 +292,37 @@ impl LearnerConfig {
     /// from `beta_is_start` to 1 over `beta_is_anneal_s` seconds when that is > 0, else over
     /// `beta_is_anneal_updates` updates. The caller passes the time so tests need no clock.
     pub fn beta_is(&self, updates: u64, elapsed_s: f64) -> f32 {
+        let Some(f) = self.run_fraction(updates, elapsed_s) else {
+            return 1.0;
+        };
+        (self.beta_is_start as f64 + (1.0 - self.beta_is_start as f64) * f) as f32
+    }
+
+    /// How far through the planned run the learner is, in [0, 1]: elapsed seconds over
+    /// `beta_is_anneal_s` when that is set, else updates over `beta_is_anneal_updates`; `None`
+    /// when neither is set (no horizon).
+    pub fn run_fraction(&self, updates: u64, elapsed_s: f64) -> Option<f64> {
         let f = if self.beta_is_anneal_s > 0.0 {
             elapsed_s.max(0.0) / self.beta_is_anneal_s
         } else if self.beta_is_anneal_updates > 0 {
             updates as f64 / self.beta_is_anneal_updates as f64
         } else {
-            return 1.0;
+            return None;
         };
-        let f = f.min(1.0);
-        (self.beta_is_start as f64 + (1.0 - self.beta_is_start as f64) * f) as f32
+        Some(f.min(1.0))
+    }
+
+    /// The upper bound of the policy's log standard deviation now: from `model.log_std_init`
+    /// at the start to ln(`exploration_std_final`) at the end of the run's horizon (see
+    /// [`run_fraction`](Self::run_fraction)), linear in log space; `None` when the cap is off
+    /// (`exploration_std_final` = 0) or there is no horizon.
+    pub fn log_std_cap(&self, updates: u64, elapsed_s: f64) -> Option<f64> {
+        if self.exploration_std_final <= 0.0 {
+            return None;
+        }
+        let f = self.run_fraction(updates, elapsed_s)?;
+        let start = f64::from(self.model.log_std_init);
+        let end = self.exploration_std_final.ln();
+        Some(start + (end - start) * f)
     }
 }

@@ -337,6 +337,12 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
             waiting_since = Instant::now();
             let t = Instant::now();
             let report = self.learner.update(&batch, &info, self.prio)?;
+            if let Some(cap) = self
+                .cfg
+                .log_std_cap(self.learner.version(), started.elapsed().as_secs_f64())
+            {
+                self.learner.net().cap_log_std(cap);
+            }
             times.update_ms = ms(t);
             if report.skipped {
                 self.summary.skipped_samples += info.keys.len() as u64;

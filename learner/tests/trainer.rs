@@ -33,6 +33,7 @@ fn small_model() -> ModelConfig {
         feature_dim: 16,
         hidden_dim: 32,
         log_std_init: -0.5,
+        bend_none_prior: 0.2,
     }
 }
 

@@ -89,6 +89,7 @@ fn trains_over_shared_memory_and_actors_receive_the_weights() {
         feature_dim: 16,
         hidden_dim: 32,
         log_std_init: -0.5,
+        bend_none_prior: 0.2,
     };
     let learner_cfg = LearnerConfig {
         model: model.clone(),

@@ -174,9 +174,8 @@ impl StepRecord {
                 });
             }
         }
-        if self.flags & !flags::ALL != 0 {
-            return Err(WireError::BadFlags(self.flags));
-        }
+        // Every bit of `flags` has a meaning (`flags::ALL` is all eight): only combinations can
+        // be wrong.
         if self.flags & flags::TERMINATED != 0 && self.flags & flags::TRUNCATED != 0 {
             return Err(WireError::BadFlags(self.flags));
         }

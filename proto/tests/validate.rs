@@ -214,7 +214,12 @@ fn out_of_range_actions_and_values_are_refused() {
 
 #[test]
 fn bad_flags_are_refused() {
-    assert_eq!(step_error(0, |s| s.flags = 0x80), WireError::BadFlags(0x80));
+    // A shadow onset is one the supervisor did not execute: never on an intervened step.
+    let both = flags::SHADOW_ONSET | flags::INTERVENTION;
+    assert_eq!(step_error(0, |s| s.flags = both), WireError::BadFlags(both));
+    let mut c = good_chunk(4);
+    c.steps[0].flags = flags::SHADOW_ONSET;
+    c.validate().unwrap();
     assert_eq!(
         step_error(3, |s| s.flags = flags::TERMINATED | flags::TRUNCATED),
         WireError::BadFlags(flags::TERMINATED | flags::TRUNCATED)

@@ -29,8 +29,10 @@ pub struct ReplayConfig {
     pub max_memory_fraction: f64,
     /// Transitions stored before a sample is served. Keep it well below the size the store
     /// settles at under lag eviction, about batch x max_policy_lag / samples_per_insert
-    /// (256 x 8 / 4 = 512 by default), or the learner stalls each time eviction dips below it.
-    /// Default 256 (one minibatch).
+    /// (256 x 8 / 4 = 512 by default) less the versions a chunk spans (chunks are evicted by
+    /// their oldest step; 16-step chunks of 8 envs span about 2 versions: ~380), or the learner
+    /// stalls each time eviction dips below it: at 256 a default run fell into a limit cycle of
+    /// one update per 2 s (inserts waiting on samples, samples on the minimum size). Default 128.
     pub min_size_to_sample: usize,
     /// Samples drawn per inserted transition on average (Reverb's samples-per-insert; PPO's
     /// epochs). 0 disables the ratio: only `min_size_to_sample` gates sampling and inserts never
@@ -68,7 +70,7 @@ impl Default for ReplayConfig {
         ReplayConfig {
             capacity_transitions: 32_768,
             max_memory_fraction: 0.8,
-            min_size_to_sample: 256,
+            min_size_to_sample: 128,
             samples_per_insert: 4.0,
             rate_tolerance_samples: 4096.0,
             sample_timeout_s: 1.0,

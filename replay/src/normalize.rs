@@ -74,7 +74,12 @@ impl ReturnScaler {
 
     /// Counts the returns of `rewards` (r' of consecutive steps of one stream, in order;
     /// `episode_ends[i]` after step i the episode ended) and returns the scale to use for them.
-    pub fn observe(&mut self, stream: (u32, u64, u32), rewards: &[f64], episode_ends: &[bool]) -> f64 {
+    pub fn observe(
+        &mut self,
+        stream: (u32, u64, u32),
+        rewards: &[f64],
+        episode_ends: &[bool],
+    ) -> f64 {
         self.tick += 1;
         if !self.streams.contains_key(&stream) && self.streams.len() >= MAX_STREAMS {
             // Forget the stream seen least recently (a dead incarnation, usually).
@@ -109,7 +114,11 @@ impl ReturnScaler {
 
     /// [`observe`](Self::observe) for a validated chunk, with r' from `rpa` (the RPA-adjusted
     /// reward of each step).
-    pub fn observe_chunk(&mut self, chunk: &Chunk, rpa: impl Fn(&hippo_proto::StepRecord) -> f64) -> f64 {
+    pub fn observe_chunk(
+        &mut self,
+        chunk: &Chunk,
+        rpa: impl Fn(&hippo_proto::StepRecord) -> f64,
+    ) -> f64 {
         let steps = chunk.valid_steps();
         let mut rewards = [0.0f64; hippo_proto::CHUNK_LEN];
         let mut ends = [false; hippo_proto::CHUNK_LEN];
@@ -119,7 +128,11 @@ impl ReturnScaler {
         }
         let h = &chunk.header;
         let n = steps.len();
-        self.observe((h.actor_id, h.incarnation, h.env_id), &rewards[..n], &ends[..n])
+        self.observe(
+            (h.actor_id, h.incarnation, h.env_id),
+            &rewards[..n],
+            &ends[..n],
+        )
     }
 
     /// Streams currently remembered.

@@ -26,10 +26,10 @@ use crate::config::{ReplayConfig, ReplayConfigError};
 use crate::limiter::{LimiterState, RateLimiter};
 use crate::memory::{MemoryError, check_budget, mem_available_bytes};
 use crate::metrics::Metrics;
+use crate::normalize::ReturnScaler;
 use crate::pod::boxed_zeroed;
 use crate::snapshot::{self, SnapshotError, SnapshotReader, SnapshotState};
 use crate::store::{SampledInfo, Store, StoreError, UpdateVerdict};
-use crate::normalize::ReturnScaler;
 use crate::targets::{StepTargets, TargetError, chunk_targets, rpa_reward};
 
 /// The server could not start.
@@ -358,9 +358,11 @@ impl ReplayServer {
         let checked = checked.and_then(|_| {
             self.metrics.chunk_length.observe(h.len as f64);
             let scale = self.reward_scale(chunk);
-            chunk_targets(chunk, &self.algo, scale, &mut targets).map_err(|source| InsertError::Targets {
-                actor_id: h.actor_id,
-                source,
+            chunk_targets(chunk, &self.algo, scale, &mut targets).map_err(|source| {
+                InsertError::Targets {
+                    actor_id: h.actor_id,
+                    source,
+                }
             })
         });
         let mut g = self.lock();

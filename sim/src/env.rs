@@ -298,6 +298,9 @@ pub struct Env {
     start_s_m: f64,
     max_s_m: f64,
     steps: u32,
+    /// The stall clock: the record arc length it last restarted at, and the step it did.
+    stall_anchor_s_m: f64,
+    stall_anchor_step: u32,
     running: bool,
     rejected_actions: u64,
     /// (family seed, reset seed) of the colon held, for [`ColonSpec::Family`].
@@ -376,6 +379,8 @@ impl Env {
             axis_distance_m: 0.0,
             start_s_m,
             max_s_m: start_s_m,
+            stall_anchor_s_m: start_s_m,
+            stall_anchor_step: 0,
             steps: 0,
             running: false,
             rejected_actions: 0,
@@ -552,6 +557,8 @@ impl Env {
         self.s_m = proj.s_m;
         self.start_s_m = proj.s_m;
         self.max_s_m = proj.s_m;
+        self.stall_anchor_s_m = proj.s_m;
+        self.stall_anchor_step = 0;
         self.axis_distance_m = proj.distance_m;
         self.steps = 0;
         self.running = true;
@@ -638,6 +645,10 @@ impl Env {
         let max_s_old_m = self.max_s_m;
         self.max_s_m = self.max_s_m.max(proj.s_m);
         self.steps += 1;
+        if self.max_s_m >= self.stall_anchor_s_m + self.cfg.reward.stall_progress_m {
+            self.stall_anchor_s_m = self.max_s_m;
+            self.stall_anchor_step = self.steps;
+        }
         self.observe();
 
         let outcome = reward::outcome(
@@ -649,6 +660,7 @@ impl Env {
                 contact_force_n: self.contact.force_n,
                 human,
                 steps: self.steps,
+                steps_without_progress: self.steps - self.stall_anchor_step,
             },
             &self.cfg.reward,
         );
@@ -736,9 +748,13 @@ impl Env {
                 let cand = from.after_translation(a, f, ecfg);
                 self.admissible(&cand.tip, bound)
             });
-            self.endo = from.after_translation(a, fraction, ecfg);
+            self.endo = from.after_translation(a, fraction, &self.cfg.endoscope);
+            if fraction < 1.0 && self.cfg.physics.slide_along_wall {
+                self.slide(a, 1.0 - fraction, bound);
+            }
         }
         // Then the wires: a bend (never together with a translation) or an automatic reset.
+        let ecfg = &self.cfg.endoscope;
         let bent = self.endo.after_bend(a, ecfg);
         let mut bend_blocked = false;
         if bent != self.endo {
@@ -749,6 +765,48 @@ impl Env {
             }
         }
         (fraction, bend_blocked)
+    }
+
+    /// Moves on by the `rest` (a fraction) of the translation of `a` that the wall cut short,
+    /// less its component into the wall (along the outward radial direction from the
+    /// centreline), as far as admissible.
+    fn slide(&mut self, a: &Action, rest: f64, bound: f64) {
+        let ecfg = &self.cfg.endoscope;
+        let from = self.endo;
+        let axis = self
+            .colon
+            .sample_at(self.colon.project(&from.tip, Some(self.s_m)).s_m)
+            .position;
+        let radial = from.tip - axis;
+        let Some(outward) = radial.try_normalize(1e-9) else {
+            return;
+        };
+        let v = Vector3::new(
+            f64::from(a.translation[0]),
+            f64::from(a.translation[1]),
+            f64::from(a.translation[2]),
+        );
+        let rot = from.camera_rotation();
+        let world = rot * v * rest;
+        let into = world.dot(&outward);
+        let along = if into > 0.0 {
+            world - outward * into
+        } else {
+            world
+        };
+        let cam = rot.inverse() * along;
+        if cam.norm() < 1e-9 {
+            return;
+        }
+        let slide = Action {
+            translation: [cam.x as f32, cam.y as f32, cam.z as f32],
+            bend: crate::endoscope::BEND_NONE,
+        };
+        let f = largest_feasible_fraction(self.cfg.physics.clamp_iterations, |f| {
+            let cand = from.after_translation(&slide, f, ecfg);
+            self.admissible(&cand.tip, bound)
+        });
+        self.endo = from.after_translation(&slide, f, ecfg);
     }
 
     /// A tip position the endoscope may take: not deeper than `bound` into the wall, not
@@ -1114,15 +1172,59 @@ mod tests {
                 env.config().physics.tip_radius_m,
             );
             let want = if info.clearance_m < d { -1.0 } else { 0.0 };
-            assert_eq!(info.wall_reward, want, "step {i}: clearance {}", info.clearance_m);
-            assert_eq!(total, info.base_reward + info.progress_reward + info.wall_reward);
+            assert_eq!(
+                info.wall_reward, want,
+                "step {i}: clearance {}",
+                info.clearance_m
+            );
+            assert_eq!(
+                total,
+                info.base_reward + info.progress_reward + info.wall_reward
+            );
             if want < 0.0 {
                 near += 1;
             } else {
                 far += 1;
             }
         }
-        assert!(near > 5 && far > 5, "the test must see both: {near} near, {far} far");
+        assert!(
+            near > 5 && far > 5,
+            "the test must see both: {near} near, {far} far"
+        );
+    }
+
+    #[test]
+    fn a_move_into_the_wall_slides_along_it() {
+        // Diagonally into the wall and forward: once the wall is reached, the move that is cut
+        // short goes on along the wall (the forward part) with sliding, and stops dead without.
+        let run = |slide: bool| {
+            let mut env = env_with(|c| {
+                c.start.max_tilt_rad = 0.0;
+                c.physics.slide_along_wall = slide;
+                c.reward.stall_steps = None;
+            });
+            env.reset(0);
+            let mut s = 0.0;
+            let mut cut = 0;
+            for _ in 0..80 {
+                let info = env
+                    .step(&Action::translate([1.0, 0.0, 0.5]), false)
+                    .unwrap()
+                    .info;
+                s = info.s_m;
+                if info.motion_fraction < 1.0 {
+                    cut += 1;
+                }
+            }
+            (s, cut)
+        };
+        let (s_slide, cut_slide) = run(true);
+        let (s_stop, cut_stop) = run(false);
+        assert!(cut_slide > 10 && cut_stop > 10, "both reach the wall");
+        assert!(
+            s_slide > s_stop + 0.003,
+            "sliding advances: {s_slide} m against {s_stop} m"
+        );
     }
 
     #[test]

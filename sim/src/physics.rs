@@ -55,6 +55,11 @@ pub struct PhysicsConfig {
     pub near_band_m: f64,
     /// Bisection steps when a move has to be cut. Default 10 (1/1024 of a 1 mm step).
     pub clamp_iterations: u32,
+    /// A move cut short by the wall goes on with its component into the wall removed: the tip
+    /// slides along the mucosa instead of stopping dead. Without it a deterministic policy that
+    /// presses on the wall is at a fixed point (same frame, same action, no motion) for the rest
+    /// of the episode. Default true.
+    pub slide_along_wall: bool,
     /// rapier's `IntegrationParameters::length_unit`. Default 0.01 (metre-unit colon).
     pub length_unit: f32,
 }
@@ -68,6 +73,7 @@ impl Default for PhysicsConfig {
             distance_range_m: 0.05,
             near_band_m: 0.002,
             clamp_iterations: 10,
+            slide_along_wall: true,
             length_unit: 0.01,
         }
     }

@@ -67,6 +67,14 @@ pub struct RewardConfig {
     /// pay 0 whatever their weights. One setting away from the default on purpose. Default
     /// false (see ARCHITECTURE.md, "Reward": the paper's reward gives no reason to advance).
     pub paper: bool,
+    /// Cut the episode (truncation, as the time limit) after this many steps in which the
+    /// largest arc length reached did not grow by `stall_progress_m`; `None` = never. A tip
+    /// stuck against the wall used to spend the rest of its 6,000 steps there: four expert
+    /// traversals' worth of identical data and sim time. Default 600 (60 s; the expert never
+    /// needs more than a few dozen steps without progress).
+    pub stall_steps: Option<u32>,
+    /// Progress that resets the stall clock, m. Default 0.005.
+    pub stall_progress_m: f64,
 }
 
 impl Default for RewardConfig {
@@ -87,6 +95,8 @@ impl Default for RewardConfig {
             wall_distance_m: 0.005,
             wall_distance_fraction: 0.5,
             paper: false,
+            stall_steps: Some(600),
+            stall_progress_m: 0.005,
         }
     }
 }
@@ -104,6 +114,8 @@ pub enum Outcome {
     Perforation,
     /// Time limit (truncated, not terminated).
     TimeLimit,
+    /// No new arc length for `stall_steps` steps (truncated, not terminated).
+    Stalled,
 }
 
 impl Outcome {
@@ -117,7 +129,7 @@ impl Outcome {
 
     /// Cut by the time limit (bootstrapping continues).
     pub fn truncated(self) -> bool {
-        self == Outcome::TimeLimit
+        matches!(self, Outcome::TimeLimit | Outcome::Stalled)
     }
 }
 
@@ -148,6 +160,8 @@ pub struct Progress {
     pub human: bool,
     /// Steps taken in the episode, including this one.
     pub steps: u32,
+    /// Steps since the largest arc length last grew by `stall_progress_m`.
+    pub steps_without_progress: u32,
 }
 
 /// The outcome of a step. Success wins over the other rules; the time limit comes last.
@@ -166,6 +180,12 @@ pub fn outcome(p: &Progress, cfg: &RewardConfig) -> Outcome {
     }
     if p.steps >= cfg.max_episode_steps {
         return Outcome::TimeLimit;
+    }
+    if cfg
+        .stall_steps
+        .is_some_and(|n| p.steps_without_progress >= n)
+    {
+        return Outcome::Stalled;
     }
     Outcome::Running
 }
@@ -281,7 +301,29 @@ mod tests {
             contact_force_n: 0.0,
             human: false,
             steps: 10,
+            steps_without_progress: 0,
         }
+    }
+
+    #[test]
+    fn a_stalled_episode_is_truncated() {
+        let cfg = RewardConfig::default();
+        let mut p = progress(0.5);
+        p.steps_without_progress = 599;
+        assert_eq!(outcome(&p, &cfg), Outcome::Running);
+        p.steps_without_progress = 600;
+        assert_eq!(outcome(&p, &cfg), Outcome::Stalled);
+        assert!(Outcome::Stalled.truncated() && !Outcome::Stalled.terminated());
+        // Success still wins; off means never.
+        p.s_m = 1.5;
+        assert_eq!(outcome(&p, &cfg), Outcome::ReachedCecum);
+        let off = RewardConfig {
+            stall_steps: None,
+            ..RewardConfig::default()
+        };
+        let mut p = progress(0.5);
+        p.steps_without_progress = 5_000;
+        assert_eq!(outcome(&p, &off), Outcome::Running);
     }
 
     #[test]

@@ -147,7 +147,10 @@ fn pipeline_counts_agree_at_every_hop_and_prometheus_scrapes_every_process() {
         .map(|a| num(&run.summary_of(&format!("actor{a}")), "episodes"))
         .sum();
     let learner_updates = num(&run.summary_of("learner"), "updates");
-    assert!(learner_updates >= 10.0, "too few versions to test: {learner_updates}");
+    assert!(
+        learner_updates >= 10.0,
+        "too few versions to test: {learner_updates}"
+    );
     assert!(
         num(counts, "short_chunks") <= episodes,
         "short chunks {} > episodes {episodes}: chunks are cut at version changes ({counts})",

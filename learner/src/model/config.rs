@@ -94,7 +94,9 @@ impl ModelConfig {
             return Err(ModelError::Config("log_std_init must be finite".into()));
         }
         if !(self.bend_none_prior > 0.0 && self.bend_none_prior < 1.0) {
-            return Err(ModelError::Config("bend_none_prior must be in (0, 1)".into()));
+            return Err(ModelError::Config(
+                "bend_none_prior must be in (0, 1)".into(),
+            ));
         }
         Ok(())
     }

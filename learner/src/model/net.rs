@@ -166,6 +166,14 @@ impl PolicyNet {
         }
     }
 
+    /// Lowers the log standard deviation parameter to at most `max` (a projection after an
+    /// optimiser step, no gradient; see `LearnerConfig::exploration_std_final`).
+    pub fn cap_log_std(&self, max: f64) {
+        tch::no_grad(|| {
+            let _ = self.log_std.shallow_clone().clamp_max_(max);
+        });
+    }
+
     /// The architecture this network was built with.
     pub fn config(&self) -> &ModelConfig {
         &self.cfg
