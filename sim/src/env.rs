@@ -233,11 +233,13 @@ pub struct StepInfo {
     /// The paper's part of the reward: eq. 1 plus the terminal bonus or penalty.
     pub base_reward: f32,
     /// The progress part of the reward (newly reached arc length, see
-    /// [`reward::progress_reward`]); `Step::reward = base_reward + progress_reward + wall_reward`.
+    /// [`reward::progress_reward`]); `Step::reward = base_reward + progress_reward + wall_reward + centring_reward`.
     pub progress_reward: f32,
     /// The wall term ([`reward::wall_reward`]): `reward.wall_penalty` while closer to the wall
     /// than the safety distance, else 0.
     pub wall_reward: f32,
+    /// The centring term ([`reward::centring_reward`]).
+    pub centring_reward: f32,
 }
 
 /// Result of one step (reused by the env; copy out what you keep).
@@ -246,7 +248,8 @@ pub struct Step {
     /// The new observation.
     pub obs: Observation,
     /// The reward r_t: eq. 1 plus terminal terms plus the progress and wall terms (no RPA); the
-    /// parts are `info.base_reward`, `info.progress_reward` and `info.wall_reward`.
+    /// parts are `info.base_reward`, `info.progress_reward`, `info.wall_reward` and
+    /// `info.centring_reward`.
     pub reward: f32,
     /// Terminal state (cecum reached, returned to start, perforation).
     pub terminated: bool,
@@ -365,6 +368,7 @@ impl Env {
             base_reward: 0.0,
             progress_reward: 0.0,
             wall_reward: 0.0,
+            centring_reward: 0.0,
         };
         Env {
             physics: Physics::new(wall, cfg.physics.clone()),
@@ -600,6 +604,7 @@ impl Env {
             base_reward: 0.0,
             progress_reward: 0.0,
             wall_reward: 0.0,
+            centring_reward: 0.0,
         }
     }
 
@@ -683,7 +688,13 @@ impl Env {
             self.cfg.physics.tip_radius_m,
             &self.cfg.reward,
         );
-        let reward = base_reward + progress_reward + wall_reward;
+        let centring_reward = reward::centring_reward(
+            self.axis_distance_m,
+            self.colon.radius_at(self.s_m),
+            self.cfg.physics.tip_radius_m,
+            &self.cfg.reward,
+        );
+        let reward = base_reward + progress_reward + wall_reward + centring_reward;
         let per_step = self.metrics.push(&StepSample {
             position_m: self.endo.tip,
             axis_distance_m: self.axis_distance_m,
@@ -719,6 +730,7 @@ impl Env {
             base_reward,
             progress_reward,
             wall_reward,
+            centring_reward,
         };
         self.last.reward = reward;
         self.last.terminated = outcome.terminated();
@@ -1064,7 +1076,7 @@ mod tests {
                     .step(&Action::translate([0.0, 0.0, -1.0]), human)
                     .unwrap();
                 if s.terminated {
-                    ended = Some((s.reward, s.info.outcome));
+                    ended = Some((s.info.base_reward, s.info.outcome));
                     break;
                 }
             }
@@ -1119,7 +1131,10 @@ mod tests {
             };
             let eq1 = reward::target_reward(i.target_visible, i.target_px, &env.cfg.reward);
             assert_eq!(i.base_reward, eq1);
-            assert_eq!(r, i.base_reward + i.progress_reward + i.wall_reward);
+            assert_eq!(
+                r,
+                i.base_reward + i.progress_reward + i.wall_reward + i.centring_reward
+            );
             let expect = 600.0 * (i.s_m.max(max_s) - max_s) / span;
             assert!((f64::from(i.progress_reward) - expect).abs() < 1e-6);
             max_s = max_s.max(i.s_m);
@@ -1140,8 +1155,8 @@ mod tests {
         }
         // New ground pays again.
         assert!(check(&mut env, &fwd) > 0.3);
-        // progress_reward_total = 0: the paper's eq. 1 exactly.
-        let mut paper = env_with(|c| c.reward.progress_reward_total = 0.0);
+        // `reward.paper`: the paper's eq. 1 exactly, whatever the added terms' weights.
+        let mut paper = env_with(|c| c.reward.paper = true);
         paper.reset(0);
         for _ in 0..5 {
             let (r, i) = {
@@ -1149,7 +1164,10 @@ mod tests {
                 (s.reward, s.info)
             };
             let eq1 = reward::target_reward(i.target_visible, i.target_px, &paper.cfg.reward);
-            assert_eq!((r, i.progress_reward), (eq1, 0.0));
+            assert_eq!(
+                (r, i.progress_reward, i.wall_reward, i.centring_reward),
+                (eq1, 0.0, 0.0, 0.0)
+            );
         }
     }
 
@@ -1179,7 +1197,7 @@ mod tests {
             );
             assert_eq!(
                 total,
-                info.base_reward + info.progress_reward + info.wall_reward
+                info.base_reward + info.progress_reward + info.wall_reward + info.centring_reward
             );
             if want < 0.0 {
                 near += 1;

@@ -63,6 +63,14 @@ pub struct RewardConfig {
     /// narrower than that (a fold of 10 mm radius leaves 4 mm around a 6 mm tip on its axis: no
     /// one could keep 5 mm there), as the supervisor's wall trigger does. Default 0.5.
     pub wall_distance_fraction: f64,
+    /// Reward per step for keeping the tip on the lumen's axis: `centring_reward x (1 - d / c)`,
+    /// d the tip's distance from the centreline, c the on-axis clearance (lumen radius minus
+    /// tip radius), clamped at 0 (see [`centring_reward`]). Eq. 1 centres the *target in the
+    /// image* (where the camera points), not the tip in the lumen; the wall term is a cliff at
+    /// the safety distance with no slope before it. This gives the slope: trained without it,
+    /// policies drove 8-12 mm off the axis (ATE) with the wall within 5 mm on ~80 % of the
+    /// steps (S ~ 0.6), against the expert's 0.4 mm and S 0.94-1.0. Default 0.5. 0 turns it off.
+    pub centring_reward: f32,
     /// The paper's reward exactly (eq. 1 and the terminal terms): the progress and wall terms
     /// pay 0 whatever their weights. One setting away from the default on purpose. Default
     /// false (see ARCHITECTURE.md, "Reward": the paper's reward gives no reason to advance).
@@ -94,6 +102,7 @@ impl Default for RewardConfig {
             wall_penalty: -1.0,
             wall_distance_m: 0.005,
             wall_distance_fraction: 0.5,
+            centring_reward: 0.5,
             paper: false,
             stall_steps: Some(600),
             stall_progress_m: 0.005,
@@ -239,6 +248,22 @@ pub fn wall_reward(
     }
 }
 
+/// The centring term of a step: `centring_reward * max(0, 1 - axis_distance / on_axis_clearance)`
+/// with on_axis_clearance = lumen radius - tip radius (m); 0 where the lumen is no wider than the
+/// tip, and 0 with `paper`.
+pub fn centring_reward(
+    axis_distance_m: f64,
+    lumen_radius_m: f64,
+    tip_radius_m: f64,
+    cfg: &RewardConfig,
+) -> f32 {
+    let room = lumen_radius_m - tip_radius_m;
+    if cfg.paper || room <= 0.0 || !axis_distance_m.is_finite() {
+        return 0.0;
+    }
+    (f64::from(cfg.centring_reward) * (1.0 - axis_distance_m / room).max(0.0)) as f32
+}
+
 /// The progress reward of a step:
 /// `progress_reward_total * (max_s_new - max_s_old) / (length_m - start_s_m)`, where `max_s` is the
 /// largest arc length reached so far in the episode (m). Only newly reached arc length pays (a
@@ -262,6 +287,24 @@ pub fn progress_reward(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn centring_term_by_hand() {
+        let cfg = RewardConfig::default();
+        // r 18 mm, tip 6 mm: 12 mm of room. On the axis 0.5; 3 mm off 0.5 * 0.75 = 0.375;
+        // 12 mm off (touching) and beyond: 0.
+        assert_eq!(centring_reward(0.0, 0.018, 0.006, &cfg), 0.5);
+        assert!((centring_reward(0.003, 0.018, 0.006, &cfg) - 0.375).abs() < 1e-6);
+        assert_eq!(centring_reward(0.012, 0.018, 0.006, &cfg), 0.0);
+        assert_eq!(centring_reward(0.020, 0.018, 0.006, &cfg), 0.0);
+        // No room at all, or the paper's reward: 0.
+        assert_eq!(centring_reward(0.0, 0.006, 0.006, &cfg), 0.0);
+        let paper = RewardConfig {
+            paper: true,
+            ..RewardConfig::default()
+        };
+        assert_eq!(centring_reward(0.0, 0.018, 0.006, &paper), 0.0);
+    }
 
     #[test]
     fn wall_term_uses_the_anatomy_aware_distance() {

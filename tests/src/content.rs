@@ -165,7 +165,8 @@ impl Corruption {
             Corruption::Inf => c.steps[0].target[1] = f32::INFINITY,
             Corruption::Range => c.steps[0].exec_translation[2] = 1.5,
             Corruption::Bend => c.steps[last].policy_bend = NUM_BENDS + 3,
-            Corruption::Flags => c.steps[0].flags |= 0x80,
+            // A shadow onset on an intervened step: a combination no actor writes.
+            Corruption::Flags => c.steps[0].flags |= flags::SHADOW_ONSET | flags::INTERVENTION,
             Corruption::Len => c.header.len = CHUNK_LEN as u32 + 1,
             Corruption::Protocol => c.header.protocol = 999,
         }

@@ -237,7 +237,9 @@ fn wrong_protocol_and_invalid_chunks_are_refused_counted_and_survived() {
     assert_eq!(status.code(), Some(3), "stderr: {}", alien.stderr());
     let err = alien.stderr();
     assert!(
-        err.contains("protocol version mismatch") && err.contains("v999") && err.contains("v1"),
+        err.contains("protocol version mismatch")
+            && err.contains("v999")
+            && err.contains(&format!("v{}", hippo_proto::PROTOCOL_VERSION)),
         "{err}"
     );
 
