@@ -13,14 +13,7 @@ fn main() -> Result<()> {
     let ckpt = args.get(1).context("checkpoint path")?;
     let colon: u8 = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(1);
     let sampled = args.get(3).is_some_and(|s| s == "sampled");
-    let ck = hippo_learner::checkpoint::load(std::path::Path::new(ckpt))?;
-    let learner = ck.restore(
-        tch::Device::Cpu,
-        hippo_learner::adam::AdamConfig::default(),
-        hippo_learner::loss::LossConfig::default(),
-        1.0,
-    )?;
-    let bytes = hippo_learner::model::weights::encode(learner.net())?;
+    let bytes = hippo_actor::files::checkpoint_weights(std::path::Path::new(ckpt))?;
     let mut policy = Policy::from_weights(&bytes, tch::Device::Cpu, 7)?;
     let cfg = EnvConfig {
         colon: ColonSpec::Preset { id: colon },

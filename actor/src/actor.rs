@@ -22,6 +22,7 @@ use hippo_sim::vecenv::VecEnv;
 use crate::chunker::{Chunker, Origin, boxed_chunk};
 use crate::config::ActorConfig;
 use crate::error::ActorError;
+use crate::files::{open_append, unix_now_s};
 use crate::intervention::InterventionTrack;
 use crate::metrics::ActorMetrics;
 use crate::outbox::{ChunkSink, Outbox};
@@ -176,19 +177,7 @@ pub fn run(
         l.supervisor.on_reset();
     }
 
-    let mut log = match &setup.episode_log {
-        Some(p) => Some(
-            std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(p)
-                .map_err(|source| ActorError::Io {
-                    path: p.display().to_string(),
-                    source,
-                })?,
-        ),
-        None => None,
-    };
+    let mut log = setup.episode_log.as_deref().map(open_append).transpose()?;
     let mut outbox = Outbox::new(cfg.send_buffer_chunks as usize);
     let mut summary = ActorSummary::default();
     let mut seq: u64 = 0;
@@ -478,13 +467,6 @@ impl Schedule {
             .map(|d| ((unix_now_s() - self.started_unix_s) / d).max(0.0));
         takeover_probability(self.kind, self.decay_end_fraction, elapsed)
     }
-}
-
-fn unix_now_s() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs_f64())
-        .unwrap_or(0.0)
 }
 
 /// Sends what the outbox holds; while it is full, keeps trying (the envs wait: back-pressure).

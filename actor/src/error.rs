@@ -16,6 +16,10 @@ pub enum ActorError {
     Model(#[from] hippo_learner::error::ModelError),
     #[error("weights: {0}")]
     Weights(#[from] hippo_learner::tensor_io::DecodeError),
+    #[error("checkpoint: {0}")]
+    Checkpoint(#[from] hippo_learner::checkpoint::CheckpointError),
+    #[error("weights encoding: {0}")]
+    Torch(#[from] tch::TchError),
     #[error("no weights from the learner within {0:.0} s")]
     NoWeights(f64),
     #[error("metrics: {0}")]

@@ -14,7 +14,7 @@
 
 use std::io::Write;
 use std::path::PathBuf;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use hippo_learner::model::policy::Policy;
 use hippo_proto::transport::{Transport, TransportError};
@@ -23,6 +23,7 @@ use prometheus::{GaugeVec, IntCounter, Opts, Registry};
 
 use crate::error::ActorError;
 use crate::eval::{self, EvalMode};
+use crate::files::{open_append, unix_now_s};
 use crate::seeds::episode_seed;
 
 /// The colons of the evaluation during training: the training colon No.1 and the test colon
@@ -119,13 +120,6 @@ pub fn next_due_s(elapsed_s: f64, interval_s: f64) -> f64 {
     ((elapsed_s / interval_s).floor() + 1.0) * interval_s
 }
 
-fn unix_now_s() -> f64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_secs_f64())
-        .unwrap_or(0.0)
-}
-
 /// Runs rounds until SIGTERM / Ctrl-C.
 pub fn run(
     setup: &EvaluatorSetup,
@@ -168,19 +162,7 @@ pub fn run(
     let mut policy = Policy::from_weights(first.bytes(), tch::Device::Cpu, rng_seed)?;
     let mut version = first.version();
     drop(first);
-    let mut log = match &setup.log {
-        Some(p) => Some(
-            std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(p)
-                .map_err(|source| ActorError::Io {
-                    path: p.display().to_string(),
-                    source,
-                })?,
-        ),
-        None => None,
-    };
+    let mut log = setup.log.as_deref().map(open_append).transpose()?;
     let mode = EvalMode::Deterministic;
     let mut due = next_due_s(elapsed(), setup.interval_s);
     tracing::info!(

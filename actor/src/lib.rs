@@ -12,6 +12,7 @@ pub mod config;
 pub mod error;
 pub mod eval;
 pub mod evaluator;
+pub mod files;
 pub mod intervention;
 pub mod metrics;
 pub mod outbox;

@@ -249,7 +249,7 @@ fn run_eval(cli: &Cli, s: &mut Sections) -> Result<()> {
         bail!("--colon must be 1, 2 or 3 (got {})", cli.colon);
     }
     s.sim.colon = ColonSpec::Preset { id: cli.colon };
-    let weights = checkpoint_weights(ckpt)?;
+    let weights = hippo_actor::files::checkpoint_weights(ckpt)?;
     if cli.check {
         s.sim.colon.build()?;
         println!("config ok");
@@ -337,16 +337,4 @@ fn run_evaluator(cli: &Cli, s: Sections) -> Result<()> {
         })
     );
     Ok(())
-}
-
-/// The policy parameters of a learner checkpoint, in the weights-broadcast format.
-fn checkpoint_weights(path: &std::path::Path) -> Result<Vec<u8>> {
-    let ck = hippo_learner::checkpoint::load(path)?;
-    let learner = ck.restore(
-        tch::Device::Cpu,
-        hippo_learner::adam::AdamConfig::default(),
-        hippo_learner::loss::LossConfig::default(),
-        1.0,
-    )?;
-    Ok(hippo_learner::model::weights::encode(learner.net())?)
 }
