@@ -81,7 +81,8 @@ impl ReturnScaler {
         episode_ends: &[bool],
     ) -> f64 {
         self.tick += 1;
-        if !self.streams.contains_key(&stream) && self.streams.len() >= MAX_STREAMS {
+        let known = self.streams.get(&stream).map(|(r, _)| *r);
+        if known.is_none() && self.streams.len() >= MAX_STREAMS {
             // Forget the stream seen least recently (a dead incarnation, usually).
             if let Some(oldest) = self
                 .streams
@@ -92,9 +93,7 @@ impl ReturnScaler {
                 self.streams.remove(&oldest);
             }
         }
-        let tick = self.tick;
-        let entry = self.streams.entry(stream).or_insert((0.0, tick));
-        let mut ret = entry.0;
+        let mut ret = known.unwrap_or(0.0);
         for (i, r) in rewards.iter().enumerate() {
             ret = self.gamma * ret + r;
             // Welford update with weight 1.
@@ -106,9 +105,7 @@ impl ReturnScaler {
                 ret = 0.0;
             }
         }
-        if let Some(e) = self.streams.get_mut(&stream) {
-            *e = (ret, tick);
-        }
+        self.streams.insert(stream, (ret, self.tick));
         self.scale()
     }
 

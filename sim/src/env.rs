@@ -682,15 +682,17 @@ impl Env {
             self.colon.length_m(),
             &self.cfg.reward,
         );
+        // One radius lookup serves both lumen-relative terms.
+        let lumen_radius_m = self.colon.radius_at(self.s_m);
         let wall_reward = reward::wall_reward(
             self.contact.clearance_m,
-            self.colon.radius_at(self.s_m),
+            lumen_radius_m,
             self.cfg.physics.tip_radius_m,
             &self.cfg.reward,
         );
         let centring_reward = reward::centring_reward(
             self.axis_distance_m,
-            self.colon.radius_at(self.s_m),
+            lumen_radius_m,
             self.cfg.physics.tip_radius_m,
             &self.cfg.reward,
         );
