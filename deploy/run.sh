@@ -30,7 +30,10 @@ if [ "$bench" = 1 ]; then
   python3 - "$pipeline" "$standalone" <<'PY'
 import json, sys
 p = json.loads(sys.argv[1]); s = json.loads(sys.argv[2])
-p["train_samples_per_s"] = s.get("train_samples_per_s")
+# The standalone speed at the precision the run trained at ("auto": bf16 only where native).
+auto = s.get("auto_precision", "bf16")
+p["train_samples_per_s"] = s.get("train_samples_per_s" if auto == "bf16" else "train_samples_per_s_f32")
+p["train_precision"] = auto
 if p.get("train_samples_per_s"):
     p["pipeline_over_standalone"] = p["learner_samples_per_s"] / p["train_samples_per_s"]
 print(json.dumps(p))

@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use hippo_learner::model::PrecisionPref;
 use hippo_proto::config::ConfigError;
 
 /// The `[actor]` section. Every default is mirrored in `deploy/configs/default.toml`.
@@ -14,9 +15,14 @@ pub struct ActorConfig {
     pub torch_threads: u32,
     /// rayon threads stepping the envs. Default 1 (actors are one process per core).
     pub sim_threads: u32,
+    /// Arithmetic of inference (acting, the evaluator, `--eval`): "f32", "bf16" or "auto"
+    /// (bf16 on a CPU with AMX-BF16 / AVX-512 BF16, else f32), as `learner.precision`.
+    /// Default "auto".
+    pub precision: PrecisionPref,
     /// Chunks an actor keeps while the replay server cannot take them; when full, the actor stops
     /// stepping and waits (nothing is dropped). Small on purpose: a deep queue only ages the data
-    /// past the learner's lag limit. Default 8 (about 6 MB).
+    /// past the learner's lag limit (with 8, and 8 more in the transport's buffer, two actors'
+    /// queues held more than 8 updates' worth of data and most of it arrived too old). Default 2.
     pub send_buffer_chunks: u32,
     /// How long one send may block on back-pressure before the actor goes on stepping, ms.
     /// Default 200.
@@ -37,7 +43,8 @@ impl Default for ActorConfig {
             envs: 4,
             torch_threads: 1,
             sim_threads: 1,
-            send_buffer_chunks: 8,
+            precision: PrecisionPref::Auto,
+            send_buffer_chunks: 2,
             send_deadline_ms: 200,
             first_weights_timeout_s: 300.0,
             seed: 1,

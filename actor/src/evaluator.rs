@@ -50,6 +50,8 @@ pub struct EvaluatorSetup {
     pub log: Option<PathBuf>,
     /// When the run started (Unix time, s); `None`: this process's start.
     pub run_started_unix_s: Option<f64>,
+    /// Arithmetic of inference (the actors' `actor.precision`, resolved).
+    pub precision: hippo_learner::model::Precision,
 }
 
 /// The evaluator's Prometheus series (labels: colon = preset id, mode = evaluation mode).
@@ -160,6 +162,7 @@ pub fn run(
     };
     let rng_seed = episode_seed(setup.seed, u32::MAX, u32::MAX, 1);
     let mut policy = Policy::from_weights(first.bytes(), tch::Device::Cpu, rng_seed)?;
+    policy.set_precision(setup.precision);
     let mut version = first.version();
     drop(first);
     let mut log = setup.log.as_deref().map(open_append).transpose()?;

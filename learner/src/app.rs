@@ -131,15 +131,17 @@ pub fn build_learner(
     let device = r.learner.device.device()?;
     let loss = r.learner.loss_config(&r.algo);
     let adam = r.learner.adam_config();
-    match resume {
-        None => Ok(Learner::new(
+    let precision = r.learner.precision.resolve(device);
+    tracing::info!(precision = precision.name(), ?device, "training arithmetic");
+    let mut learner = match resume {
+        None => Learner::new(
             &r.learner.model,
             device,
             r.learner.seed,
             adam,
             loss,
             r.learner.max_grad_norm,
-        )?),
+        )?,
         Some(path) => {
             let ck = checkpoint::load(path)?;
             let current = CheckpointConfig {
@@ -156,9 +158,11 @@ pub fn build_learner(
                 samples = l.counters.samples,
                 "resumed from checkpoint"
             );
-            Ok(l)
+            l
         }
-    }
+    };
+    learner.set_precision(precision);
+    Ok(learner)
 }
 
 /// Runs the learner process until SIGTERM / SIGINT or `max_updates`.

@@ -8,7 +8,7 @@ use thiserror::Error;
 
 use crate::adam::AdamConfig;
 use crate::loss::LossConfig;
-use crate::model::{DevicePref, ModelConfig};
+use crate::model::{DevicePref, ModelConfig, PrecisionPref};
 use hippo_proto::config::AlgoConfig;
 
 #[derive(Debug, Error)]
@@ -29,6 +29,10 @@ pub struct LearnerConfig {
     pub device: DevicePref,
     /// libtorch intra-op threads. Default 2 (this machine's cores).
     pub threads: usize,
+    /// Arithmetic of the network's convolutions and feature layer in training: "f32", "bf16"
+    /// (f32 master weights and optimiser, f32 heads and loss; see `model::precision`) or "auto"
+    /// (bf16 on a CPU with AMX-BF16 / AVX-512 BF16 or on CUDA, else f32). Default "auto".
+    pub precision: PrecisionPref,
     /// Seed of the parameter initialisation and of the learner's RNG stream. Default 0.
     pub seed: u64,
     /// Transitions per minibatch, 1..=256 (`hippo_proto::MAX_BATCH`). Default 256.
@@ -91,6 +95,10 @@ pub struct LearnerConfig {
     /// rely on it: its mean action (the deterministic policy) drifted into the wall and parked
     /// there while the sampled one got through. 0 turns the cap off. Default 0.2.
     pub exploration_std_final: f64,
+    /// Learning-rate annealing: Adam's step size falls linearly from `lr` at the start to
+    /// `lr x lr_final_fraction` at the end of the run (the beta_IS horizon), as PPO baselines
+    /// anneal it. In (0, 1]; 1 keeps `lr` constant. Default 1.0.
+    pub lr_final_fraction: f64,
     /// Broadcast the weights every this many updates (and once at start). Default 1.
     pub broadcast_every: u64,
     /// Write a checkpoint every this many updates (and on SIGTERM); 0: only on exit. Default 500.
@@ -121,6 +129,7 @@ impl Default for LearnerConfig {
             model: ModelConfig::default(),
             device: DevicePref::Auto,
             threads: 2,
+            precision: PrecisionPref::Auto,
             seed: 0,
             batch_size: 256,
             lr: 3e-4,
@@ -145,6 +154,7 @@ impl Default for LearnerConfig {
             beta_is_anneal_updates: 3_000,
             beta_is_anneal_s: 0.0,
             exploration_std_final: 0.2,
+            lr_final_fraction: 1.0,
             broadcast_every: 1,
             checkpoint_every: 500,
             checkpoint_path: PathBuf::from("runs/learner/checkpoint.hck"),
@@ -237,6 +247,13 @@ impl LearnerConfig {
                 "must be finite and >= 0",
             );
         }
+        if !(self.lr_final_fraction > 0.0 && self.lr_final_fraction <= 1.0) {
+            return bad(
+                "lr_final_fraction",
+                self.lr_final_fraction,
+                "must be in (0, 1]",
+            );
+        }
         if !(self.exploration_std_final >= 0.0 && self.exploration_std_final.is_finite()) {
             return bad(
                 "exploration_std_final",
@@ -312,6 +329,15 @@ impl LearnerConfig {
         Some(f.min(1.0))
     }
 
+    /// Adam's learning rate now: linear from `lr` to `lr x lr_final_fraction` over the run's
+    /// horizon (see [`run_fraction`](Self::run_fraction)); `lr` without a horizon.
+    pub fn lr_at(&self, updates: u64, elapsed_s: f64) -> f64 {
+        match self.run_fraction(updates, elapsed_s) {
+            Some(f) => self.lr * (1.0 - (1.0 - self.lr_final_fraction) * f),
+            None => self.lr,
+        }
+    }
+
     /// The upper bound of the policy's log standard deviation now: from `model.log_std_init`
     /// at the start to ln(`exploration_std_final`) at the end of the run's horizon (see
     /// [`run_fraction`](Self::run_fraction)), linear in log space; `None` when the cap is off
@@ -324,5 +350,49 @@ impl LearnerConfig {
         let start = f64::from(self.model.log_std_init);
         let end = self.exploration_std_final.ln();
         Some(start + (end - start) * f)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn learning_rate_anneals_linearly_over_the_horizon() {
+        let cfg = LearnerConfig {
+            lr: 3e-4,
+            lr_final_fraction: 0.1,
+            beta_is_anneal_s: 900.0,
+            ..LearnerConfig::default()
+        };
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(close(cfg.lr_at(0, 0.0), 3e-4));
+        // Half way: 3e-4 x (1 - 0.9 x 0.5) = 1.65e-4; at and past the end: 3e-5.
+        assert!(close(cfg.lr_at(0, 450.0), 1.65e-4));
+        assert!(close(cfg.lr_at(0, 900.0), 3e-5));
+        assert!(close(cfg.lr_at(0, 5000.0), 3e-5));
+        // By updates when no time horizon is set.
+        let by_updates = LearnerConfig {
+            beta_is_anneal_s: 0.0,
+            beta_is_anneal_updates: 1000,
+            ..cfg.clone()
+        };
+        assert!(close(by_updates.lr_at(250, 1e9), 3e-4 * (1.0 - 0.9 * 0.25)));
+        // No horizon, or the default fraction 1: constant.
+        let none = LearnerConfig {
+            beta_is_anneal_s: 0.0,
+            beta_is_anneal_updates: 0,
+            ..cfg.clone()
+        };
+        assert_eq!(none.lr_at(10_000, 1e9), 3e-4);
+        assert_eq!(LearnerConfig::default().lr_at(2_000, 0.0), 3e-4);
+        // Out of range is refused.
+        for bad in [0.0, -0.5, 1.5, f64::NAN] {
+            let c = LearnerConfig {
+                lr_final_fraction: bad,
+                ..LearnerConfig::default()
+            };
+            assert!(c.validate().is_err(), "{bad}");
+        }
     }
 }

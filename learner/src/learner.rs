@@ -104,6 +104,12 @@ impl Learner {
         &self.net
     }
 
+    /// Computes forward and backward passes in `p` from now on; the parameters and the
+    /// optimiser state stay f32 (see [`crate::model::precision`]).
+    pub fn set_precision(&mut self, p: crate::model::Precision) {
+        self.net.set_precision(p);
+    }
+
     pub fn adam(&self) -> &Adam {
         &self.adam
     }
@@ -120,6 +126,15 @@ impl Learner {
     /// The current weights as a broadcast payload.
     pub fn weights_bytes(&self) -> Result<Vec<u8>, tch::TchError> {
         weights::encode(&self.net)
+    }
+
+    /// The loss terms of `batch` under the current parameters, without a gradient or a step
+    /// (the precision check of `learner-bench` and the tests).
+    pub fn evaluate_loss(&self, batch: &TrainBatch) -> Result<LossStats, ModelError> {
+        self.net.check_input(&batch.obs, &batch.target)?;
+        let _guard = tch::no_grad_guard();
+        let out = self.net.forward(&batch.obs, &batch.target);
+        Ok(hi_ppo_loss(&out, batch, &self.loss_cfg).stats)
     }
 
     /// One gradient step on `batch`. `info` is the host side of the same batch.

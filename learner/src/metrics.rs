@@ -279,6 +279,8 @@ pub struct LogLine<'a> {
     pub updates_per_s: f64,
     pub samples_per_s: f64,
     pub beta_is: f32,
+    /// Adam's learning rate of this update (see `LearnerConfig::lr_at`).
+    pub lr: f64,
     #[serde(flatten)]
     pub times: crate::trainer::StepTimes,
     #[serde(flatten)]

@@ -335,6 +335,8 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
             let Some(built) = built else { continue };
             let (batch, info) = built?;
             waiting_since = Instant::now();
+            let lr = self.cfg.lr_at(done, started.elapsed().as_secs_f64());
+            self.learner.adam_mut().cfg.lr = lr;
             let t = Instant::now();
             let report = self.learner.update(&batch, &info, self.prio)?;
             if let Some(cap) = self
@@ -406,6 +408,7 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
                 updates_per_s: ups,
                 samples_per_s: sps,
                 beta_is,
+                lr,
                 times,
                 report: &report,
             };

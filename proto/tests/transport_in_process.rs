@@ -262,3 +262,34 @@ fn wait_any_wakes_for_whichever_receiver_has_data() {
     }
     assert!(transport::leftovers(&run).is_empty());
 }
+
+#[test]
+fn publishers_are_served_in_turn() {
+    // iceoryx2 alone returns the first connection's messages while it has any: a slow consumer
+    // (the replay server behind its rate limiter) then starves every publisher but one.
+    let run = run_id("fair");
+    let t = transport(&run, "fair");
+    let mut sub = t.subscriber::<Chunk>().unwrap();
+    let mut a = t.publisher::<Chunk>().unwrap();
+    let mut b = t.publisher::<Chunk>().unwrap();
+    // Each publisher fills its connection (buffer 2); a's sequence numbers are 0, 1, b's 100, 101.
+    for seq in 0..2u64 {
+        a.send_with(|c| fill_chunk(c, seq)).unwrap();
+    }
+    for seq in 100..102u64 {
+        b.send_with(|c| fill_chunk(c, seq)).unwrap();
+    }
+    let mut got = Vec::new();
+    while let Some(c) = sub.receive(Duration::from_millis(200)).unwrap() {
+        got.push(c.header.seq);
+    }
+    assert_eq!(got.len(), 4, "nothing lost: {got:?}");
+    // Publishers alternate, and each one's messages keep their order.
+    let from_a: Vec<u64> = got.iter().copied().filter(|s| *s < 100).collect();
+    let from_b: Vec<u64> = got.iter().copied().filter(|s| *s >= 100).collect();
+    assert_eq!(from_a, [0, 1]);
+    assert_eq!(from_b, [100, 101]);
+    for pair in got.chunks(2) {
+        assert!((pair[0] < 100) != (pair[1] < 100), "not in turn: {got:?}");
+    }
+}

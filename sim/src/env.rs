@@ -1175,9 +1175,9 @@ mod tests {
 
     #[test]
     fn the_wall_term_charges_exactly_the_steps_closer_than_the_safety_distance() {
-        // Slide sideways into the wall and back: every step's wall term is -1 exactly when its
-        // clearance is below min(5 mm, half the on-axis clearance), and the total reward is the
-        // sum of the three parts.
+        // Slide sideways into the wall and back: every step's wall term is -min(2, (d - c) / d)
+        // exactly when its clearance c is below d = min(5 mm, half the on-axis clearance) (the
+        // graded default), and the total reward is the sum of the parts.
         let mut env = env_with(|c| c.start.max_tilt_rad = 0.0);
         env.reset(0);
         let (mut near, mut far) = (0, 0);
@@ -1191,11 +1191,16 @@ mod tests {
                 env.colon().radius_at(info.s_m),
                 env.config().physics.tip_radius_m,
             );
-            let want = if info.clearance_m < d { -1.0 } else { 0.0 };
-            assert_eq!(
-                info.wall_reward, want,
-                "step {i}: clearance {}",
-                info.clearance_m
+            let want = if info.clearance_m < d {
+                -((d - info.clearance_m) / d).min(2.0) as f32
+            } else {
+                0.0
+            };
+            assert!(
+                (info.wall_reward - want).abs() < 1e-6,
+                "step {i}: clearance {} wall {} want {want}",
+                info.clearance_m,
+                info.wall_reward
             );
             assert_eq!(
                 total,

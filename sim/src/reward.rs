@@ -50,12 +50,21 @@ pub struct RewardConfig {
     /// the same order as the centring reward of eq. 1, so moving forward pays as much as staying
     /// centred. 0.0 gives the paper's exact eq. 1.
     pub progress_reward_total: f32,
-    /// Reward per step while the tip is closer to the wall than the safety distance (see
-    /// [`wall_reward`]); <= 0. Default -1.0: as much as the best centring reward, so that the
+    /// Reward per step at contact with the wall, and the weight of the wall term inside the
+    /// safety distance (see [`wall_reward`] and `wall_penalty_graded`); <= 0. Default -1.0: as
+    /// much as the best eq. 1 reward, so that the
     /// progress reward cannot be bought by sliding along the wall (the policy did, S ~ 0.5,
     /// once interventions, and with them the paper's only safety signal, stopped). 0.0 turns it
     /// off (the paper's reward).
     pub wall_penalty: f32,
+    /// Shape of the wall term inside the safety distance d: true pays
+    /// `wall_penalty x min(2, (d - clearance) / d)`, 0 at d, the full penalty at contact and up
+    /// to twice that while indenting the wall; false pays the flat `wall_penalty` (a cliff at d).
+    /// The flat term has no slope inside d, and the centring term is 0 at the wall, so a tip
+    /// sliding along the wall saw the same reward for every small move and never learned to
+    /// leave it (measured: clearance -2 to -4 mm for most of an evaluation episode). Default
+    /// true.
+    pub wall_penalty_graded: bool,
     /// Safety distance D of the wall term: tip-surface-to-wall clearance, m. Default 0.005 (the
     /// paper's violation distance of the Security score).
     pub wall_distance_m: f64,
@@ -100,6 +109,7 @@ impl Default for RewardConfig {
             perforation_force_n: None,
             progress_reward_total: 600.0,
             wall_penalty: -1.0,
+            wall_penalty_graded: true,
             wall_distance_m: 0.005,
             wall_distance_fraction: 0.5,
             centring_reward: 0.5,
@@ -226,9 +236,10 @@ pub fn effective_wall_distance_m(
     d_m.min(fraction * on_axis_clearance_m)
 }
 
-/// The wall term of a step: `wall_penalty` when the clearance (m) is below the effective safety
-/// distance ([`effective_wall_distance_m`] with `wall_distance_m` and `wall_distance_fraction`),
-/// else 0.
+/// The wall term of a step when the clearance (m) is below the effective safety distance d
+/// ([`effective_wall_distance_m`] with `wall_distance_m` and `wall_distance_fraction`), else 0:
+/// `wall_penalty x min(2, (d - clearance) / d)` with `wall_penalty_graded`, the flat
+/// `wall_penalty` without.
 pub fn wall_reward(
     clearance_m: f64,
     lumen_radius_m: f64,
@@ -241,11 +252,13 @@ pub fn wall_reward(
         lumen_radius_m,
         tip_radius_m,
     );
-    if !cfg.paper && clearance_m < d {
-        cfg.wall_penalty
-    } else {
-        0.0
+    if cfg.paper || clearance_m.is_nan() || clearance_m >= d {
+        return 0.0;
     }
+    if !cfg.wall_penalty_graded || d <= 0.0 {
+        return cfg.wall_penalty;
+    }
+    (f64::from(cfg.wall_penalty) * ((d - clearance_m) / d).min(2.0)) as f32
 }
 
 /// The centring term of a step: `centring_reward * max(0, 1 - axis_distance / on_axis_clearance)`
@@ -308,7 +321,10 @@ mod tests {
 
     #[test]
     fn wall_term_uses_the_anatomy_aware_distance() {
-        let cfg = RewardConfig::default();
+        let cfg = RewardConfig {
+            wall_penalty_graded: false,
+            ..RewardConfig::default()
+        };
         // Wide lumen (r 20 mm, tip 6 mm: on-axis 14 mm, half is 7 mm > 5 mm): D = 5 mm.
         assert_eq!(effective_wall_distance_m(0.005, 0.5, 0.020, 0.006), 0.005);
         assert_eq!(wall_reward(0.0049, 0.020, 0.006, &cfg), -1.0);
@@ -333,6 +349,30 @@ mod tests {
             ..RewardConfig::default()
         };
         assert_eq!(wall_reward(0.0, 0.020, 0.006, &off), 0.0);
+    }
+
+    #[test]
+    fn graded_wall_term_by_hand() {
+        let cfg = RewardConfig::default();
+        assert!(cfg.wall_penalty_graded);
+        let close = |a: f32, b: f32| (a - b).abs() < 1e-6;
+        // Wide lumen, d = 5 mm: -1 x (5 - c) / 5 for c < 5 mm, capped at -2.
+        assert_eq!(wall_reward(0.0051, 0.020, 0.006, &cfg), 0.0);
+        assert_eq!(wall_reward(0.005, 0.020, 0.006, &cfg), 0.0);
+        assert!(close(wall_reward(0.004, 0.020, 0.006, &cfg), -0.2));
+        assert!(close(wall_reward(0.0025, 0.020, 0.006, &cfg), -0.5));
+        assert!(close(wall_reward(0.0, 0.020, 0.006, &cfg), -1.0));
+        assert!(close(wall_reward(-0.003, 0.020, 0.006, &cfg), -1.6));
+        assert!(close(wall_reward(-0.009, 0.020, 0.006, &cfg), -2.0));
+        // Narrow fold, d = 2 mm: at 1 mm half the penalty.
+        assert!(close(wall_reward(0.001, 0.010, 0.006, &cfg), -0.5));
+        // The weight scales it; NaN clearance pays nothing.
+        let half = RewardConfig {
+            wall_penalty: -0.5,
+            ..RewardConfig::default()
+        };
+        assert!(close(wall_reward(0.0, 0.020, 0.006, &half), -0.5));
+        assert_eq!(wall_reward(f64::NAN, 0.020, 0.006, &cfg), 0.0);
     }
 
     fn progress(s: f64) -> Progress {

@@ -140,6 +140,14 @@ fn pipeline_counts_agree_at_every_hop_and_prometheus_scrapes_every_process() {
         assert_eq!(num(st, "missing"), 0.0);
     }
     assert_eq!(num(counts, "received_chunks"), sent_total);
+    // The replay server serves its actors in turn (proto's fair receive): before it, the first
+    // connected actor took nearly every slot the rate limiter opened (3,551 chunks against 44 in
+    // a 300 s run) and the other one's chunks aged in its queue.
+    let sent: Vec<f64> = (0..2)
+        .map(|a| num(&run.summary_of(&format!("actor{a}")), "chunks_sent"))
+        .collect();
+    let (lo, hi) = (sent[0].min(sent[1]), sent[0].max(sent[1]));
+    assert!(lo >= 0.5 * hi, "actors served unequally: {sent:?}");
     // Chunks keep their full length T = 16 while the learner publishes new versions: only an
     // episode's last chunk is shorter, so short chunks are at most one per finished episode, and
     // chunks whose steps were sampled by several versions exist (versions changed mid-chunk).

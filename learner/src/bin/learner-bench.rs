@@ -1,10 +1,14 @@
-//! learner-bench: training and inference throughput of the real-size network.
+//! learner-bench: training and inference throughput of the real-size network, in bf16 and f32.
 //!
 //! Training: the full HI-PPO loss (PPO + value + entropy + BCS + KL, a quarter of the batch
 //! human-controlled), forward + backward + gradient clipping + Adam, batch 256, 2 threads,
-//! 128x128 RGB. Measured twice: the update alone, and with gathering the batch from 256
-//! `SampledTransition`s (what the learner does per replay answer). Inference: `Policy::act` on
-//! 16 observations with 1 thread. The last stdout line is one JSON object.
+//! 128x128 RGB. Measured twice at bf16 (mixed precision, `model::precision`): the update alone,
+//! and with gathering the batch from 256 `SampledTransition`s (what the learner does per replay
+//! answer); then the update alone at f32, for the ratio. Inference: `Policy::act` on 16
+//! observations with 1 thread, at both precisions. `bf16_loss_rel_diff` is the largest relative
+//! difference of a loss term (total, PPO, value, agent value, entropy, BCS, KL) between bf16 and
+//! f32 on one batch with the same parameters, `|b - f| / max(|f|, 0.01)`. The last stdout line
+//! is one JSON object.
 //!
 //! Flags: `--updates N` (default 12 timed after 3 warm-up), `--infer N` (default 200), `--quick`
 //! (4 updates, 50 inference calls: for `deploy/run.sh --bench`).
@@ -17,7 +21,8 @@ use rand_chacha::ChaCha8Rng;
 
 use hippo_learner::batch::TrainBatch;
 use hippo_learner::learner::{Learner, PriorityParams};
-use hippo_learner::model::{ModelConfig, ObsBatch, Policy, set_threads};
+use hippo_learner::loss::LossStats;
+use hippo_learner::model::{ModelConfig, ObsBatch, Policy, Precision, set_threads};
 use hippo_learner::{LearnerConfig, adam::AdamConfig};
 use hippo_proto::config::AlgoConfig;
 use hippo_proto::{OBS_BYTES, SampledTransition, TARGET_DIM, flags};
@@ -84,14 +89,17 @@ fn main() -> Result<()> {
 
     // --- training, 2 threads ------------------------------------------------------------------
     set_threads(2);
-    let mut learner = Learner::new(
-        &model,
-        device,
-        0,
-        AdamConfig::default(),
-        lcfg.loss_config(&algo),
-        lcfg.max_grad_norm,
-    )?;
+    let new_learner = || {
+        Learner::new(
+            &model,
+            device,
+            0,
+            AdamConfig::default(),
+            lcfg.loss_config(&algo),
+            lcfg.max_grad_norm,
+        )
+    };
+    let mut learner = new_learner()?;
     let params = learner.net().num_params();
     let prio = PriorityParams {
         gap_beta: algo.per_gap_beta,
@@ -99,14 +107,24 @@ fn main() -> Result<()> {
     };
     let items = synthetic_items(256, &mut rng);
     let (batch, info) = TrainBatch::from_sampled(&items, model.obs_side, 0, device)?;
-    for _ in 0..warmup {
-        learner.update(&batch, &info, prio)?;
-    }
-    let t0 = Instant::now();
-    for _ in 0..updates {
-        learner.update(&batch, &info, prio)?;
-    }
-    let train_s = t0.elapsed().as_secs_f64();
+
+    // The loss terms of one batch at both precisions, same parameters.
+    let f32_terms = learner.evaluate_loss(&batch)?;
+    learner.set_precision(Precision::Bf16);
+    let bf16_terms = learner.evaluate_loss(&batch)?;
+    let loss_rel_diff = max_rel_diff(&f32_terms, &bf16_terms);
+
+    let time_updates = |learner: &mut Learner| -> Result<f64> {
+        for _ in 0..warmup {
+            learner.update(&batch, &info, prio)?;
+        }
+        let t0 = Instant::now();
+        for _ in 0..updates {
+            learner.update(&batch, &info, prio)?;
+        }
+        Ok(t0.elapsed().as_secs_f64())
+    };
+    let train_s = time_updates(&mut learner)?;
     let train_sps = (updates * 256) as f64 / train_s;
 
     let t0 = Instant::now();
@@ -122,6 +140,11 @@ fn main() -> Result<()> {
     }
     let weights_ms = t0.elapsed().as_secs_f64() * 1e3 / 5.0;
 
+    let mut learner_f32 = new_learner()?;
+    let train_f32_s = time_updates(&mut learner_f32)?;
+    let train_f32_sps = (updates * 256) as f64 / train_f32_s;
+    drop(learner_f32);
+
     // --- inference, 1 thread --------------------------------------------------------------------
     set_threads(1);
     let mut policy = Policy::new(&model, device, 0, 1)?;
@@ -131,25 +154,41 @@ fn main() -> Result<()> {
         rgb: &rgb,
         target: &target,
     };
-    for _ in 0..10 {
-        policy.act(&obs)?;
-    }
-    let t0 = Instant::now();
-    for _ in 0..infer_iters {
-        policy.act(&obs)?;
-    }
-    let infer_sps = (infer_iters * 16) as f64 / t0.elapsed().as_secs_f64();
+    let infer_sps = |policy: &mut Policy, p: Precision| -> Result<f64> {
+        policy.set_precision(p);
+        for _ in 0..10 {
+            policy.act(&obs)?;
+        }
+        let t0 = Instant::now();
+        for _ in 0..infer_iters {
+            policy.act(&obs)?;
+        }
+        Ok((infer_iters * 16) as f64 / t0.elapsed().as_secs_f64())
+    };
+    let infer_bf16_sps = infer_sps(&mut policy, Precision::Bf16)?;
+    let infer_f32_sps = infer_sps(&mut policy, Precision::F32)?;
 
     println!(
-        "train: {train_sps:.0} samples/s ({:.1} ms/update of 256), with gather {gather_sps:.0}/s; \
-         infer b16 1 thread: {infer_sps:.0} samples/s; params {params}; weights {wbytes} B in {weights_ms:.2} ms",
-        train_s * 1e3 / updates as f64
+        "train bf16: {train_sps:.0} samples/s ({:.1} ms/update of 256), with gather {gather_sps:.0}/s; \
+         train f32: {train_f32_sps:.0} samples/s; bf16 loss rel diff {loss_rel_diff:.4}; \
+         infer b16 1 thread: bf16 {infer_bf16_sps:.0}, f32 {infer_f32_sps:.0} samples/s; \
+         params {params}; weights {wbytes} B in {weights_ms:.2} ms; native bf16: {}",
+        train_s * 1e3 / updates as f64,
+        hippo_learner::model::precision::cpu_has_native_bf16(),
     );
     let json = serde_json::json!({
         "train_samples_per_s": train_sps,
         "train_ms_per_update_b256": train_s * 1e3 / updates as f64,
         "train_with_gather_samples_per_s": gather_sps,
-        "infer_samples_per_s_batch16_1thread": infer_sps,
+        "train_samples_per_s_f32": train_f32_sps,
+        "train_ms_per_update_b256_f32": train_f32_s * 1e3 / updates as f64,
+        "bf16_loss_rel_diff": loss_rel_diff,
+        "infer_samples_per_s_batch16_1thread": infer_bf16_sps,
+        "infer_samples_per_s_batch16_1thread_f32": infer_f32_sps,
+        "precision": "bf16",
+        // What `precision = "auto"` resolves to here: the precision real runs train at.
+        "auto_precision": hippo_learner::model::PrecisionPref::Auto.resolve(device).name(),
+        "cpu_native_bf16": hippo_learner::model::precision::cpu_has_native_bf16(),
         "params": params,
         "weights_bytes": wbytes,
         "weights_encode_ms": weights_ms,
@@ -160,4 +199,21 @@ fn main() -> Result<()> {
     });
     println!("{json}");
     Ok(())
+}
+
+/// The largest relative difference of the loss terms, `|b - f| / max(|f|, 0.01)`.
+fn max_rel_diff(f: &LossStats, b: &LossStats) -> f64 {
+    let pairs = [
+        (f.loss, b.loss),
+        (f.ppo_objective, b.ppo_objective),
+        (f.value_loss, b.value_loss),
+        (f.value_agent_loss, b.value_agent_loss),
+        (f.entropy, b.entropy),
+        (f.bcs_similarity, b.bcs_similarity),
+        (f.kl_imitation, b.kl_imitation),
+    ];
+    pairs
+        .iter()
+        .map(|(f, b)| (b - f).abs() / f.abs().max(0.01))
+        .fold(0.0, f64::max)
 }

@@ -17,11 +17,13 @@ pub mod dist;
 pub mod drive;
 pub mod net;
 pub mod policy;
+pub mod precision;
 pub mod weights;
 
 pub use config::ModelConfig;
 pub use net::{PolicyNet, PolicyOutput};
 pub use policy::{ActOutput, ObsBatch, Policy, RngState};
+pub use precision::{Precision, PrecisionPref};
 
 use serde::{Deserialize, Serialize};
 use tch::Device;

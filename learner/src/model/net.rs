@@ -8,6 +8,7 @@ use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
 use super::config::{CONV_LAYERS, ModelConfig};
+use super::precision::Precision;
 use crate::error::ModelError;
 use hippo_proto::{NUM_BENDS, TARGET_DIM, TRANSLATION_DIM};
 
@@ -50,6 +51,8 @@ pub struct PolicyNet {
     value_head: nn::Linear,
     value_agent_head: nn::Linear,
     log_std: Tensor,
+    /// Arithmetic of the convolutions and the feature layer (see [`super::precision`]).
+    precision: Precision,
 }
 
 impl PolicyNet {
@@ -112,6 +115,7 @@ impl PolicyNet {
             value_head,
             value_agent_head,
             log_std,
+            precision: Precision::F32,
         };
         net.init_params(seed);
         Ok(net)
@@ -174,6 +178,17 @@ impl PolicyNet {
         });
     }
 
+    /// Computes the convolutions and the feature layer in `p` from now on (the parameters stay
+    /// f32; see [`super::precision`]).
+    pub fn set_precision(&mut self, p: Precision) {
+        self.precision = p;
+    }
+
+    /// The arithmetic of the heavy layers.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
     /// The architecture this network was built with.
     pub fn config(&self) -> &ModelConfig {
         &self.cfg
@@ -207,12 +222,10 @@ impl PolicyNet {
     /// Forward pass. `obs` is u8 [B, H, W, 3] exactly as on the wire (RGB interleaved), `target`
     /// f32 [B, 4]. The permute to NCHW is a view, which libtorch treats as channels-last memory.
     pub fn forward(&self, obs: &Tensor, target: &Tensor) -> PolicyOutput {
-        let x = obs.permute([0, 3, 1, 2]).to_kind(Kind::Float) * (1.0 / 255.0);
-        let mut x = x;
-        for c in &self.convs {
-            x = c.forward(&x).relu();
-        }
-        let feat = self.fc.forward(&x.flatten(1, -1)).relu();
+        let feat = match self.precision {
+            Precision::F32 => self.features_f32(obs),
+            Precision::Bf16 => self.features_in(obs, Kind::BFloat16),
+        };
         let state = Tensor::cat(&[feat, target.shallow_clone()], 1);
         let h = match &self.hidden {
             Some(l) => l.forward(&state).relu(),
@@ -225,6 +238,39 @@ impl PolicyNet {
             value: self.value_head.forward(&h).squeeze_dim(1),
             value_agent: self.value_agent_head.forward(&h).squeeze_dim(1),
         }
+    }
+
+    /// The 128 CNN features in f32 arithmetic.
+    fn features_f32(&self, obs: &Tensor) -> Tensor {
+        let mut x = obs.permute([0, 3, 1, 2]).to_kind(Kind::Float) * (1.0 / 255.0);
+        for c in &self.convs {
+            x = c.forward(&x).relu();
+        }
+        self.fc.forward(&x.flatten(1, -1)).relu()
+    }
+
+    /// The 128 CNN features computed in `kind` from f32 parameters cast on the fly (the casts are
+    /// differentiable: gradients reach the f32 parameters), returned as f32.
+    fn features_in(&self, obs: &Tensor, kind: Kind) -> Tensor {
+        let mut x = obs.permute([0, 3, 1, 2]).to_kind(kind) * (1.0 / 255.0);
+        for (c, (_, stride)) in self.convs.iter().zip(CONV_LAYERS) {
+            let bias = c.bs.as_ref().map(|b| b.to_kind(kind));
+            x = x
+                .conv2d(
+                    &c.ws.to_kind(kind),
+                    bias,
+                    [stride, stride],
+                    [0, 0],
+                    [1, 1],
+                    1,
+                )
+                .relu();
+        }
+        let bias = self.fc.bs.as_ref().map(|b| b.to_kind(kind));
+        x.flatten(1, -1)
+            .linear(&self.fc.ws.to_kind(kind), bias)
+            .relu()
+            .to_kind(Kind::Float)
     }
 
     /// Checks a batch's shapes before [`forward`](Self::forward) (which assumes them).

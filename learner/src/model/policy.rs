@@ -142,6 +142,11 @@ impl Policy {
         &self.net
     }
 
+    /// Runs inference in `p` from now on (see [`super::precision`]).
+    pub fn set_precision(&mut self, p: super::precision::Precision) {
+        self.net.set_precision(p);
+    }
+
     pub fn rng_state(&self) -> RngState {
         RngState::capture(&self.rng)
     }

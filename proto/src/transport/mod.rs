@@ -27,6 +27,7 @@
 mod backoff;
 mod context;
 mod error;
+mod fair;
 mod leftovers;
 mod message;
 mod metrics;

@@ -11,13 +11,13 @@
 //!
 //! | service | message | publishers | subscribers | slots/publisher | size/publisher |
 //! |---|---|---|---|---|---|
-//! | transitions | `Chunk`, 788 KB | 18 (16 actors + 2) | 2 | 2 x (8+2) + 2 = 22 | 17.3 MB |
+//! | transitions | `Chunk`, 788 KB | 18 (16 actors + 2) | 2 | 2 x (2+2) + 2 = 10 | 7.9 MB |
 //! | weights | `[u8]` + `WeightsHeader` | 2 | 18 | 18 x (1+1) + 1 + 1 = 38 | 38 x max len (4 MiB: 152 MB) |
 //! | sample_requests | `SampleRequest`, 40 B | 2 | 2 | 2 x (16+2) + 2 = 38 | 2 KB |
 //! | batches | `SampledBatch`, 12.6 MB | 2 | 2 | 2 x (2+2) + 2 = 10 | 126 MB |
 //! | priorities | `PriorityUpdate`, 6 KB | 2 | 2 | 2 x (16+2) + 2 = 38 | 234 KB |
 //!
-//! A full run with 16 actors maps at most about 16 x 17.3 + 152 + 126 = 555 MB of `/dev/shm`
+//! A full run with 16 actors maps at most about 16 x 7.9 + 152 + 126 = 404 MB of `/dev/shm`
 //! (tmpfs, 24 GB here); resident is what was written.
 
 /// Limits and quality of service of one service.
@@ -44,11 +44,18 @@ pub struct ServiceSpec {
 pub const MAX_ACTORS: usize = 16;
 
 /// Actors -> replay: chunks of consecutive steps, back-pressured, never silently dropped.
+///
+/// The buffer is short on purpose: every chunk queued between an actor and the store ages while
+/// it waits, and one update consumes only `batch / samples_per_insert` (64) inserted transitions.
+/// With 8 per connection, two actors' queues held about 9 updates' worth of data, beyond the
+/// learner's lag limit (8): the chunks arrived too old and were evicted, the store stayed below
+/// its sampling minimum and the learner stalled. With 2 (plus the 2 the replay server stages,
+/// see `transport::fair`) a chunk waits at most a few updates.
 pub const TRANSITIONS: ServiceSpec = ServiceSpec {
     base: "transitions",
     max_publishers: MAX_ACTORS + 2,
     max_subscribers: 2,
-    subscriber_buffer: 8,
+    subscriber_buffer: 2,
     subscriber_max_borrowed: 2,
     publisher_max_loaned: 2,
     history: 0,

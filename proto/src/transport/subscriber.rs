@@ -1,15 +1,18 @@
 //! Typed subscriber: blocking receive with a timeout through the event listener (no polling
-//! loop), validation of every message, rejects counted by cause.
+//! loop), validation of every message, rejects counted by cause, and fair service among the
+//! publishers (see [`super::fair`]).
 
 use std::ops::Deref;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use iceoryx2::port::ReceiveError;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::sample::Sample;
 use prometheus::IntCounter;
 
 use super::context::{Inner, Maintenance};
+use super::fair::FairQueue;
 use super::message::Message;
 use super::publisher::PortOptions;
 use super::service::{Opened, open_typed};
@@ -34,12 +37,21 @@ pub struct Subscriber<T: Message> {
     delivered: IntCounter,
     spin: Duration,
     spec: &'static ServiceSpec,
+    /// Validated messages taken from the connections, handed out by publisher in turn.
+    staged: FairQueue<Received<T>>,
 }
 
 /// A received, validated message, still in shared memory (zero-copy). Dropping it returns the
 /// slot; hold at most [`ServiceSpec::subscriber_max_borrowed`] at once.
 pub struct Received<T: Message> {
     sample: Sample<Ipc, T, ()>,
+}
+
+impl<T: Message> Received<T> {
+    /// The system-wide id of the publisher port that sent it.
+    pub fn origin(&self) -> u128 {
+        self.sample.origin().value()
+    }
 }
 
 impl<T: Message> Deref for Received<T> {
@@ -96,6 +108,7 @@ impl<T: Message> Subscriber<T> {
             delivered,
             spin,
             spec,
+            staged: FairQueue::default(),
         })
     }
 
@@ -104,28 +117,44 @@ impl<T: Message> Subscriber<T> {
         &self.opened.name
     }
 
-    /// The next message if one is queued. A message failing `validate()` is dropped, counted
+    /// The next message if one is queued, publishers served in turn (the one served least
+    /// recently first, see [`super::fair`]). A message failing `validate()` is dropped, counted
     /// in `hippo_rejected_total{service, cause}` and reported as [`TransportError::Rejected`]
-    /// (not fatal: call again).
+    /// (not fatal: call again; messages already staged stay staged).
     pub fn try_receive(&mut self) -> Result<Option<Received<T>>, TransportError> {
         self.maintenance.tick(&self.inner);
-        match self.port.receive() {
-            Ok(Some(sample)) => match sample.payload().check() {
-                Ok(()) => {
-                    self.delivered.inc();
-                    Ok(Some(Received { sample }))
+        // Stage what the connections hold now. iceoryx2 lends at most `subscriber_max_borrowed`
+        // messages per connection (staged ones count), then skips that connection, and answers
+        // `ExceedsMaxBorrows` once every connection with data is at its limit.
+        loop {
+            match self.port.receive() {
+                Ok(Some(sample)) => match sample.payload().check() {
+                    Ok(()) => {
+                        let r = Received { sample };
+                        self.staged.push(r.origin(), r);
+                    }
+                    Err(cause) => {
+                        self.inner.metrics.reject(self.spec.base, cause.cause());
+                        return Err(TransportError::Rejected {
+                            service: self.opened.name.clone(),
+                            cause,
+                        });
+                    }
+                },
+                Ok(None) | Err(ReceiveError::ExceedsMaxBorrows) => break,
+                Err(e) => {
+                    if !self.staged.is_empty() {
+                        break;
+                    }
+                    return Err(TransportError::ice("receive", &self.opened.name, e));
                 }
-                Err(cause) => {
-                    self.inner.metrics.reject(self.spec.base, cause.cause());
-                    Err(TransportError::Rejected {
-                        service: self.opened.name.clone(),
-                        cause,
-                    })
-                }
-            },
-            Ok(None) => Ok(None),
-            Err(e) => Err(TransportError::ice("receive", &self.opened.name, e)),
+            }
         }
+        let next = self.staged.pop();
+        if next.is_some() {
+            self.delivered.inc();
+        }
+        Ok(next)
     }
 
     /// Waits up to `timeout` for the next message; `Ok(None)` when none came. Sleeps on the
@@ -209,6 +238,6 @@ impl<T: Message> Waitable for Subscriber<T> {
         &self.listener
     }
     fn has_pending(&self) -> bool {
-        self.port.has_samples().unwrap_or(true)
+        !self.staged.is_empty() || self.port.has_samples().unwrap_or(true)
     }
 }
