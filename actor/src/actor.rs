@@ -132,7 +132,7 @@ pub fn run(
         .ok_or(ActorError::NoWeights(cfg.first_weights_timeout_s))?;
     let rng_seed = episode_seed(cfg.seed, setup.actor_id, u32::MAX, incarnation);
     let mut policy = Policy::from_weights(first.bytes(), tch::Device::Cpu, rng_seed)?;
-    policy.set_precision(cfg.precision.resolve(tch::Device::Cpu));
+    policy.set_precision(cfg.inference_precision());
     let mut version = first.version();
     drop(first);
     metrics.policy_version.set(version as i64);

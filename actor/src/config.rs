@@ -54,6 +54,11 @@ impl Default for ActorConfig {
 }
 
 impl ActorConfig {
+    /// The arithmetic of inference on the actors' device (the CPU): `precision` resolved.
+    pub fn inference_precision(&self) -> hippo_learner::model::Precision {
+        self.precision.resolve(tch::Device::Cpu)
+    }
+
     pub fn validate(&self) -> Result<(), ConfigError> {
         let bad =
             |key: &'static str, v: String, why| Err(ConfigError::Invalid { key, value: v, why });

@@ -261,7 +261,7 @@ fn run_eval(cli: &Cli, s: &mut Sections) -> Result<()> {
     let rng_seed = hippo_actor::seeds::episode_seed(s.actor.seed, u32::MAX, u32::MAX, 0);
     let mut policy =
         hippo_learner::model::policy::Policy::from_weights(&weights, tch::Device::Cpu, rng_seed)?;
-    policy.set_precision(s.actor.precision.resolve(tch::Device::Cpu));
+    policy.set_precision(s.actor.inference_precision());
     let mut reports = Vec::new();
     for mode in cli.eval_mode.modes() {
         let report = eval::evaluate(&mut policy, &s.sim, cli.episodes, s.actor.seed, mode)?;
@@ -327,7 +327,7 @@ fn run_evaluator(cli: &Cli, s: Sections) -> Result<()> {
         first_weights_timeout_s: s.actor.first_weights_timeout_s,
         log: cli.eval_log.clone(),
         run_started_unix_s: cli.run_started_unix_s,
-        precision: s.actor.precision.resolve(tch::Device::Cpu),
+        precision: s.actor.inference_precision(),
     };
     let summary = evaluator::run(&setup, &transport, &metrics)?;
     println!(

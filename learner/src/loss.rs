@@ -203,6 +203,22 @@ pub struct LossStats {
     pub dropped_lag: usize,
 }
 
+impl LossStats {
+    /// The loss terms (total, PPO, value, agent value, entropy, BCS, KL), the figures two
+    /// evaluations of one batch are compared on.
+    pub fn terms(&self) -> [f64; 7] {
+        [
+            self.loss,
+            self.ppo_objective,
+            self.value_loss,
+            self.value_agent_loss,
+            self.entropy,
+            self.bcs_similarity,
+            self.kl_imitation,
+        ]
+    }
+}
+
 fn scalar(t: &Tensor) -> f64 {
     t.double_value(&[])
 }

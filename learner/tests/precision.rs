@@ -2,11 +2,11 @@
 //! same parameters and batch. The loss terms and the gradient direction must agree within stated
 //! tolerances, and the parameters stay f32 whatever the arithmetic.
 
+use hippo_learner::LearnerConfig;
 use hippo_learner::adam::AdamConfig;
 use hippo_learner::batch::{Columns, Row, TrainBatch};
 use hippo_learner::learner::{Learner, PriorityParams};
 use hippo_learner::model::{ModelConfig, ObsBatch, Policy, Precision};
-use hippo_learner::{LearnerConfig, loss::LossStats};
 use hippo_proto::config::AlgoConfig;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -71,18 +71,6 @@ fn learner(cfg: &ModelConfig) -> Learner {
     .unwrap()
 }
 
-fn terms(s: &LossStats) -> [f64; 7] {
-    [
-        s.loss,
-        s.ppo_objective,
-        s.value_loss,
-        s.value_agent_loss,
-        s.entropy,
-        s.bcs_similarity,
-        s.kl_imitation,
-    ]
-}
-
 /// The flattened gradient of every parameter after one backward pass of the loss.
 fn gradient(l: &Learner, b: &TrainBatch) -> Tensor {
     let out = l.net().forward(&b.obs, &b.target);
@@ -115,9 +103,9 @@ fn bf16_loss_terms_agree_with_f32() {
     let cfg = ModelConfig::default();
     let (b, _) = batch(&cfg, 1);
     let mut l = learner(&cfg);
-    let f = terms(&l.evaluate_loss(&b).unwrap());
+    let f = l.evaluate_loss(&b).unwrap().terms();
     l.set_precision(Precision::Bf16);
-    let h = terms(&l.evaluate_loss(&b).unwrap());
+    let h = l.evaluate_loss(&b).unwrap().terms();
     for (k, (f, h)) in f.iter().zip(h.iter()).enumerate() {
         let rel = (h - f).abs() / f.abs().max(0.01);
         // bf16 rounds each product to 8 mantissa bits (~0.4 %); summed over the layers the

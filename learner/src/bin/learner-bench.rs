@@ -203,17 +203,9 @@ fn main() -> Result<()> {
 
 /// The largest relative difference of the loss terms, `|b - f| / max(|f|, 0.01)`.
 fn max_rel_diff(f: &LossStats, b: &LossStats) -> f64 {
-    let pairs = [
-        (f.loss, b.loss),
-        (f.ppo_objective, b.ppo_objective),
-        (f.value_loss, b.value_loss),
-        (f.value_agent_loss, b.value_agent_loss),
-        (f.entropy, b.entropy),
-        (f.bcs_similarity, b.bcs_similarity),
-        (f.kl_imitation, b.kl_imitation),
-    ];
-    pairs
+    f.terms()
         .iter()
+        .zip(b.terms())
         .map(|(f, b)| (b - f).abs() / f.abs().max(0.01))
         .fold(0.0, f64::max)
 }

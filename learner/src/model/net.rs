@@ -184,11 +184,6 @@ impl PolicyNet {
         self.precision = p;
     }
 
-    /// The arithmetic of the heavy layers.
-    pub fn precision(&self) -> Precision {
-        self.precision
-    }
-
     /// The architecture this network was built with.
     pub fn config(&self) -> &ModelConfig {
         &self.cfg
@@ -224,7 +219,7 @@ impl PolicyNet {
     pub fn forward(&self, obs: &Tensor, target: &Tensor) -> PolicyOutput {
         let feat = match self.precision {
             Precision::F32 => self.features_f32(obs),
-            Precision::Bf16 => self.features_in(obs, Kind::BFloat16),
+            p @ Precision::Bf16 => self.features_in(obs, p.kind()),
         };
         let state = Tensor::cat(&[feat, target.shallow_clone()], 1);
         let h = match &self.hidden {
