@@ -275,14 +275,21 @@ pub fn run(
             };
             let env = &venv.envs()[i];
             let obs = env.observation();
-            fill_before(&mut lane.record, &obs.rgb, obs.target, &choice);
+            let privileged = env.privileged();
+            fill_before(
+                &mut lane.record,
+                &obs.rgb,
+                obs.target,
+                privileged.axis_offset_rel(),
+                &choice,
+            );
             let last = if lane.has_last {
                 Some(&env.last_step().info)
             } else {
                 None
             };
             let view = SupervisorView {
-                privileged: env.privileged(),
+                privileged,
                 last,
                 target: obs.target,
             };

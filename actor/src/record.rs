@@ -32,10 +32,24 @@ impl PolicyChoice {
     }
 }
 
-/// Writes the parts known before the step: the observation s_t and the policy's choice.
-pub fn fill_before(rec: &mut StepRecord, rgb: &[u8], target: [f32; 4], choice: &PolicyChoice) {
+/// Writes the parts known before the step: the observation s_t, its privileged axis-offset label
+/// (see [`StepRecord::axis_offset`]) and the policy's choice.
+pub fn fill_before(
+    rec: &mut StepRecord,
+    rgb: &[u8],
+    target: [f32; 4],
+    axis_offset: [f32; 2],
+    choice: &PolicyChoice,
+) {
     rec.rgb.copy_from_slice(rgb);
     rec.target = target;
+    rec.axis_offset = axis_offset.map(|v| {
+        if v.is_finite() {
+            v.clamp(-2.0, 2.0)
+        } else {
+            0.0
+        }
+    });
     rec.policy_translation_raw = choice.raw;
     rec.policy_bend = choice.bend;
     rec.policy_logp = choice.logp;

@@ -30,6 +30,8 @@ pub struct TrainBatch {
     pub obs: Tensor,
     /// f32 [B, 4].
     pub target: Tensor,
+    /// The privileged axis-offset label of s_t, f32 [B, 2] (`StepRecord::axis_offset`).
+    pub axis_offset: Tensor,
     /// The behaviour policy's pre-tanh translation sample, f32 [B, 3].
     pub policy_raw: Tensor,
     /// The behaviour policy's sampled bend, i64 [B].
@@ -133,6 +135,7 @@ impl TrainBatch {
             cols.push_keyed(
                 Row {
                     target: s.target,
+                    axis_offset: s.axis_offset,
                     policy_raw: s.policy_translation_raw,
                     policy_bend: s.policy_bend,
                     behaviour_logp: s.policy_logp,
@@ -168,6 +171,8 @@ impl TrainBatch {
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Row {
     pub target: [f32; TARGET_DIM],
+    /// The privileged axis-offset label (`StepRecord::axis_offset`).
+    pub axis_offset: [f32; 2],
     pub policy_raw: [f32; TRANSLATION_DIM],
     pub policy_bend: u8,
     pub behaviour_logp: f32,
@@ -194,6 +199,7 @@ pub struct Row {
 #[derive(Debug, Default)]
 pub struct Columns {
     target: Vec<f32>,
+    axis_offset: Vec<f32>,
     policy_raw: Vec<f32>,
     policy_bend: Vec<i64>,
     behaviour_logp: Vec<f32>,
@@ -219,6 +225,7 @@ impl Columns {
     pub fn with_capacity(b: usize) -> Self {
         Columns {
             target: Vec::with_capacity(b * TARGET_DIM),
+            axis_offset: Vec::with_capacity(b * 2),
             policy_raw: Vec::with_capacity(b * TRANSLATION_DIM),
             human_translation: Vec::with_capacity(b * TRANSLATION_DIM),
             ..Default::default()
@@ -245,6 +252,7 @@ impl Columns {
             )));
         }
         self.target.extend_from_slice(&r.target);
+        self.axis_offset.extend_from_slice(&r.axis_offset);
         self.policy_raw.extend_from_slice(&r.policy_raw);
         self.policy_bend.push(r.policy_bend as i64);
         let flag = |b: bool| if b { 1.0 } else { 0.0 };
@@ -314,6 +322,7 @@ impl Columns {
         let batch = TrainBatch {
             obs: obs.f_to_device(device)?,
             target: f(&self.target, TARGET_DIM as i64)?,
+            axis_offset: f(&self.axis_offset, 2)?,
             policy_raw: f(&self.policy_raw, TRANSLATION_DIM as i64)?,
             policy_bend: i(&self.policy_bend)?,
             behaviour_logp: f(&self.behaviour_logp, 1)?,

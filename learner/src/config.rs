@@ -73,6 +73,15 @@ pub struct LearnerConfig {
     pub human_action_clamp: f64,
     /// Floor of omega's denominator sum |A^H| (return units). Default 1e-6.
     pub omega_eps: f64,
+    /// Weight c_aux of the auxiliary axis-offset regression (our addition, not the paper's):
+    /// a head on the CNN features regresses where the tip sits in the lumen, seen from the
+    /// camera (`StepRecord::axis_offset`, a privileged label the sim knows and the policy never
+    /// sees), so that the encoder learns how close the walls are, not only where the lumen
+    /// ahead is. Measured in 15-minute learning benches (ARCHITECTURE.md, "Auxiliary axis
+    /// offset"): 0.25 gave S 0.774 against 0.757 without, within the evaluation's noise; 1.0
+    /// broke learning (0/3 on colon 3). Default 0.0 (off) until a gain is shown beyond noise.
+    /// 0 turns it off.
+    pub aux_offset_coef: f64,
     /// Count the translation's log-probability only on agent steps where it acted (sampled bend
     /// "none", no safety override) and the human's translation only on human steps without a
     /// bend; false counts them on every row, as before (for ablations). Default true.
@@ -149,6 +158,7 @@ impl Default for LearnerConfig {
             bend_smoothing: 0.1,
             human_action_clamp: 0.995,
             omega_eps: 1e-6,
+            aux_offset_coef: 0.0,
             mask_unacted_translation: true,
             beta_is_start: 0.4,
             beta_is_anneal_updates: 3_000,
@@ -216,6 +226,7 @@ impl LearnerConfig {
             ("entropy_coef", self.entropy_coef),
             ("kl_lambda", self.kl_lambda),
             ("omega_eps", self.omega_eps),
+            ("aux_offset_coef", self.aux_offset_coef),
         ] {
             if !(v >= 0.0 && v.is_finite()) {
                 return bad(k, v, "must be finite and >= 0");
@@ -293,6 +304,7 @@ impl LearnerConfig {
             per: algo.per,
             max_policy_lag: algo.max_policy_lag,
             mask_unacted_translation: self.mask_unacted_translation,
+            aux_offset_coef: self.aux_offset_coef,
         }
     }
 

@@ -13,6 +13,10 @@
 //!   A^H = G - V^A on human steps (against the mixed critic V, the gap A^H - A^RL was mostly
 //!   half-rectified critic noise).
 //! - **BCS and KL imitation: human steps only (M_t = 1)**, where a^H exists.
+//! - **Auxiliary axis offset: every row, lag and importance weight ignored.** A supervised
+//!   regression of the privileged label `StepRecord::axis_offset` (where the tip sits in the
+//!   lumen, seen from the camera) from the shared features: a stale row's label is as true as a
+//!   fresh one's. Our addition, not the paper's (see `LossConfig::aux_offset_coef`).
 //!
 //! **The hybrid action.** Bends are mode-exclusive with translation: only bend code `BEND_NONE`
 //! translates. The PPO ratio therefore counts the translation's log-probability only on rows
@@ -38,7 +42,7 @@
 //! the batch was in flight).
 //!
 //! The loss minimised is
-//! `L = -J_ppo + c_v (L_V + L_VA) - c_H H - alpha J_bcs + lambda L_KL`, where
+//! `L = -J_ppo + c_v (L_V + L_VA) - c_H H - alpha J_bcs + lambda L_KL + c_aux L_aux`, where
 //! - `J_ppo = sum_agent w_i min(r_i A_i, clip(r_i) A_i) / N_agent` (dual-clipped, see above),
 //!   `r_i = exp(log pi_theta - log pi_b)` with the hybrid log-probabilities above;
 //! - `L_V = sum_all w_i 0.5 max((V - R)^2, (V_b + clip(V - V_b, +-eps_v) - R)^2) / N` with R the
@@ -60,7 +64,8 @@
 //!   over the bends. omega sums |A^H| rather than the paper's A^H: the plain sum can be zero or
 //!   negative, which would flip the term's sign or divide by zero; the `min(1, .)` bounds a
 //!   single sample's weight when the sum is tiny. omega already normalises by a batch sum, so the
-//!   term is a sum, not a mean.
+//!   term is a sum, not a mean;
+//! - `L_aux = sum_all 0.5 ||o_i - y_i||^2 / B`, o the offset head's output, y the label.
 //!
 //! **KL sign.** The paper's eq. 9 *adds* `lambda omega D_KL(pi_theta || pi^H)` to the objective it
 //! maximises, which would push the policy away from the expert. Its text says the term "aligns
@@ -111,6 +116,8 @@ pub struct LossConfig {
     /// Count the translation's log-probability (PPO) and the human translation (BCS, KL) only
     /// where the translation acted (module docs); false restores the unmasked form (ablation).
     pub mask_unacted_translation: bool,
+    /// Weight c_aux of the auxiliary axis-offset regression; 0 turns it off.
+    pub aux_offset_coef: f64,
 }
 
 impl Default for LossConfig {
@@ -133,6 +140,7 @@ impl Default for LossConfig {
             per: true,
             max_policy_lag: 8,
             mask_unacted_translation: true,
+            aux_offset_coef: 0.0,
         }
     }
 }
@@ -157,6 +165,8 @@ pub struct Terms {
     pub entropy: Tensor,
     pub bcs: Tensor,
     pub kl: Tensor,
+    /// L_aux, the auxiliary axis-offset regression.
+    pub aux_offset: Tensor,
 }
 
 /// Scalar diagnostics (f64 on the host).
@@ -170,6 +180,9 @@ pub struct LossStats {
     pub entropy: f64,
     pub bcs_similarity: f64,
     pub kl_imitation: f64,
+    /// L_aux (all rows): 0.5 x the mean squared error of the offset head; computed (and
+    /// reported) also when its weight is 0.
+    pub aux_offset_loss: f64,
     /// Mean over agent steps of (r - 1) - log r (unbiased estimator of KL(pi_b || pi_theta)).
     pub approx_kl: f64,
     /// Fraction of agent steps with |r - 1| > clip_eps.
@@ -204,9 +217,9 @@ pub struct LossStats {
 }
 
 impl LossStats {
-    /// The loss terms (total, PPO, value, agent value, entropy, BCS, KL), the figures two
-    /// evaluations of one batch are compared on.
-    pub fn terms(&self) -> [f64; 7] {
+    /// The loss terms (total, PPO, value, agent value, entropy, BCS, KL, auxiliary offset), the
+    /// figures two evaluations of one batch are compared on.
+    pub fn terms(&self) -> [f64; 8] {
         [
             self.loss,
             self.ppo_objective,
@@ -215,6 +228,7 @@ impl LossStats {
             self.entropy,
             self.bcs_similarity,
             self.kl_imitation,
+            self.aux_offset_loss,
         ]
     }
 }
@@ -352,7 +366,16 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
         (zero(), 0.0)
     };
 
-    let mut total = -&ppo + (&value + &value_agent) * cfg.value_coef - &entropy * cfg.entropy_coef;
+    // --- auxiliary axis offset on every row ---------------------------------------------------
+    let aux_offset = (&out.axis_offset - &batch.axis_offset)
+        .square()
+        .sum_dim_intlist(-1, false, Kind::Float)
+        .mean(Kind::Float)
+        * 0.5;
+
+    // Always in the graph (weight 0 gives the head an exact zero gradient, not a missing one).
+    let mut total = -&ppo + (&value + &value_agent) * cfg.value_coef - &entropy * cfg.entropy_coef
+        + &aux_offset * cfg.aux_offset_coef;
     if cfg.bcs {
         total -= &bcs * cfg.bcs_alpha;
     }
@@ -406,6 +429,7 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
             entropy: scalar(&entropy),
             bcs_similarity: scalar(&bcs),
             kl_imitation: scalar(&kl),
+            aux_offset_loss: scalar(&aux_offset),
             approx_kl,
             clip_fraction,
             ratio_capped_fraction: capped,
@@ -434,6 +458,7 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
             entropy,
             bcs,
             kl,
+            aux_offset,
         },
         stats,
     }

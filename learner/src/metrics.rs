@@ -26,6 +26,7 @@ pub struct LearnerMetrics {
     pub entropy: Gauge,
     pub bcs_similarity: Gauge,
     pub kl_imitation: Gauge,
+    pub aux_offset_loss: Gauge,
     pub approx_kl: Gauge,
     pub clip_fraction: Gauge,
     pub ratio_capped_fraction: Gauge,
@@ -128,6 +129,11 @@ impl LearnerMetrics {
             entropy: g(r, "entropy", "policy entropy (pre-squash Gaussian + bend)")?,
             bcs_similarity: g(r, "bcs_similarity", "BCS similarity on human steps")?,
             kl_imitation: g(r, "kl_imitation", "omega-weighted KL to the human policy")?,
+            aux_offset_loss: g(
+                r,
+                "aux_offset_loss",
+                "auxiliary axis-offset regression loss (all rows)",
+            )?,
             approx_kl: g(
                 r,
                 "approx_kl",
@@ -241,6 +247,7 @@ impl LearnerMetrics {
         self.entropy.set(s.entropy);
         self.bcs_similarity.set(s.bcs_similarity);
         self.kl_imitation.set(s.kl_imitation);
+        self.aux_offset_loss.set(s.aux_offset_loss);
         self.approx_kl.set(s.approx_kl);
         self.clip_fraction.set(s.clip_fraction);
         self.ratio_capped_fraction.set(s.ratio_capped_fraction);

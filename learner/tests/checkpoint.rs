@@ -80,6 +80,7 @@ fn batch(k: u64) -> (TrainBatch, BatchInfo) {
             is_weight: rng.random_range(0.3..1.0),
             behaviour_value: rng.random_range(-1.0..1.0),
             lag: rng.random_range(0..4),
+            axis_offset: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
         })
         .unwrap();
     }

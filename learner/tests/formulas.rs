@@ -705,3 +705,59 @@ fn a_batch_without_agent_or_human_steps_gives_finite_zero_terms() {
     assert_eq!((val(&l.terms.bcs), val(&l.terms.kl)), (0.0, 0.0));
     assert!(val(&l.total).is_finite());
 }
+
+#[test]
+fn the_auxiliary_offset_term_matches_hand_computation() {
+    // Labels y and head outputs o on the four rows (human rows and a stale row count too).
+    let y = [[0.5, -0.25], [0.0, 0.0], [1.5, 1.0], [-2.0, 0.5]];
+    let o = [[0.25, -0.25], [1.0, 0.0], [1.5, 0.0], [-1.0, 1.5]];
+    let mut r = rows(1.0, 1.0, 1.0, -1.0);
+    for (row, label) in r.iter_mut().zip(y) {
+        row.axis_offset = label.map(|v| v as f32);
+    }
+    r[1].lag = 1_000;
+    let (b, _) = batch_of(&r);
+    // 0.5 * mean over rows of the squared error: (0.0625 + 1 + 1 + 2) / 4 / 2.
+    let want = 0.5 * (0.0625 + 1.0 + 1.0 + 2.0) / 4.0;
+    let flat: Vec<f32> = o.iter().flatten().map(|v| *v as f32).collect();
+    let run = |coef: f64| {
+        let mut out = out();
+        out.axis_offset = Tensor::from_slice(&flat)
+            .view([4, 2])
+            .set_requires_grad(true);
+        let l = hi_ppo_loss(
+            &out,
+            &b,
+            &LossConfig {
+                aux_offset_coef: coef,
+                ..cfg()
+            },
+        );
+        let g = Tensor::run_backward(&[&l.total], &[&out.axis_offset], false, false);
+        (l.stats, vals(&g[0]))
+    };
+    let (off, g_off) = run(0.0);
+    let (on, g_on) = run(2.0);
+    assert!(
+        close(off.aux_offset_loss, want, 1e-6),
+        "{}",
+        off.aux_offset_loss
+    );
+    assert!(close(on.aux_offset_loss, want, 1e-6));
+    // Weight 0 leaves the total and the head without gradient; weight 2 adds 2 L_aux.
+    assert!(g_off.iter().all(|g| *g == 0.0), "{g_off:?}");
+    assert!(
+        close(on.loss - off.loss, 2.0 * want, 1e-5),
+        "{} {}",
+        on.loss,
+        off.loss
+    );
+    // d(2 L_aux)/do = 2 * (o - y) / B.
+    for (i, (oi, yi)) in o.iter().flatten().zip(y.iter().flatten()).enumerate() {
+        assert!(
+            close(g_on[i], 2.0 * (oi - yi) / 4.0, 1e-6),
+            "{i}: {}",
+            g_on[i]
+        );
+    }
+}

@@ -23,7 +23,8 @@ fn default_network_has_the_papers_shape() {
     assert_eq!(cfg.conv_sides().unwrap(), [31, 14, 6]);
     let net = PolicyNet::new(&cfg, Device::Cpu, 0).unwrap();
     // conv 3*32*64+32, 32*64*16+64, 64*64*9+64; fc 2304*128+128; hidden 132*128+128;
-    // heads 128*3+3, 128*5+5, 128+1 (V), 128+1 (V^A); log_std 3: 389,293 in all.
+    // heads 128*3+3, 128*5+5, 128+1 (V), 128+1 (V^A), 128*2+2 (axis offset); log_std 3:
+    // 389,551 in all.
     let want = (3 * 32 * 64 + 32)
         + (32 * 64 * 16 + 64)
         + (64 * 64 * 9 + 64)
@@ -33,8 +34,9 @@ fn default_network_has_the_papers_shape() {
         + (128 * 5 + 5)
         + (128 + 1)
         + (128 + 1)
+        + (128 * 2 + 2)
         + 3;
-    assert_eq!(want, 389_293);
+    assert_eq!(want, 389_551);
     assert_eq!(net.num_params(), want);
     let x = Tensor::zeros([2, 128, 128, 3], (Kind::Uint8, Device::Cpu));
     let t = Tensor::zeros([2, 4], (Kind::Float, Device::Cpu));
@@ -43,6 +45,7 @@ fn default_network_has_the_papers_shape() {
     assert_eq!(o.mean.size(), [2, 3]);
     assert_eq!(o.log_std.size(), [3]);
     assert_eq!(o.logits.size(), [2, 5]);
+    assert_eq!(o.axis_offset.size(), [2, 2]);
     assert_eq!(o.value.size(), [2]);
     assert_eq!(o.value_agent.size(), [2]);
     // Same initialisation law as the value head (gain 1), but its own draws.

@@ -21,6 +21,7 @@ fn batch(cfg: &ModelConfig, seed: u64) -> (TrainBatch, hippo_learner::batch::Bat
         let raw = [0; 3].map(|_: i32| rng.random_range(-1.5f32..1.5));
         let logp_bend = rng.random_range(-1.6f32..-0.1);
         c.push(Row {
+            axis_offset: [0.0; 2],
             target: [
                 rng.random_range(-1.0..1.0),
                 rng.random_range(-1.0..1.0),

@@ -13,7 +13,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::error::WireError;
 
 /// Bumped on any change of a layout or of the meaning of a field.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Observation image width and height, pixels.
 pub const OBS_SIDE: usize = 128;
@@ -67,7 +67,7 @@ pub mod flags {
 /// action, meaningful only when [`flags::INTERVENTION`] is set.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v2.StepRecord")]
+#[type_name("hippo.v3.StepRecord")]
 pub struct StepRecord {
     /// RGB observation s_t, `OBS_SIDE` x `OBS_SIDE` x 3, row-major.
     pub rgb: [u8; OBS_BYTES],
@@ -100,6 +100,11 @@ pub struct StepRecord {
     pub wall_distance_m: f32,
     /// Contact force on the tissue, newtons.
     pub contact_force_n: f32,
+    /// Privileged label of s_t, never a policy input: the tip's offset from the lumen's axis
+    /// in the camera frame (x image right, y image down) over the on-axis clearance, each in
+    /// [-2, 2] (`hippo_sim::env::Privileged::axis_offset_rel`). The learner's auxiliary offset
+    /// head regresses it, so that the image features learn where the walls are.
+    pub axis_offset: [f32; 2],
     /// The policy's sampled bend, 0..NUM_BENDS.
     pub policy_bend: u8,
     /// The executed bend, 0..NUM_BENDS.
@@ -140,7 +145,9 @@ impl StepRecord {
                 self.contact_force_n,
             ],
         )?;
+        finite("axis_offset", &self.axis_offset)?;
         in_range("target", &self.target, -1.0, 1.0)?;
+        in_range("axis_offset", &self.axis_offset, -2.0, 2.0)?;
         in_range("exec_translation", &self.exec_translation, -1.0, 1.0)?;
         in_range("human_translation", &self.human_translation, -1.0, 1.0)?;
         if self.policy_logp > 1e3 {
@@ -192,7 +199,7 @@ impl StepRecord {
 /// Identifies a chunk and the policy that produced it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v2.ChunkHeader")]
+#[type_name("hippo.v3.ChunkHeader")]
 pub struct ChunkHeader {
     /// Must equal [`PROTOCOL_VERSION`].
     pub protocol: u32,
@@ -221,7 +228,7 @@ pub struct ChunkHeader {
 /// The unit actors send: up to [`CHUNK_LEN`] consecutive steps of one env.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v2.Chunk")]
+#[type_name("hippo.v3.Chunk")]
 pub struct Chunk {
     pub header: ChunkHeader,
     /// V(s_{len}) of the observation after the last step, for GAE and n-step targets; ignored
@@ -285,7 +292,7 @@ impl Chunk {
 /// Header of a weights broadcast; the payload is `len` bytes of serialized parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v2.WeightsHeader")]
+#[type_name("hippo.v3.WeightsHeader")]
 pub struct WeightsHeader {
     pub protocol: u32,
     /// CRC-32 (IEEE) of the payload bytes.
@@ -331,7 +338,7 @@ impl WeightsHeader {
 /// The learner asks the replay server for a prioritized minibatch.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v2.SampleRequest")]
+#[type_name("hippo.v3.SampleRequest")]
 pub struct SampleRequest {
     pub protocol: u32,
     /// Transitions wanted, 1..=MAX_BATCH.
@@ -370,7 +377,7 @@ impl SampleRequest {
 /// update for a transition that was overwritten meanwhile is recognised and dropped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v2.TransitionKey")]
+#[type_name("hippo.v3.TransitionKey")]
 pub struct TransitionKey {
     pub slot: u64,
     pub generation: u64,
@@ -379,7 +386,7 @@ pub struct TransitionKey {
 /// One sampled transition with the learning targets the replay server computed at insert.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v2.SampledTransition")]
+#[type_name("hippo.v3.SampledTransition")]
 pub struct SampledTransition {
     pub key: TransitionKey,
     pub step: StepRecord,
@@ -402,7 +409,7 @@ pub struct SampledTransition {
 /// Header of a sampled minibatch.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v2.BatchHeader")]
+#[type_name("hippo.v3.BatchHeader")]
 pub struct BatchHeader {
     pub protocol: u32,
     /// Valid items, 0..=MAX_BATCH (0 with a non-zero `status`).
@@ -441,7 +448,7 @@ impl BatchStatus {
 /// A prioritized minibatch (answer to a [`SampleRequest`]).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v2.SampledBatch")]
+#[type_name("hippo.v3.SampledBatch")]
 pub struct SampledBatch {
     pub header: BatchHeader,
     pub items: [SampledTransition; MAX_BATCH],
@@ -491,7 +498,7 @@ impl SampledBatch {
 /// One new priority, keyed by the transition it was computed for.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v2.PriorityItem")]
+#[type_name("hippo.v3.PriorityItem")]
 pub struct PriorityItem {
     pub key: TransitionKey,
     /// rho_i > 0 (paper sec. 3.3), before the exponent alpha.
@@ -502,7 +509,7 @@ pub struct PriorityItem {
 /// Learner -> replay: new priorities for the transitions of a minibatch.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v2.PriorityUpdate")]
+#[type_name("hippo.v3.PriorityUpdate")]
 pub struct PriorityUpdate {
     pub protocol: u32,
     pub len: u32,

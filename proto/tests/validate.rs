@@ -58,11 +58,11 @@ fn step_error(index: usize, f: impl FnOnce(&mut StepRecord)) -> WireError {
 #[test]
 fn sizes_are_what_the_shared_memory_budget_assumes() {
     assert_eq!(OBS_BYTES, 49_152);
-    // 49,152 image bytes + 8 (version) + 20 f32 (80) + 4 bends/flags + 4 reserved.
-    assert_eq!(std::mem::size_of::<StepRecord>(), 49_248);
-    assert_eq!(std::mem::size_of::<Chunk>(), 56 + 8 + 16 * 49_248);
+    // 49,152 image bytes + 8 (version) + 22 f32 (88) + 4 bends/flags + 4 reserved.
+    assert_eq!(std::mem::size_of::<StepRecord>(), 49_256);
+    assert_eq!(std::mem::size_of::<Chunk>(), 56 + 8 + 16 * 49_256);
     assert_eq!(std::mem::size_of::<SampleRequest>(), 32);
-    assert_eq!(std::mem::size_of::<SampledBatch>(), 32 + MAX_BATCH * 49_296);
+    assert_eq!(std::mem::size_of::<SampledBatch>(), 32 + MAX_BATCH * 49_304);
     assert_eq!(std::mem::size_of::<PriorityUpdate>(), 8 + MAX_BATCH * 24);
 }
 
@@ -148,6 +148,12 @@ fn non_finite_values_are_refused() {
             field: "human_translation"
         }
     );
+    assert_eq!(
+        step_error(1, |s| s.axis_offset[0] = f32::NAN),
+        WireError::NotFinite {
+            field: "axis_offset"
+        }
+    );
     let mut c = good_chunk(2);
     c.bootstrap_value = f32::NAN;
     assert_eq!(
@@ -171,6 +177,13 @@ fn out_of_range_actions_and_values_are_refused() {
         step_error(0, |s| s.target[0] = -1.5),
         WireError::OutOfRange {
             field: "target",
+            ..
+        }
+    ));
+    assert!(matches!(
+        step_error(0, |s| s.axis_offset[1] = -2.5),
+        WireError::OutOfRange {
+            field: "axis_offset",
             ..
         }
     ));

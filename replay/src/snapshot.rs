@@ -33,7 +33,8 @@ const HEADER_BYTES: u64 = 32;
 /// Serialized `SlotMeta` (without `live`): 6 u64 + 2 u32 + 6 f32.
 pub const RECORD_META_BYTES: usize = 6 * 8 + 2 * 4 + 6 * 4;
 /// Serialized `StepRecord`.
-pub const STEP_BYTES: usize = OBS_BYTES + 8 + 4 * (TARGET_DIM + 3 * TRANSLATION_DIM + 7) + 4 + 4;
+pub const STEP_BYTES: usize =
+    OBS_BYTES + 8 + 4 * (TARGET_DIM + 3 * TRANSLATION_DIM + 7 + 2) + 4 + 4;
 const RECORD_BYTES: usize = RECORD_META_BYTES + STEP_BYTES;
 /// The JSON state is small; anything larger is corruption.
 const MAX_STATE_BYTES: u64 = 256 << 20;
@@ -394,6 +395,7 @@ fn encode_record(m: &SlotMeta, s: &StepRecord, out: &mut [u8]) {
             s.wall_distance_m,
             s.contact_force_n,
         ])
+        .chain(&s.axis_offset)
     {
         w.put(&v.to_le_bytes());
     }
@@ -444,6 +446,9 @@ fn decode_record(buf: &[u8], s: &mut StepRecord) -> SlotMeta {
     s.value_agent = r.f32();
     s.wall_distance_m = r.f32();
     s.contact_force_n = r.f32();
+    for v in s.axis_offset.iter_mut() {
+        *v = r.f32();
+    }
     let b = r.take(4);
     (s.policy_bend, s.exec_bend, s.human_bend, s.flags) = (b[0], b[1], b[2], b[3]);
     s._reserved.copy_from_slice(r.take(4));
@@ -519,6 +524,7 @@ mod tests {
         s.value = 2.0;
         s.wall_distance_m = 0.004;
         s.contact_force_n = 0.2;
+        s.axis_offset = [0.75, -1.5];
         s.policy_bend = 1;
         s.exec_bend = 2;
         s.human_bend = 3;

@@ -284,6 +284,28 @@ pub struct Privileged<'a> {
     pub steps: u32,
 }
 
+impl Privileged<'_> {
+    /// Where the tip sits in the lumen, seen from the camera: its offset from the centreline
+    /// (the component across the axis) in the camera frame, x image right and y image down, over
+    /// the on-axis clearance (lumen radius minus tip radius), each clamped to [-2, 2]; 0 where
+    /// the lumen is no wider than the tip. A training label for the learner's auxiliary offset
+    /// head, never an input of the policy (a real endoscope does not know it).
+    pub fn axis_offset_rel(&self) -> [f32; 2] {
+        let c = self.colon.sample_at(self.s_m);
+        let room = c.radius_m - self.tip_radius_m;
+        let d = self.endoscope.tip - c.position;
+        let across = d - c.tangent * d.dot(&c.tangent);
+        let cam = self.endoscope.camera_rotation().inverse() * across;
+        if room <= 0.0 || !cam.iter().all(|v| v.is_finite()) {
+            return [0.0; 2];
+        }
+        [
+            (cam.x / room).clamp(-2.0, 2.0) as f32,
+            (cam.y / room).clamp(-2.0, 2.0) as f32,
+        ]
+    }
+}
+
 /// One colonoscopy environment.
 pub struct Env {
     cfg: EnvConfig,
@@ -882,6 +904,36 @@ mod tests {
             h = (h ^ u64::from(b)).wrapping_mul(0x100000001b3);
         }
         h
+    }
+
+    #[test]
+    fn axis_offset_is_seen_from_the_camera() {
+        let mut env = env_with(|_| {});
+        env.reset(3);
+        let s = 0.2;
+        let pose = env.colon.pose_at(s);
+        let c = env.colon.sample_at(s);
+        let room = c.radius_m - env.cfg.physics.tip_radius_m;
+        // On the axis, looking down it: no offset.
+        env.endo = Endoscope::new(&pose);
+        env.s_m = s;
+        assert_eq!(env.privileged().axis_offset_rel(), [0.0, 0.0]);
+        // Half the clearance towards the normal (image right) and a quarter along the binormal
+        // (image down), plus a step along the axis, which does not count.
+        env.endo.tip = c.position + c.normal * (0.5 * room) + c.binormal() * (0.25 * room);
+        env.endo.tip += c.tangent * 0.003;
+        let [x, y] = env.privileged().axis_offset_rel();
+        assert!((x - 0.5).abs() < 1e-5 && (y - 0.25).abs() < 1e-5, "{x} {y}");
+        // The camera rolled by 90 degrees about its view axis: image right is now the old
+        // image down, so the same offset reads (0.25, -0.5).
+        env.endo.base_rot = pose.rotation
+            * UnitQuaternion::from_scaled_axis(Vector3::z() * std::f64::consts::FRAC_PI_2);
+        let [x, y] = env.privileged().axis_offset_rel();
+        assert!((x - 0.25).abs() < 1e-5 && (y + 0.5).abs() < 1e-5, "{x} {y}");
+        // Far outside the lumen: clamped.
+        env.endo.tip = c.position + c.normal * (5.0 * room);
+        env.endo.base_rot = pose.rotation;
+        assert_eq!(env.privileged().axis_offset_rel()[0], 2.0);
     }
 
     #[test]

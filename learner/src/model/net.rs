@@ -1,6 +1,7 @@
 //! The actor-critic network: CNN encoder on the image, concatenated with the target vector
-//! (paper: 128 + 4 = 132-d state), an optional shared ReLU layer, and four heads: translation
-//! mean, bend logits, the value V(s) and the agent-only value V^A(s).
+//! (paper: 128 + 4 = 132-d state), an optional shared ReLU layer, and five heads: translation
+//! mean, bend logits, the value V(s), the agent-only value V^A(s) and the auxiliary axis offset
+//! (trained on a privileged label, used by nothing that acts).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -33,6 +34,10 @@ pub struct PolicyOutput {
     /// estimates what the agent alone is expected to get from s. The replay server uses the
     /// behaviour network's V^A as the baseline of A^H on human steps.
     pub value_agent: Tensor,
+    /// The auxiliary head's estimate of where the tip sits in the lumen, [B, 2]: the offset from
+    /// the axis in the camera frame over the on-axis clearance (`StepRecord::axis_offset`).
+    /// Only the loss reads it; its gradient shapes the shared features.
+    pub axis_offset: Tensor,
 }
 
 /// The network and its parameters.
@@ -50,6 +55,7 @@ pub struct PolicyNet {
     bend_head: nn::Linear,
     value_head: nn::Linear,
     value_agent_head: nn::Linear,
+    offset_head: nn::Linear,
     log_std: Tensor,
     /// Arithmetic of the convolutions and the feature layer (see [`super::precision`]).
     precision: Precision,
@@ -99,6 +105,11 @@ impl PolicyNet {
         // Named so it sorts after every other parameter ("value." < "value_"): the seeded
         // initialisation of all the others is the same as before this head existed.
         let value_agent_head = lin("value_agent", 1);
+        // "xy_offset" sorts after every other name too, for the same reason. It reads the CNN
+        // features, not the shared hidden layer: its gradient shapes what the encoder sees
+        // without moving the layer every policy head reads (on the hidden layer, weight 1, the
+        // policy drifted to bending on 82 % of its steps and stopped advancing).
+        let offset_head = nn::linear(&root / "xy_offset", cfg.feature_dim, 2, Default::default());
         let log_std = root.var(
             "log_std",
             &[TRANSLATION_DIM as i64],
@@ -114,6 +125,7 @@ impl PolicyNet {
             bend_head,
             value_head,
             value_agent_head,
+            offset_head,
             log_std,
             precision: Precision::F32,
         };
@@ -123,7 +135,7 @@ impl PolicyNet {
 
     /// Uniform fan-in initialisation U(-g sqrt(3 / fan_in), +g sqrt(3 / fan_in)) with gain g:
     /// sqrt(2) for ReLU layers, 0.01 for the policy heads (a near-constant initial policy, as
-    /// PPO implementations do), 1 for both value heads; biases 0 except the bend head's, which
+    /// PPO implementations do), 1 for both value heads and the offset head; biases 0 except the bend head's, which
     /// sets the initial probability of "no bend" (`bend_none_prior`); log_std at its configured
     /// value.
     fn init_params(&self, seed: u64) {
@@ -152,7 +164,10 @@ impl PolicyNet {
             }
             let gain = if name.starts_with("mean.") || name.starts_with("bend.") {
                 0.01
-            } else if name.starts_with("value.") || name.starts_with("value_agent.") {
+            } else if name.starts_with("value.")
+                || name.starts_with("value_agent.")
+                || name.starts_with("xy_offset.")
+            {
                 1.0
             } else {
                 std::f64::consts::SQRT_2
@@ -221,6 +236,7 @@ impl PolicyNet {
             Precision::F32 => self.features_f32(obs),
             p @ Precision::Bf16 => self.features_in(obs, p.kind()),
         };
+        let axis_offset = self.offset_head.forward(&feat);
         let state = Tensor::cat(&[feat, target.shallow_clone()], 1);
         let h = match &self.hidden {
             Some(l) => l.forward(&state).relu(),
@@ -232,6 +248,7 @@ impl PolicyNet {
             logits: self.bend_head.forward(&h),
             value: self.value_head.forward(&h).squeeze_dim(1),
             value_agent: self.value_agent_head.forward(&h).squeeze_dim(1),
+            axis_offset,
         }
     }
 

@@ -64,6 +64,8 @@ pub fn outputs_with_agent(
         logits: t2k(logits).set_requires_grad(true),
         value: t1(value).set_requires_grad(true),
         value_agent: t1(value_agent).set_requires_grad(true),
+        axis_offset: Tensor::zeros([value.len() as i64, 2], (Kind::Float, Device::Cpu))
+            .set_requires_grad(true),
     }
 }
 
