@@ -43,13 +43,7 @@ pub fn fill_before(
 ) {
     rec.rgb.copy_from_slice(rgb);
     rec.target = target;
-    rec.axis_offset = axis_offset.map(|v| {
-        if v.is_finite() {
-            v.clamp(-2.0, 2.0)
-        } else {
-            0.0
-        }
-    });
+    rec.axis_offset = axis_offset;
     rec.policy_translation_raw = choice.raw;
     rec.policy_bend = choice.bend;
     rec.policy_logp = choice.logp;

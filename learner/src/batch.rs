@@ -13,7 +13,8 @@ use tch::{Device, Kind, Tensor};
 
 use crate::error::ModelError;
 use hippo_proto::{
-    BEND_NONE, NUM_BENDS, SampledTransition, TARGET_DIM, TRANSLATION_DIM, TransitionKey, flags,
+    AXIS_OFFSET_DIM, BEND_NONE, NUM_BENDS, SampledTransition, TARGET_DIM, TRANSLATION_DIM,
+    TransitionKey, flags,
 };
 
 /// The human-RL gap of one step: max(0, A^H) on a human step, 0 on an agent step. The replay
@@ -172,7 +173,7 @@ impl TrainBatch {
 pub struct Row {
     pub target: [f32; TARGET_DIM],
     /// The privileged axis-offset label (`StepRecord::axis_offset`).
-    pub axis_offset: [f32; 2],
+    pub axis_offset: [f32; AXIS_OFFSET_DIM],
     pub policy_raw: [f32; TRANSLATION_DIM],
     pub policy_bend: u8,
     pub behaviour_logp: f32,
@@ -225,7 +226,7 @@ impl Columns {
     pub fn with_capacity(b: usize) -> Self {
         Columns {
             target: Vec::with_capacity(b * TARGET_DIM),
-            axis_offset: Vec::with_capacity(b * 2),
+            axis_offset: Vec::with_capacity(b * AXIS_OFFSET_DIM),
             policy_raw: Vec::with_capacity(b * TRANSLATION_DIM),
             human_translation: Vec::with_capacity(b * TRANSLATION_DIM),
             ..Default::default()
@@ -322,7 +323,7 @@ impl Columns {
         let batch = TrainBatch {
             obs: obs.f_to_device(device)?,
             target: f(&self.target, TARGET_DIM as i64)?,
-            axis_offset: f(&self.axis_offset, 2)?,
+            axis_offset: f(&self.axis_offset, AXIS_OFFSET_DIM as i64)?,
             policy_raw: f(&self.policy_raw, TRANSLATION_DIM as i64)?,
             policy_bend: i(&self.policy_bend)?,
             behaviour_logp: f(&self.behaviour_logp, 1)?,

@@ -23,6 +23,9 @@ pub const OBS_CHANNELS: usize = 3;
 pub const OBS_BYTES: usize = OBS_SIDE * OBS_SIDE * OBS_CHANNELS;
 /// The target vector (x, y, d_target, L), each normalised to [-1, 1].
 pub const TARGET_DIM: usize = 4;
+/// Components of the privileged axis-offset label ([`StepRecord::axis_offset`]): x and y in the
+/// camera frame.
+pub const AXIS_OFFSET_DIM: usize = 2;
 /// Continuous translation action dimensions (tip frame).
 pub const TRANSLATION_DIM: usize = 3;
 /// Bending choices: 0 forward, 1 backward, 2 left, 3 right (the paper's numbering), 4 no bend.
@@ -104,7 +107,7 @@ pub struct StepRecord {
     /// in the camera frame (x image right, y image down) over the on-axis clearance, each in
     /// [-2, 2] (`hippo_sim::env::Privileged::axis_offset_rel`). The learner's auxiliary offset
     /// head regresses it, so that the image features learn where the walls are.
-    pub axis_offset: [f32; 2],
+    pub axis_offset: [f32; AXIS_OFFSET_DIM],
     /// The policy's sampled bend, 0..NUM_BENDS.
     pub policy_bend: u8,
     /// The executed bend, 0..NUM_BENDS.

@@ -16,7 +16,8 @@ use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use hippo_proto::{
-    OBS_BYTES, PROTOCOL_VERSION, StepRecord, TARGET_DIM, TRANSLATION_DIM, WireError,
+    AXIS_OFFSET_DIM, OBS_BYTES, PROTOCOL_VERSION, StepRecord, TARGET_DIM, TRANSLATION_DIM,
+    WireError,
 };
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -34,7 +35,7 @@ const HEADER_BYTES: u64 = 32;
 pub const RECORD_META_BYTES: usize = 6 * 8 + 2 * 4 + 6 * 4;
 /// Serialized `StepRecord`.
 pub const STEP_BYTES: usize =
-    OBS_BYTES + 8 + 4 * (TARGET_DIM + 3 * TRANSLATION_DIM + 7 + 2) + 4 + 4;
+    OBS_BYTES + 8 + 4 * (TARGET_DIM + 3 * TRANSLATION_DIM + 7 + AXIS_OFFSET_DIM) + 4 + 4;
 const RECORD_BYTES: usize = RECORD_META_BYTES + STEP_BYTES;
 /// The JSON state is small; anything larger is corruption.
 const MAX_STATE_BYTES: u64 = 256 << 20;

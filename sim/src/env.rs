@@ -296,7 +296,8 @@ impl Privileged<'_> {
         let d = self.endoscope.tip - c.position;
         let across = d - c.tangent * d.dot(&c.tangent);
         let cam = self.endoscope.camera_rotation().inverse() * across;
-        if room <= 0.0 || !cam.iter().all(|v| v.is_finite()) {
+        // Finite and in range whatever the geometry: the wire refuses anything else.
+        if !(room > 0.0 && room.is_finite() && cam.iter().all(|v| v.is_finite())) {
             return [0.0; 2];
         }
         [

@@ -11,7 +11,7 @@ use tch::{Device, Kind, Tensor};
 use super::config::{CONV_LAYERS, ModelConfig};
 use super::precision::Precision;
 use crate::error::ModelError;
-use hippo_proto::{NUM_BENDS, TARGET_DIM, TRANSLATION_DIM};
+use hippo_proto::{AXIS_OFFSET_DIM, NUM_BENDS, TARGET_DIM, TRANSLATION_DIM};
 
 /// Bounds of the log standard deviation used in the forward pass (the parameter itself is free):
 /// keeps sigma in [e^-5, e^2] so log-probabilities stay finite.
@@ -109,7 +109,12 @@ impl PolicyNet {
         // features, not the shared hidden layer: its gradient shapes what the encoder sees
         // without moving the layer every policy head reads (on the hidden layer, weight 1, the
         // policy drifted to bending on 82 % of its steps and stopped advancing).
-        let offset_head = nn::linear(&root / "xy_offset", cfg.feature_dim, 2, Default::default());
+        let offset_head = nn::linear(
+            &root / "xy_offset",
+            cfg.feature_dim,
+            AXIS_OFFSET_DIM as i64,
+            Default::default(),
+        );
         let log_std = root.var(
             "log_std",
             &[TRANSLATION_DIM as i64],
@@ -135,9 +140,9 @@ impl PolicyNet {
 
     /// Uniform fan-in initialisation U(-g sqrt(3 / fan_in), +g sqrt(3 / fan_in)) with gain g:
     /// sqrt(2) for ReLU layers, 0.01 for the policy heads (a near-constant initial policy, as
-    /// PPO implementations do), 1 for both value heads and the offset head; biases 0 except the bend head's, which
-    /// sets the initial probability of "no bend" (`bend_none_prior`); log_std at its configured
-    /// value.
+    /// PPO implementations do), 1 for both value heads and the offset head; biases 0 except the
+    /// bend head's, which sets the initial probability of "no bend" (`bend_none_prior`); log_std
+    /// at its configured value.
     fn init_params(&self, seed: u64) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let _guard = tch::no_grad_guard();
