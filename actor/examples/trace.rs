@@ -1,6 +1,6 @@
 //! Prints one deterministic (or sampled) evaluation episode step by step: where a policy gets
 //! stuck, and what it does there. `cargo run --release -p hippo-actor --example trace --
-//! CHECKPOINT COLON [sampled]`.
+//! CHECKPOINT COLON [sampled] [cue]`.
 //!
 //! A scripted supervisor watches in the shadow (it never acts): the summary at the end says how
 //! often, and why, it would have taken over, and where the distance violations of the Security
@@ -18,13 +18,17 @@ fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let ckpt = args.get(1).context("checkpoint path")?;
     let colon: u8 = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(1);
-    let sampled = args.get(3).is_some_and(|s| s == "sampled");
+    // Flags after the colon: "sampled" (sampled actions), "cue" (the wall cue on, as the run that
+    // trained the checkpoint had it).
+    let sampled = args.iter().skip(3).any(|s| s == "sampled");
+    let cue = args.iter().skip(3).any(|s| s == "cue");
     let bytes = hippo_actor::files::checkpoint_weights(std::path::Path::new(ckpt))?;
     let mut policy = Policy::from_weights(&bytes, tch::Device::Cpu, 7)?;
-    let cfg = EnvConfig {
+    let mut cfg = EnvConfig {
         colon: ColonSpec::Preset { id: colon },
         ..EnvConfig::default()
     };
+    cfg.target.wall_cue = cue;
     let mut env = Env::new(cfg)?;
     env.reset(12345);
     let mut drive = [DriveState::default()];
@@ -67,7 +71,7 @@ fn main() -> Result<()> {
         }
         if t % 20 == 0 || step.terminated || step.truncated {
             println!(
-                "t {t:5} s {:6.1} mm clear {:5.1} mm frac {:.2} bend {} tr [{:5.2} {:5.2} {:5.2}] exec [{:5.2} {:5.2} {:5.2}] safety {:?} vis {} target [{:5.2} {:5.2} {:5.2}] r {:6.2} theta [{:5.1} {:5.1}] deg",
+                "t {t:5} s {:6.1} mm clear {:5.1} mm frac {:.2} bend {} tr [{:5.2} {:5.2} {:5.2}] exec [{:5.2} {:5.2} {:5.2}] safety {:?} vis {} target [{:5.2} {:5.2} {:5.2}] cue [{:5.2} {:5.2} {:5.2}] r {:6.2} theta [{:5.1} {:5.1}] deg",
                 i.s_m * 1e3,
                 i.clearance_m * 1e3,
                 i.motion_fraction,
@@ -83,6 +87,9 @@ fn main() -> Result<()> {
                 target[0],
                 target[1],
                 target[3],
+                target[4],
+                target[5],
+                target[6],
                 step.reward,
                 theta[0].to_degrees(),
                 theta[1].to_degrees(),

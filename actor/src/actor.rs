@@ -291,7 +291,7 @@ pub fn run(
             let view = SupervisorView {
                 privileged,
                 last,
-                target: obs.target,
+                target: env.target().vector,
             };
             lane.supervisor.set_takeover_probability(p_takeover);
             human[i] = lane.supervisor.intervene(&view);

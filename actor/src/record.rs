@@ -1,8 +1,11 @@
 //! Builds the wire record of one step from what the policy chose and what the env did.
 
-use hippo_proto::{BEND_NONE, StepRecord, TRANSLATION_DIM, flags};
+use hippo_proto::{BEND_NONE, StepRecord, TARGET_DIM, TRANSLATION_DIM, flags};
 use hippo_sim::endoscope::Action;
 use hippo_sim::env::Step;
+
+// The sim's state vector is what travels as `StepRecord::target`.
+const _: () = assert!(hippo_sim::env::STATE_VECTOR_DIM == TARGET_DIM);
 
 /// The behaviour policy's choice for one env at one step.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -37,7 +40,7 @@ impl PolicyChoice {
 pub fn fill_before(
     rec: &mut StepRecord,
     rgb: &[u8],
-    target: [f32; 4],
+    target: [f32; TARGET_DIM],
     axis_offset: [f32; 2],
     choice: &PolicyChoice,
 ) {

@@ -341,7 +341,10 @@ mod tests {
                 .unwrap();
         net.cap_log_std(-1.0);
         let x = tch::Tensor::zeros([1, 36, 36, 3], (tch::Kind::Uint8, tch::Device::Cpu));
-        let t = tch::Tensor::zeros([1, 4], (tch::Kind::Float, tch::Device::Cpu));
+        let t = tch::Tensor::zeros(
+            [1, hippo_proto::TARGET_DIM as i64],
+            (tch::Kind::Float, tch::Device::Cpu),
+        );
         let ls = tch::no_grad(|| net.forward(&x, &t)).log_std;
         assert_eq!(ls.double_value(&[0]), -1.0);
         net.cap_log_std(0.0);

@@ -29,7 +29,7 @@ pub use hippo_replay::targets::human_gap;
 pub struct TrainBatch {
     /// u8 [B, H, W, 3], wire layout.
     pub obs: Tensor,
-    /// f32 [B, 4].
+    /// The state vector (target, then wall cue), f32 [B, TARGET_DIM].
     pub target: Tensor,
     /// The privileged axis-offset label of s_t, f32 [B, 2] (`StepRecord::axis_offset`).
     pub axis_offset: Tensor,
@@ -72,6 +72,11 @@ pub struct TrainBatch {
     /// Versions the learner is ahead of the acting policy, f32 [B] (0 when the data claims a
     /// newer version than the learner's, see [`BatchInfo::future_version`]).
     pub lag: Tensor,
+    /// 1.0 on rows drawn from the learner's demonstration memory ([`crate::demo`]), else 0.0;
+    /// f32 [B]. Such rows are old human steps: they enter the imitation terms (BCS, KL) and the
+    /// auxiliary regression only, whatever their lag. They come after the sampled rows, and
+    /// [`BatchInfo`] describes the sampled rows only (no priority goes back for a demo row).
+    pub demo: Tensor,
 }
 
 /// Host-side facts about a batch (the keys for the priority answer, lag statistics).
@@ -83,6 +88,9 @@ pub struct BatchInfo {
     /// from an older checkpoint): treated as lag 0 and counted.
     pub future_version: usize,
     pub human: usize,
+    /// Rows from the demonstration memory, after the sampled ones (not in `keys`, `lags`,
+    /// `prio`, `human`).
+    pub demo: usize,
     /// Per item, what the priority formula needs besides the new value.
     pub prio: Vec<PriorityInputs>,
 }
@@ -114,7 +122,19 @@ impl TrainBatch {
         learner_version: u64,
         device: Device,
     ) -> Result<(TrainBatch, BatchInfo), ModelError> {
-        let b = items.len();
+        Self::from_sampled_with_demos(items, &[], obs_side, learner_version, device)
+    }
+
+    /// [`from_sampled`](Self::from_sampled), then `demos` (human steps from the learner's
+    /// demonstration memory) as demo rows after the sampled ones.
+    pub fn from_sampled_with_demos(
+        items: &[SampledTransition],
+        demos: &[SampledTransition],
+        obs_side: usize,
+        learner_version: u64,
+        device: Device,
+    ) -> Result<(TrainBatch, BatchInfo), ModelError> {
+        let b = items.len() + demos.len();
         if b == 0 {
             return Err(ModelError::Input("empty batch".into()));
         }
@@ -126,7 +146,8 @@ impl TrainBatch {
         }
         let mut rgb = Vec::with_capacity(b * hippo_proto::OBS_BYTES);
         let mut cols = Columns::with_capacity(b);
-        for it in items {
+        let tagged = items.iter().map(|it| (it, false));
+        for (it, demo) in tagged.chain(demos.iter().map(|it| (it, true))) {
             let s = &it.step;
             rgb.extend_from_slice(&s.rgb);
             let (lag, future) = match learner_version.checked_sub(it.policy_version) {
@@ -153,6 +174,7 @@ impl TrainBatch {
                     behaviour_value: s.value,
                     reward_rpa: it.reward_rpa,
                     lag,
+                    demo,
                 },
                 it.key,
                 future,
@@ -194,6 +216,8 @@ pub struct Row {
     pub reward_rpa: f32,
     /// Versions behind the learner.
     pub lag: u64,
+    /// A row from the demonstration memory (see [`TrainBatch::demo`]); must be a human step.
+    pub demo: bool,
 }
 
 /// Column-wise accumulation of [`Row`]s.
@@ -219,6 +243,7 @@ pub struct Columns {
     behaviour_value: Vec<f32>,
     reward_rpa: Vec<f32>,
     lag: Vec<f32>,
+    demo: Vec<f32>,
     info: BatchInfo,
 }
 
@@ -246,6 +271,11 @@ impl Columns {
         key: TransitionKey,
         future: bool,
     ) -> Result<(), ModelError> {
+        if r.demo && !r.intervened {
+            return Err(ModelError::Input(
+                "a demonstration row must be a human step".into(),
+            ));
+        }
         if r.policy_bend >= NUM_BENDS || r.human_bend >= NUM_BENDS {
             return Err(ModelError::Input(format!(
                 "bend out of range: policy {}, human {}",
@@ -277,6 +307,11 @@ impl Columns {
         self.behaviour_value.push(r.behaviour_value);
         self.reward_rpa.push(r.reward_rpa);
         self.lag.push(r.lag as f32);
+        self.demo.push(flag(r.demo));
+        if r.demo {
+            self.info.demo += 1;
+            return Ok(());
+        }
         self.info.keys.push(key);
         self.info.lags.push(r.lag);
         self.info.future_version += future as usize;
@@ -342,6 +377,7 @@ impl Columns {
             behaviour_value: f(&self.behaviour_value, 1)?,
             reward_rpa: f(&self.reward_rpa, 1)?,
             lag: f(&self.lag, 1)?,
+            demo: f(&self.demo, 1)?,
         };
         Ok((batch, self.info))
     }

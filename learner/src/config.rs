@@ -86,6 +86,16 @@ pub struct LearnerConfig {
     /// "none", no safety override) and the human's translation only on human steps without a
     /// bend; false counts them on every row, as before (for ablations). Default true.
     pub mask_unacted_translation: bool,
+    /// Demonstration rows appended to every batch from the learner's memory of human steps
+    /// (`demo`: kept after the replay has evicted them, drawn uniformly; they count in BCS and
+    /// KL only), 0..=256. The replay evicts data past `max_policy_lag`, demonstrations included,
+    /// so without them imitation stops with the supervisor. Measured (ARCHITECTURE.md,
+    /// "Demonstration memory"): colon 3 S 0.916 and ATE 2.3 mm against 0.757 and 5.2 mm
+    /// without. 0 turns it off (the paper's data flow with our lag eviction). Default 32.
+    pub demo_rows: u32,
+    /// Human steps the demonstration memory holds (about 49 KB each; the oldest go first).
+    /// Default 4096 (about 200 MB).
+    pub demo_capacity: u32,
     /// Initial importance-sampling exponent beta_IS sent to the replay server. Default 0.4.
     pub beta_is_start: f32,
     /// Updates over which beta_IS is annealed linearly to 1 (used when `beta_is_anneal_s` is 0;
@@ -159,6 +169,8 @@ impl Default for LearnerConfig {
             human_action_clamp: 0.995,
             omega_eps: 1e-6,
             aux_offset_coef: 0.0,
+            demo_rows: 32,
+            demo_capacity: 4096,
             mask_unacted_translation: true,
             beta_is_start: 0.4,
             beta_is_anneal_updates: 3_000,
@@ -201,6 +213,16 @@ impl LearnerConfig {
         }
         if self.threads == 0 {
             return bad("threads", self.threads, "must be >= 1");
+        }
+        if self.demo_rows as usize > hippo_proto::MAX_BATCH {
+            return bad("demo_rows", self.demo_rows, "must be in 0..=256");
+        }
+        if self.demo_rows > 0 && self.demo_capacity == 0 {
+            return bad(
+                "demo_capacity",
+                self.demo_capacity,
+                "must be >= 1 when demo_rows > 0",
+            );
         }
         if !(self.lr > 0.0 && self.lr.is_finite()) {
             return bad("lr", self.lr, "must be > 0");

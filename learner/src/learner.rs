@@ -18,7 +18,7 @@ use crate::model::{ModelConfig, PolicyNet, weights};
 pub struct Counters {
     /// Updates applied (equals the policy version: every update makes a new version).
     pub updates: u64,
-    /// Transitions trained on (kept and dropped).
+    /// Replay transitions trained on (kept and dropped; demonstration rows not counted).
     pub samples: u64,
     /// Of those, human-controlled (M_t = 1).
     pub human_samples: u64,
@@ -28,6 +28,9 @@ pub struct Counters {
     pub future_version: u64,
     /// Batches whose loss or gradient was not finite: no step was taken.
     pub skipped_nonfinite: u64,
+    /// Demonstration rows trained on ([`crate::demo`]).
+    #[serde(default)]
+    pub demo_samples: u64,
 }
 
 /// Priority constants (shared `[algo]`).
@@ -186,13 +189,16 @@ impl Learner {
             })
             .collect();
         let lag_max = info.lags.iter().copied().max().unwrap_or(0);
-        let lag_mean = if b > 0 {
-            info.lags.iter().sum::<u64>() as f64 / b as f64
+        // Over the sampled rows: demonstration rows have no lag or key (`BatchInfo::demo`).
+        let sampled = info.keys.len();
+        let lag_mean = if sampled > 0 {
+            info.lags.iter().sum::<u64>() as f64 / sampled as f64
         } else {
             0.0
         };
         self.counters.updates += 1;
-        self.counters.samples += b as u64;
+        self.counters.samples += sampled as u64;
+        self.counters.demo_samples += info.demo as u64;
         self.counters.human_samples += info.human as u64;
         self.counters.dropped_lag += loss.stats.dropped_lag as u64;
         self.counters.future_version += info.future_version as u64;
@@ -202,8 +208,8 @@ impl Learner {
             priorities,
             lag_mean,
             lag_max,
-            human_fraction: if b > 0 {
-                info.human as f64 / b as f64
+            human_fraction: if sampled > 0 {
+                info.human as f64 / sampled as f64
             } else {
                 0.0
             },

@@ -16,6 +16,7 @@ pub mod app;
 pub mod batch;
 pub mod checkpoint;
 pub mod config;
+pub mod demo;
 pub mod error;
 pub mod learner;
 pub mod link;

@@ -31,6 +31,9 @@
 //! exact zero and an exact zero gradient.
 //! - Every term is multiplied per sample by the prioritized-replay importance weight (1 when PER
 //!   is off), and samples past `max_policy_lag` are dropped from every term.
+//! - Demonstration rows (`TrainBatch::demo`, old human steps from the learner's memory,
+//!   [`crate::demo`]) enter BCS, KL and the auxiliary term only, whatever their lag: imitation
+//!   needs no on-policy data, while their values and behaviour log-probabilities are stale.
 //!
 //! Policy lag (actors act with older weights): the ratio is taken against the behaviour policy
 //! that actually acted (as APPO does), clipped to [1 - eps, 1 + eps] as in PPO, and for negative
@@ -213,6 +216,8 @@ pub struct LossStats {
     pub human_steps: usize,
     /// Kept human steps with bend `BEND_NONE` (whose translation BCS and KL use).
     pub human_translation_steps: usize,
+    /// Rows from the demonstration memory (counted in `human_steps` too).
+    pub demo_steps: usize,
     pub dropped_lag: usize,
 }
 
@@ -239,8 +244,12 @@ fn scalar(t: &Tensor) -> f64 {
 
 /// Computes the loss of `out` (the network's forward pass on `batch.obs` / `batch.target`).
 pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> LossOutput {
-    let keep = batch.lag.le(cfg.max_policy_lag as f64).to_kind(Kind::Float);
-    let human = &batch.intervened * &keep;
+    let fresh = batch.lag.le(cfg.max_policy_lag as f64).to_kind(Kind::Float);
+    // `keep`: the sampled rows within the lag limit (value, entropy, PPO); `imitate`: those plus
+    // the demonstration rows (BCS, KL). The two row kinds are exclusive.
+    let keep = &fresh * (batch.demo.ones_like() - &batch.demo);
+    let imitate = &keep + &batch.demo;
+    let human = &batch.intervened * &imitate;
     let agent: Tensor = (batch.intervened.ones_like() - &batch.intervened) * &keep;
     let w = if cfg.per {
         batch.is_weight.shallow_clone()
@@ -259,7 +268,7 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
             batch
                 .human_translation_valid
                 .gt(0.5)
-                .logical_and(&keep.gt(0.5)),
+                .logical_and(&imitate.gt(0.5)),
         )
     } else {
         // The old form, for ablations: every agent row's and every human row's translation.
@@ -445,7 +454,8 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
             agent_steps: n_agent as usize,
             human_steps: n_human as usize,
             human_translation_steps: n_valid as usize,
-            dropped_lag: batch.len() - n_keep as usize,
+            dropped_lag: batch.len() - scalar(&imitate.sum(Kind::Float)) as usize,
+            demo_steps: scalar(&batch.demo.sum(Kind::Float)) as usize,
         }
     });
 

@@ -48,6 +48,8 @@ pub struct LearnerMetrics {
     /// launcher's idle fraction.
     pub wait_seconds: Counter,
     pub human_fraction: Gauge,
+    /// Human steps in the demonstration memory (`learner.demo_capacity` at most).
+    pub demo_memory_steps: Gauge,
     pub beta_is: Gauge,
     /// Requests without a batch, by cause: rate_limited, no_answer, bad_request.
     pub sample_failures: IntCounterVec,
@@ -201,6 +203,11 @@ impl LearnerMetrics {
                 "human_fraction",
                 "fraction of human samples in the last batch",
             )?,
+            demo_memory_steps: g(
+                r,
+                "demo_memory_steps",
+                "human steps held in the learner's demonstration memory",
+            )?,
             beta_is: g(r, "beta_is", "importance-sampling exponent requested")?,
             sample_failures: cv(
                 r,
@@ -238,9 +245,11 @@ impl LearnerMetrics {
     pub fn observe(&self, r: &UpdateReport, version: u64, lags: &[u64], beta_is: f32) {
         let s = &r.stats;
         self.updates.inc();
-        self.samples.inc_by(r.batch as u64);
+        // Sampled rows only: demonstration rows (`stats.demo_steps`) are not replay samples.
+        let sampled = r.batch.saturating_sub(s.demo_steps);
+        self.samples.inc_by(sampled as u64);
         self.human_samples
-            .inc_by((r.human_fraction * r.batch as f64).round() as u64);
+            .inc_by((r.human_fraction * sampled as f64).round() as u64);
         self.loss.set(s.loss);
         self.ppo_objective.set(s.ppo_objective);
         self.value_loss.set(s.value_loss);

@@ -17,6 +17,7 @@ use thiserror::Error;
 use crate::batch::TrainBatch;
 use crate::checkpoint::{self, CheckpointConfig, CheckpointError};
 use crate::config::LearnerConfig;
+use crate::demo::DemoMemory;
 use crate::error::ModelError;
 use crate::learner::{Learner, PriorityParams};
 use crate::link::{Answer, LinkError, ReplayLink, WeightsSink};
@@ -144,6 +145,8 @@ pub struct Trainer<R: ReplayLink, W: WeightsSink> {
     next_request: u64,
     summary: RunSummary,
     waits: Waits,
+    /// Human steps kept for imitation after the replay evicts them ([`crate::demo`]).
+    demos: DemoMemory,
 }
 
 impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
@@ -164,6 +167,7 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
             gap_beta: ckpt_cfg.algo.per_gap_beta,
             epsilon: ckpt_cfg.algo.per_epsilon,
         };
+        let demos = DemoMemory::new(cfg.demo_capacity as usize, cfg.seed);
         Ok(Trainer {
             learner,
             replay,
@@ -176,6 +180,7 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
             next_request: 1,
             summary: RunSummary::default(),
             waits: Waits::default(),
+            demos,
         })
     }
 
@@ -301,7 +306,11 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
                 Ok(Answer::Batch(items)) => {
                     times.wait_ms = ms(t_request);
                     let t = Instant::now();
-                    let b = TrainBatch::from_sampled(items, obs_side, version, device);
+                    self.demos.observe(items);
+                    let demos = self.demos.draw(self.cfg.demo_rows as usize);
+                    let b = TrainBatch::from_sampled_with_demos(
+                        items, &demos, obs_side, version, device,
+                    );
                     times.gather_ms = ms(t);
                     Some(b)
                 }
@@ -397,6 +406,7 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
             self.metrics.updates_per_s.set(ups);
             self.metrics.samples_per_s.set(sps);
             self.metrics.observe(&report, version, &info.lags, beta_is);
+            self.metrics.demo_memory_steps.set(self.demos.len() as f64);
             self.metrics
                 .future_version
                 .inc_by(info.future_version as u64);

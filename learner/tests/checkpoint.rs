@@ -81,6 +81,7 @@ fn batch(k: u64) -> (TrainBatch, BatchInfo) {
             behaviour_value: rng.random_range(-1.0..1.0),
             lag: rng.random_range(0..4),
             axis_offset: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
+            demo: false,
         })
         .unwrap();
     }

@@ -3,12 +3,12 @@
 //! `targets::chunk_targets`, minibatches through `Columns` and `Learner::update` (the HI-PPO loss
 //! and Adam).
 //!
-//! The chain: positions 0..4, the goal at 4. The observation's target vector is the one-hot of
-//! the position (images are blank). At position k < 3 the bend k moves one step on; at position 3
-//! the tip must *translate* forward (bend "none" and tanh(u)_0 > 0); every other action stays in
-//! place. Reward 1 on reaching the goal (terminated), 0 otherwise; episodes are cut after
+//! The chain: positions 0..6, the goal at 6. The observation's state vector is the one-hot of
+//! the position (images are blank). At position k < 5 the bend k mod 4 moves one step on; at
+//! position 5 the tip must *translate* forward (bend "none" and tanh(u)_0 > 0); every other action
+//! stays in place. Reward 1 on reaching the goal (terminated), 0 otherwise; episodes are cut after
 //! `HORIZON` steps (truncated) and chunks at 16 steps, so targets bootstrap across chunks. The
-//! reward is four correct decisions after the first one, so the advantage of the first move
+//! reward comes only after six correct decisions in a row, so the advantage of the first move
 //! exists only through the return; with one-step TD (lambda = 0, n = 1) it must first travel
 //! back through the value function one state per round of updates.
 
@@ -18,12 +18,13 @@ use hippo_learner::learner::{Learner, PriorityParams};
 use hippo_learner::link::boxed_zeroed;
 use hippo_learner::loss::LossConfig;
 use hippo_learner::model::{ModelConfig, ObsBatch, Policy, set_threads};
+use hippo_proto::TARGET_DIM;
 use hippo_proto::config::AlgoConfig;
 use hippo_proto::{BEND_NONE, CHUNK_LEN, Chunk, ChunkHeader, PROTOCOL_VERSION, StepRecord, flags};
 use hippo_replay::targets::{StepTargets, chunk_targets};
 use tch::{Device, Kind, Tensor};
 
-const GOAL: usize = 4;
+const GOAL: usize = 6;
 const HORIZON: usize = 24;
 const ENVS: usize = 32;
 const ITERATIONS: usize = 30;
@@ -35,14 +36,14 @@ const PRIO: PriorityParams = PriorityParams {
     epsilon: 0.01,
 };
 
-fn obs_of(pos: usize) -> [f32; 4] {
+fn obs_of(pos: usize) -> [f32; TARGET_DIM] {
     std::array::from_fn(|k| if k == pos { 1.0 } else { 0.0 })
 }
 
 /// The chain's transition: the next position.
 fn step_env(pos: usize, bend: u8, action: [f32; 3]) -> usize {
-    let forward = if pos < 3 {
-        bend as usize == pos
+    let forward = if pos < GOAL - 1 {
+        bend as usize == pos % 4
     } else {
         bend == BEND_NONE && action[0] > 0.0
     };
@@ -143,7 +144,7 @@ fn train(gae_lambda: f32, n_step: u32) -> Outcome {
             env.chunk.clear();
         };
         for _ in 0..CHUNK_LEN {
-            let targets: Vec<[f32; 4]> = envs.iter().map(|e| obs_of(e.pos)).collect();
+            let targets: Vec<[f32; TARGET_DIM]> = envs.iter().map(|e| obs_of(e.pos)).collect();
             let a = actor
                 .act(&ObsBatch {
                     rgb: &blank,
@@ -205,7 +206,7 @@ fn train(gae_lambda: f32, n_step: u32) -> Outcome {
             }
         }
         // Chunks cut mid-episode bootstrap from V(s_{t+16}).
-        let targets: Vec<[f32; 4]> = envs.iter().map(|e| obs_of(e.pos)).collect();
+        let targets: Vec<[f32; TARGET_DIM]> = envs.iter().map(|e| obs_of(e.pos)).collect();
         let v = actor
             .act_greedy(&ObsBatch {
                 rgb: &blank,
@@ -278,13 +279,13 @@ fn gae_returns_teach_a_chain_that_one_step_td_does_not_learn_in_the_same_budget(
         "chain: GAE(0.95) greedy {:?}, late success {:.3}; TD(0) greedy {:?}, late success {:.3}",
         gae.greedy_steps, gae.late_success, td.greedy_steps, td.late_success
     );
-    // The greedy policy walks the chain in the minimum 4 steps (the last one a translation), and
+    // The greedy policy walks the chain in the minimum 6 steps (the last one a translation), and
     // the sampled policy of the last iterations reaches the goal in most episodes.
-    assert_eq!(gae.greedy_steps, Some(4));
+    assert_eq!(gae.greedy_steps, Some(GOAL));
     assert!(gae.late_success > 0.8, "{}", gae.late_success);
     // One-step TD with the same data budget has not solved it: its greedy policy does not walk
     // the chain optimally and its sampled policy reaches the goal less often.
-    assert_ne!(td.greedy_steps, Some(4));
+    assert_ne!(td.greedy_steps, Some(GOAL));
     assert!(
         td.late_success < gae.late_success,
         "TD {} vs GAE {}",

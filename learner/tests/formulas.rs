@@ -4,7 +4,7 @@
 mod common;
 
 use common::*;
-use hippo_learner::batch::{Row, human_gap};
+use hippo_learner::batch::{Columns, Row, human_gap};
 use hippo_learner::loss::{LossConfig, explained_variance, hi_ppo_loss, omega};
 use hippo_learner::model::dist;
 use tch::{Kind, Tensor};
@@ -760,4 +760,75 @@ fn the_auxiliary_offset_term_matches_hand_computation() {
             g_on[i]
         );
     }
+}
+
+#[test]
+fn demonstration_rows_count_in_the_imitation_terms_only() {
+    // The two human rows again, as demonstration rows far past the lag limit, with values and
+    // value targets that would change the value loss if they counted.
+    let c = cfg();
+    let r = rows(1.2, 0.9, 1.0, -1.0);
+    let (b_ref, _) = batch_of(&r);
+    let reference = hi_ppo_loss(&out(), &b_ref, &c);
+    let mut with_demos = r.clone();
+    for k in [2, 3] {
+        let mut d = r[k];
+        d.demo = true;
+        d.lag = c.max_policy_lag + 1000;
+        d.ret = 50.0;
+        d.behaviour_value = -50.0;
+        with_demos.push(d);
+    }
+    let (b, info) = batch_of(&with_demos);
+    assert_eq!((info.keys.len(), info.prio.len(), info.demo), (4, 4, 2));
+    assert_eq!(info.human, 2, "the sampled human rows only");
+    let idx = [0, 1, 2, 3, 2, 3];
+    let o = outputs_with_agent(
+        &idx.map(|i| MEAN[i]),
+        LOG_STD,
+        &idx.map(|i| LOGITS[i]),
+        &idx.map(|i| VALUE[i] + if i >= 2 { 7.0 } else { 0.0 }),
+        &idx.map(|i| VALUE_AGENT[i]),
+    );
+    // Rows 4 and 5 have their own (wrong) values: the value terms must not read them. Rebuild the
+    // reference with the same value outputs on rows 0..4.
+    let o_ref = outputs_with_agent(
+        &MEAN,
+        LOG_STD,
+        &LOGITS,
+        &[0, 1, 2, 3].map(|i| VALUE[i] + if i >= 2 { 7.0 } else { 0.0 }),
+        &VALUE_AGENT,
+    );
+    let reference_v = hi_ppo_loss(&o_ref, &b_ref, &c);
+    let l = hi_ppo_loss(&o, &b, &c);
+    assert_eq!(l.stats.demo_steps, 2);
+    assert_eq!(l.stats.human_steps, 4);
+    assert_eq!(l.stats.dropped_lag, 0, "a demo row is not a dropped row");
+    let v = val;
+    // PPO, value, entropy: as without the demo rows.
+    assert_close!(v(&l.terms.ppo), v(&reference_v.terms.ppo), 1e-6);
+    assert_close!(v(&l.terms.value), v(&reference_v.terms.value), 1e-6);
+    assert_close!(
+        v(&l.terms.value_agent),
+        v(&reference_v.terms.value_agent),
+        1e-6
+    );
+    assert_close!(v(&l.terms.entropy), v(&reference_v.terms.entropy), 1e-6);
+    // BCS is a mean over human rows and KL a sum weighted by omega, which is normalised over the
+    // human rows: duplicating both human rows leaves both unchanged.
+    assert_close!(v(&l.terms.bcs), v(&reference.terms.bcs), 1e-6);
+    assert_close!(v(&l.terms.kl), v(&reference.terms.kl), 1e-6);
+    assert!(v(&reference.terms.bcs) != 0.0 && v(&reference.terms.kl) != 0.0);
+    // Without the demo flag the same rows are past the lag limit: dropped from every term.
+    for d in &mut with_demos[4..] {
+        d.demo = false;
+    }
+    let (b2, _) = batch_of(&with_demos);
+    let l2 = hi_ppo_loss(&o, &b2, &c);
+    assert_eq!((l2.stats.dropped_lag, l2.stats.human_steps), (2, 2));
+    // A demonstration row must be a human step.
+    let mut bad = r.clone();
+    bad[0].demo = true;
+    let mut cols = Columns::with_capacity(1);
+    assert!(cols.push(bad[0]).is_err());
 }

@@ -11,6 +11,7 @@ use hippo_learner::learner::{Learner, PriorityParams};
 use hippo_learner::loss::LossConfig;
 use hippo_learner::model::{ModelConfig, ObsBatch, Policy, set_threads};
 use hippo_proto::BEND_NONE;
+use hippo_proto::TARGET_DIM;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor};
@@ -20,7 +21,7 @@ const PRIO: PriorityParams = PriorityParams {
     epsilon: 0.01,
 };
 
-fn expert(x: &[f32; 4]) -> (u8, [f32; 3]) {
+fn expert(x: &[f32; TARGET_DIM]) -> (u8, [f32; 3]) {
     let bend = if x[2] > 0.5 {
         4
     } else {
@@ -34,14 +35,16 @@ fn expert(x: &[f32; 4]) -> (u8, [f32; 3]) {
     (bend, [0.8 * x[0], -0.5 * x[1], 0.3])
 }
 
-fn reward(x: &[f32; 4], a: &[f32; 3], b: u8) -> f32 {
+fn reward(x: &[f32; TARGET_DIM], a: &[f32; 3], b: u8) -> f32 {
     let (eb, ea) = expert(x);
     let exec = if b == BEND_NONE { *a } else { [0.0; 3] };
     let err: f32 = (0..3).map(|d| (exec[d] - ea[d]).powi(2)).sum();
     (b == eb) as u8 as f32 + 1.0 - err
 }
 
-fn contexts(rng: &mut ChaCha8Rng, n: usize) -> Vec<[f32; 4]> {
+fn contexts(rng: &mut ChaCha8Rng, n: usize) -> Vec<[f32; TARGET_DIM]> {
+    // Every entry of the state vector varies; the expert reads the first three only, so the
+    // others are distractors the policy must learn to ignore.
     (0..n)
         .map(|_| std::array::from_fn(|_| rng.random_range(-1.0f32..1.0)))
         .collect()
@@ -54,7 +57,7 @@ struct Eval {
 }
 
 /// Greedy policy on fixed contexts.
-fn evaluate(policy: &Policy, xs: &[[f32; 4]], rgb: &[u8]) -> Eval {
+fn evaluate(policy: &Policy, xs: &[[f32; TARGET_DIM]], rgb: &[u8]) -> Eval {
     let g = policy.act_greedy(&ObsBatch { rgb, target: xs }).unwrap();
     let n = xs.len() as f64;
     let n_none = xs.iter().filter(|x| expert(x).0 == BEND_NONE).count() as f64;
@@ -256,7 +259,7 @@ fn kl_imitation_pulls_towards_the_expert() {
         kl_lambda: 1.0,
         ..Default::default()
     };
-    let (e, l) = imitate(loss.clone(), 400);
+    let (e, l) = imitate(loss.clone(), 500);
     let log_std: Vec<f64> = {
         let t = l.net().var_store().variables()["log_std"].to_kind(Kind::Double);
         Vec::<f64>::try_from(&t).unwrap()

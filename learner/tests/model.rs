@@ -7,13 +7,16 @@ use common::*;
 use hippo_learner::model::policy::sample_categorical;
 use hippo_learner::model::{ModelConfig, ObsBatch, Policy, PolicyNet, weights};
 use hippo_learner::tensor_io::DecodeError;
+use hippo_proto::TARGET_DIM;
 use tch::{Device, Kind, Tensor};
 
-fn obs(cfg: &ModelConfig, n: usize, seed: u8) -> (Vec<u8>, Vec<[f32; 4]>) {
+fn obs(cfg: &ModelConfig, n: usize, seed: u8) -> (Vec<u8>, Vec<[f32; TARGET_DIM]>) {
     let rgb: Vec<u8> = (0..n * cfg.obs_bytes())
         .map(|i| (i as u8).wrapping_mul(31).wrapping_add(seed))
         .collect();
-    let target = (0..n).map(|i| [0.1 * i as f32, -0.2, 0.5, 1.0]).collect();
+    let target = (0..n)
+        .map(|i| [0.1 * i as f32, -0.2, 0.5, 1.0, 0.3, -0.1, -0.5])
+        .collect();
     (rgb, target)
 }
 
@@ -22,24 +25,25 @@ fn default_network_has_the_papers_shape() {
     let cfg = ModelConfig::default();
     assert_eq!(cfg.conv_sides().unwrap(), [31, 14, 6]);
     let net = PolicyNet::new(&cfg, Device::Cpu, 0).unwrap();
-    // conv 3*32*64+32, 32*64*16+64, 64*64*9+64; fc 2304*128+128; hidden 132*128+128;
+    // conv 3*32*64+32, 32*64*16+64, 64*64*9+64; fc 2304*128+128; hidden 135*128+128 (128 features + the
+    // 7-entry state vector);
     // heads 128*3+3, 128*5+5, 128+1 (V), 128+1 (V^A), 128*2+2 (axis offset); log_std 3:
-    // 389,551 in all.
+    // 389,935 in all.
     let want = (3 * 32 * 64 + 32)
         + (32 * 64 * 16 + 64)
         + (64 * 64 * 9 + 64)
         + (2304 * 128 + 128)
-        + (132 * 128 + 128)
+        + (135 * 128 + 128)
         + (128 * 3 + 3)
         + (128 * 5 + 5)
         + (128 + 1)
         + (128 + 1)
         + (128 * 2 + 2)
         + 3;
-    assert_eq!(want, 389_551);
+    assert_eq!(want, 389_935);
     assert_eq!(net.num_params(), want);
     let x = Tensor::zeros([2, 128, 128, 3], (Kind::Uint8, Device::Cpu));
-    let t = Tensor::zeros([2, 4], (Kind::Float, Device::Cpu));
+    let t = Tensor::zeros([2, TARGET_DIM as i64], (Kind::Float, Device::Cpu));
     net.check_input(&x, &t).unwrap();
     let o = net.forward(&x, &t);
     assert_eq!(o.mean.size(), [2, 3]);
@@ -105,7 +109,7 @@ fn act_reports_the_exact_joint_log_probability() {
         .unwrap();
     let x = Tensor::from_slice(&rgb).view([6, 36, 36, 3]);
     let flat: Vec<f32> = target.iter().flatten().copied().collect();
-    let t = Tensor::from_slice(&flat).view([6, 4]);
+    let t = Tensor::from_slice(&flat).view([6, TARGET_DIM as i64]);
     let f = tch::no_grad(|| p.net().forward(&x, &t));
     let (mean, ls, logits, v, va) = (
         vals(&f.mean),
@@ -218,7 +222,7 @@ fn samples_follow_the_policy_distribution() {
         );
     }
     let x = Tensor::from_slice(&one).view([1, 36, 36, 3]);
-    let t = Tensor::from_slice(&t1v[0]).view([1, 4]);
+    let t = Tensor::from_slice(&t1v[0]).view([1, TARGET_DIM as i64]);
     let probs = vals(
         &tch::no_grad(|| p.net().forward(&x, &t))
             .logits
@@ -316,7 +320,7 @@ fn the_initial_policy_mostly_does_not_bend() {
     let net = PolicyNet::new(&cfg, Device::Cpu, 3).unwrap();
     let (rgb, target) = obs(&cfg, 4, 9);
     let x = Tensor::from_slice(&rgb).view([4, cfg.obs_side as i64, cfg.obs_side as i64, 3]);
-    let t = Tensor::from_slice(&target.concat()).view([4, 4]);
+    let t = Tensor::from_slice(&target.concat()).view([4, TARGET_DIM as i64]);
     let out = tch::no_grad(|| net.forward(&x, &t));
     let p = out.logits.softmax(-1, Kind::Float);
     for i in 0..4 {

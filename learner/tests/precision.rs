@@ -7,6 +7,7 @@ use hippo_learner::adam::AdamConfig;
 use hippo_learner::batch::{Columns, Row, TrainBatch};
 use hippo_learner::learner::{Learner, PriorityParams};
 use hippo_learner::model::{ModelConfig, ObsBatch, Policy, Precision};
+use hippo_proto::TARGET_DIM;
 use hippo_proto::config::AlgoConfig;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -27,6 +28,9 @@ fn batch(cfg: &ModelConfig, seed: u64) -> (TrainBatch, hippo_learner::batch::Bat
                 rng.random_range(-1.0..1.0),
                 rng.random_range(0.0..1.0),
                 1.0,
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
             ],
             policy_raw: raw,
             policy_bend: rng.random_range(0..5),
@@ -44,6 +48,7 @@ fn batch(cfg: &ModelConfig, seed: u64) -> (TrainBatch, hippo_learner::batch::Bat
             behaviour_value: rng.random_range(-0.5..0.5),
             reward_rpa: 0.0,
             lag: 0,
+            demo: false,
         })
         .unwrap();
     }
@@ -164,8 +169,8 @@ fn bf16_inference_is_close_to_f32() {
     let cfg = ModelConfig::default();
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let rgb: Vec<u8> = (0..8 * cfg.obs_bytes()).map(|k| (k % 251) as u8).collect();
-    let target: Vec<[f32; 4]> = (0..8)
-        .map(|_| [rng.random_range(-1.0..1.0), 0.2, 0.5, 1.0])
+    let target: Vec<[f32; TARGET_DIM]> = (0..8)
+        .map(|_| [rng.random_range(-1.0..1.0), 0.2, 0.5, 1.0, 0.3, -0.1, -0.5])
         .collect();
     let o = ObsBatch {
         rgb: &rgb,

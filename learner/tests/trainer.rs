@@ -17,6 +17,7 @@ use hippo_learner::link::{
 use hippo_learner::metrics::LearnerMetrics;
 use hippo_learner::model::{ModelConfig, ObsBatch, Policy, set_threads};
 use hippo_learner::trainer::{StopReason, TrainError, Trainer};
+use hippo_proto::TARGET_DIM;
 use hippo_proto::config::AlgoConfig;
 use hippo_proto::{
     CHUNK_LEN, Chunk, OBS_BYTES, PROTOCOL_VERSION, PriorityItem, SampleRequest, SampledTransition,
@@ -227,7 +228,11 @@ fn the_loop_counts_waits_and_sends_priorities_weights_checkpoints_and_log_lines(
     for (i, l) in lines.iter().enumerate() {
         assert_eq!(l["update"], i as u64 + 1);
         assert_eq!(l["version"], i as u64 + 1);
-        assert_eq!(l["batch"], 16);
+        // 16 sampled rows plus `learner.demo_rows` (32) drawn from the demonstration memory,
+        // which holds the 4 human items from the first batch on; the fractions, the counters
+        // and the priorities above are of the sampled rows only.
+        assert_eq!(l["batch"], 16 + 32);
+        assert_eq!(l["demo_steps"], 32);
         assert_eq!(l["human_fraction"], 0.25);
         // Every item has r' = 0.25.
         assert_eq!(l["reward_rpa_mean"], 0.25);
@@ -334,7 +339,7 @@ fn chunks(policy: &mut Policy, n: usize, seed: u64) -> Vec<Box<Chunk>> {
     for k in 0..n {
         let mut c = boxed_zeroed::<Chunk>();
         let rgb: Vec<u8> = (0..CHUNK_LEN * OBS_BYTES).map(|_| rng.random()).collect();
-        let target: Vec<[f32; 4]> = (0..CHUNK_LEN)
+        let target: Vec<[f32; TARGET_DIM]> = (0..CHUNK_LEN)
             .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
             .collect();
         let a = policy

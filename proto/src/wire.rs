@@ -13,7 +13,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use crate::error::WireError;
 
 /// Bumped on any change of a layout or of the meaning of a field.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// Observation image width and height, pixels.
 pub const OBS_SIDE: usize = 128;
@@ -21,8 +21,10 @@ pub const OBS_SIDE: usize = 128;
 pub const OBS_CHANNELS: usize = 3;
 /// Bytes of one RGB observation (row-major, RGB interleaved, u8).
 pub const OBS_BYTES: usize = OBS_SIDE * OBS_SIDE * OBS_CHANNELS;
-/// The target vector (x, y, d_target, L), each normalised to [-1, 1].
-pub const TARGET_DIM: usize = 4;
+/// The state vector the policy reads besides the image, each entry in [-1, 1]: the paper's
+/// target (x, y, d_target, L), then the simulator's wall cue (x, y, near), which is zero when the
+/// cue is off (`hippo_sim::wall_cue`).
+pub const TARGET_DIM: usize = 7;
 /// Components of the privileged axis-offset label ([`StepRecord::axis_offset`]): x and y in the
 /// camera frame.
 pub const AXIS_OFFSET_DIM: usize = 2;
@@ -70,7 +72,7 @@ pub mod flags {
 /// action, meaningful only when [`flags::INTERVENTION`] is set.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v3.StepRecord")]
+#[type_name("hippo.v4.StepRecord")]
 pub struct StepRecord {
     /// RGB observation s_t, `OBS_SIDE` x `OBS_SIDE` x 3, row-major.
     pub rgb: [u8; OBS_BYTES],
@@ -78,7 +80,8 @@ pub struct StepRecord {
     /// learner publishes after every update, so chunks cut at each change would be a few steps
     /// long): each step says which policy sampled it. Never below the chunk header's version.
     pub policy_version: u64,
-    /// Target vector of s_t: (x, y, d_target, L), each in [-1, 1].
+    /// State vector of s_t ([`TARGET_DIM`]): the target (x, y, d_target, L), then the wall cue
+    /// (x, y, near); each in [-1, 1].
     pub target: [f32; TARGET_DIM],
     /// The policy's Gaussian sample before squashing (the space its log-probability lives in).
     pub policy_translation_raw: [f32; TRANSLATION_DIM],
@@ -117,7 +120,7 @@ pub struct StepRecord {
     /// [`flags`] bits.
     pub flags: u8,
     /// Zero; makes the padding explicit so the record has no hidden bytes.
-    pub _reserved: [u8; 4],
+    pub _reserved: [u8; 8],
 }
 
 impl StepRecord {
@@ -202,7 +205,7 @@ impl StepRecord {
 /// Identifies a chunk and the policy that produced it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v3.ChunkHeader")]
+#[type_name("hippo.v4.ChunkHeader")]
 pub struct ChunkHeader {
     /// Must equal [`PROTOCOL_VERSION`].
     pub protocol: u32,
@@ -231,7 +234,7 @@ pub struct ChunkHeader {
 /// The unit actors send: up to [`CHUNK_LEN`] consecutive steps of one env.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v3.Chunk")]
+#[type_name("hippo.v4.Chunk")]
 pub struct Chunk {
     pub header: ChunkHeader,
     /// V(s_{len}) of the observation after the last step, for GAE and n-step targets; ignored
@@ -295,7 +298,7 @@ impl Chunk {
 /// Header of a weights broadcast; the payload is `len` bytes of serialized parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v3.WeightsHeader")]
+#[type_name("hippo.v4.WeightsHeader")]
 pub struct WeightsHeader {
     pub protocol: u32,
     /// CRC-32 (IEEE) of the payload bytes.
@@ -341,7 +344,7 @@ impl WeightsHeader {
 /// The learner asks the replay server for a prioritized minibatch.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v3.SampleRequest")]
+#[type_name("hippo.v4.SampleRequest")]
 pub struct SampleRequest {
     pub protocol: u32,
     /// Transitions wanted, 1..=MAX_BATCH.
@@ -380,7 +383,7 @@ impl SampleRequest {
 /// update for a transition that was overwritten meanwhile is recognised and dropped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v3.TransitionKey")]
+#[type_name("hippo.v4.TransitionKey")]
 pub struct TransitionKey {
     pub slot: u64,
     pub generation: u64,
@@ -389,7 +392,7 @@ pub struct TransitionKey {
 /// One sampled transition with the learning targets the replay server computed at insert.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v3.SampledTransition")]
+#[type_name("hippo.v4.SampledTransition")]
 pub struct SampledTransition {
     pub key: TransitionKey,
     pub step: StepRecord,
@@ -412,7 +415,7 @@ pub struct SampledTransition {
 /// Header of a sampled minibatch.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v3.BatchHeader")]
+#[type_name("hippo.v4.BatchHeader")]
 pub struct BatchHeader {
     pub protocol: u32,
     /// Valid items, 0..=MAX_BATCH (0 with a non-zero `status`).
@@ -451,7 +454,7 @@ impl BatchStatus {
 /// A prioritized minibatch (answer to a [`SampleRequest`]).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v3.SampledBatch")]
+#[type_name("hippo.v4.SampledBatch")]
 pub struct SampledBatch {
     pub header: BatchHeader,
     pub items: [SampledTransition; MAX_BATCH],
@@ -501,7 +504,7 @@ impl SampledBatch {
 /// One new priority, keyed by the transition it was computed for.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v3.PriorityItem")]
+#[type_name("hippo.v4.PriorityItem")]
 pub struct PriorityItem {
     pub key: TransitionKey,
     /// rho_i > 0 (paper sec. 3.3), before the exponent alpha.
@@ -512,7 +515,7 @@ pub struct PriorityItem {
 /// Learner -> replay: new priorities for the transitions of a minibatch.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[repr(C)]
-#[type_name("hippo.v3.PriorityUpdate")]
+#[type_name("hippo.v4.PriorityUpdate")]
 pub struct PriorityUpdate {
     pub protocol: u32,
     pub len: u32,

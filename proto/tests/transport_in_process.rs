@@ -42,7 +42,7 @@ fn fill_chunk(c: &mut Chunk, seq: u64) {
     c._reserved = 0;
     for s in &mut c.steps[..2] {
         s.rgb.fill(seq as u8);
-        s.target = [0.0; 4];
+        s.target = [0.0; hippo_proto::TARGET_DIM];
         s.policy_translation_raw = [0.0; 3];
         s.exec_translation = [0.0; 3];
         s.human_translation = [0.0; 3];

@@ -5,7 +5,7 @@ use hippo_proto::*;
 
 fn good_step(s: &mut StepRecord) {
     s.rgb.fill(7);
-    s.target = [0.5, -0.5, 1.0, -1.0];
+    s.target = [0.5, -0.5, 1.0, -1.0, 0.25, -0.75, 0.0];
     s.policy_translation_raw = [2.5, -3.0, 0.0];
     s.exec_translation = [1.0, -1.0, 0.0];
     s.human_translation = [0.0; 3];
@@ -58,11 +58,11 @@ fn step_error(index: usize, f: impl FnOnce(&mut StepRecord)) -> WireError {
 #[test]
 fn sizes_are_what_the_shared_memory_budget_assumes() {
     assert_eq!(OBS_BYTES, 49_152);
-    // 49,152 image bytes + 8 (version) + 22 f32 (88) + 4 bends/flags + 4 reserved.
-    assert_eq!(std::mem::size_of::<StepRecord>(), 49_256);
-    assert_eq!(std::mem::size_of::<Chunk>(), 56 + 8 + 16 * 49_256);
+    // 49,152 image bytes + 8 (version) + 25 f32 (100) + 4 bends/flags + 8 reserved.
+    assert_eq!(std::mem::size_of::<StepRecord>(), 49_272);
+    assert_eq!(std::mem::size_of::<Chunk>(), 56 + 8 + 16 * 49_272);
     assert_eq!(std::mem::size_of::<SampleRequest>(), 32);
-    assert_eq!(std::mem::size_of::<SampledBatch>(), 32 + MAX_BATCH * 49_304);
+    assert_eq!(std::mem::size_of::<SampledBatch>(), 32 + MAX_BATCH * 49_320);
     assert_eq!(std::mem::size_of::<PriorityUpdate>(), 8 + MAX_BATCH * 24);
 }
 

@@ -35,7 +35,7 @@ const HEADER_BYTES: u64 = 32;
 pub const RECORD_META_BYTES: usize = 6 * 8 + 2 * 4 + 6 * 4;
 /// Serialized `StepRecord`.
 pub const STEP_BYTES: usize =
-    OBS_BYTES + 8 + 4 * (TARGET_DIM + 3 * TRANSLATION_DIM + 7 + AXIS_OFFSET_DIM) + 4 + 4;
+    OBS_BYTES + 8 + 4 * (TARGET_DIM + 3 * TRANSLATION_DIM + 7 + AXIS_OFFSET_DIM) + 4 + 8;
 const RECORD_BYTES: usize = RECORD_META_BYTES + STEP_BYTES;
 /// The JSON state is small; anything larger is corruption.
 const MAX_STATE_BYTES: u64 = 256 << 20;
@@ -452,7 +452,8 @@ fn decode_record(buf: &[u8], s: &mut StepRecord) -> SlotMeta {
     }
     let b = r.take(4);
     (s.policy_bend, s.exec_bend, s.human_bend, s.flags) = (b[0], b[1], b[2], b[3]);
-    s._reserved.copy_from_slice(r.take(4));
+    let n = s._reserved.len();
+    s._reserved.copy_from_slice(r.take(n));
     m
 }
 
@@ -513,7 +514,7 @@ mod tests {
         for (i, b) in s.rgb.iter_mut().enumerate() {
             *b = (i * 7 % 251) as u8;
         }
-        s.target = [0.5, -0.25, 1.0, -1.0];
+        s.target = [0.5, -0.25, 1.0, -1.0, 0.125, -0.5, 0.75];
         s.policy_translation_raw = [3.5, -7.0, 0.1];
         s.exec_translation = [0.1, 0.2, 0.3];
         s.human_translation = [-0.1, -0.2, -0.3];

@@ -31,6 +31,7 @@ use crate::render::{CameraConfig, Frame, Renderer};
 use crate::reward::{self, Outcome, Progress, RewardConfig};
 use crate::safety::{SafetyConfig, SafetyMode, SafetyOverride};
 use crate::target::{self, Target, TargetConfig};
+use crate::wall_cue;
 
 /// Which colon an env drives through.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -178,9 +179,13 @@ pub struct Observation {
     pub rgb: Vec<u8>,
     /// 128×128 depth along the view axis, m (`INFINITY` where nothing).
     pub depth_m: Vec<f32>,
-    /// Target vector (x, y, d, L) in [-1, 1].
-    pub target: [f32; 4],
+    /// The state vector the policy reads besides the image, each entry in [-1, 1]: the paper's
+    /// target (x, y, d, L), then the wall cue (x, y, near; zeros when `target.wall_cue` is off).
+    pub target: [f32; STATE_VECTOR_DIM],
 }
+
+/// Entries of [`Observation::target`]: the paper's target vector, then the wall cue.
+pub const STATE_VECTOR_DIM: usize = target::TARGET_DIM + wall_cue::CUE_DIM;
 
 /// Everything about a step besides the observation. `Copy`, no heap.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -361,7 +366,7 @@ impl Env {
         let obs = Observation {
             rgb: frame.rgb.clone(),
             depth_m: frame.depth_m.clone(),
-            target: [0.0; 4],
+            target: [0.0; STATE_VECTOR_DIM],
         };
         let endo = Endoscope::new(&colon.start_pose());
         let start_s_m = colon.project(&endo.tip, None).s_m;
@@ -638,7 +643,10 @@ impl Env {
         std::mem::swap(&mut self.frame.rgb, &mut self.last.obs.rgb);
         std::mem::swap(&mut self.frame.depth_m, &mut self.last.obs.depth_m);
         self.target = target::detect(&self.last.obs.depth_m, &self.cfg.target);
-        self.last.obs.target = self.target.vector;
+        let cue = wall_cue::wall_cue(&self.last.obs.depth_m, &self.cfg.target);
+        let (paper, rest) = self.last.obs.target.split_at_mut(target::TARGET_DIM);
+        paper.copy_from_slice(&self.target.vector);
+        rest.copy_from_slice(&cue);
     }
 
     /// One control step. `human`: the action comes from a human (or the supervisor standing in
@@ -935,6 +943,39 @@ mod tests {
         env.endo.tip = c.position + c.normal * (5.0 * room);
         env.endo.base_rot = pose.rotation;
         assert_eq!(env.privileged().axis_offset_rel()[0], 2.0);
+    }
+
+    #[test]
+    fn wall_cue_points_to_the_room() {
+        let mut env = env_with(|c| c.target.wall_cue = true);
+        env.reset(3);
+        let s = 0.2;
+        let pose = env.colon.pose_at(s);
+        let c = env.colon.sample_at(s);
+        let room = c.radius_m - env.cfg.physics.tip_radius_m;
+        let cue_at = |env: &mut Env, right: f64, down: f64| {
+            env.endo = Endoscope::new(&pose);
+            env.endo.tip = c.position + c.normal * (right * room) + c.binormal() * (down * room);
+            env.observe();
+            let t = env.observation().target;
+            [t[4], t[5], t[6]]
+        };
+        let centre = cue_at(&mut env, 0.0, 0.0);
+        // Near the right wall (image right, see `axis_offset_is_seen_from_the_camera`): the room
+        // is to the left, and the wall is nearer than on the axis.
+        let right = cue_at(&mut env, 0.7, 0.0);
+        assert!(right[0] < centre[0] - 0.3, "{right:?} vs {centre:?}");
+        assert!(right[2] > centre[2], "{right:?} vs {centre:?}");
+        let left = cue_at(&mut env, -0.7, 0.0);
+        assert!(left[0] > centre[0] + 0.3, "{left:?} vs {centre:?}");
+        // Near the bottom wall (image down): the room is up.
+        let down = cue_at(&mut env, 0.0, 0.7);
+        assert!(down[1] < centre[1] - 0.3, "{down:?} vs {centre:?}");
+        assert!(down[0].abs() < right[0].abs(), "{down:?} vs {right:?}");
+        // Off: the paper's state, the cue's entries are 0.
+        let mut paper = env_with(|_| {});
+        paper.reset(3);
+        assert_eq!(&paper.observation().target[4..], &[0.0; 3]);
     }
 
     #[test]

@@ -7,6 +7,7 @@
 pub mod colon;
 pub mod render;
 pub mod target;
+pub mod wall_cue;
 
 // Dynamics, task and evaluation (endoscope, contacts, reward, safety, metrics, expert, env).
 pub mod endoscope;

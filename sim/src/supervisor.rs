@@ -44,7 +44,7 @@ pub struct SupervisorView<'a> {
     /// The previous step of this episode (`None` right after reset).
     pub last: Option<&'a StepInfo>,
     /// The current target vector (x, y, d, L), as the agent sees it.
-    pub target: [f32; 4],
+    pub target: [f32; crate::target::TARGET_DIM],
 }
 
 impl<'a> SupervisorView<'a> {
@@ -54,7 +54,7 @@ impl<'a> SupervisorView<'a> {
         SupervisorView {
             last: (p.steps > 0).then(|| &env.last_step().info),
             privileged: p,
-            target: env.observation().target,
+            target: env.target().vector,
         }
     }
 }

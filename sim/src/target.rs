@@ -26,6 +26,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::render::{IMG_H, IMG_W};
 
+/// Entries of the paper's target vector (x, y, d, L).
+pub const TARGET_DIM: usize = 4;
+
 /// Target detection settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -39,6 +42,12 @@ pub struct TargetConfig {
     pub max_depth_m: f32,
     /// Smallest region that can be "the farthest", pixels. Default 32.
     pub min_region_px: u32,
+    /// Append the wall cue (where the room is, from the depth map's borders; see the
+    /// `wall_cue` module) to the policy's state vector; false gives the paper's state (the cue's
+    /// three entries are 0). Measured: no gain (ARCHITECTURE.md, "The wall cue"). Default false.
+    pub wall_cue: bool,
+    /// Depth at which the wall cue's "near" entry reaches -1 (no wall near), m. Default 0.02.
+    pub wall_cue_range_m: f32,
 }
 
 impl Default for TargetConfig {
@@ -48,6 +57,8 @@ impl Default for TargetConfig {
             visible_fraction: 0.05,
             max_depth_m: 0.2,
             min_region_px: 32,
+            wall_cue: false,
+            wall_cue_range_m: 0.02,
         }
     }
 }
@@ -62,7 +73,7 @@ pub struct Target {
     /// Mean (clamped) depth of the farthest region, m.
     pub d_m: f32,
     /// (x, y, d, L) normalised to [-1, 1] (see the module docs).
-    pub vector: [f32; 4],
+    pub vector: [f32; TARGET_DIM],
     /// Area of the largest far region, pixels.
     pub largest_area_px: u32,
     /// Area of the farthest region, pixels.

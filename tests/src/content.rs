@@ -51,7 +51,7 @@ fn fill_step(s: &mut StepRecord, key: u64, last: bool) {
         *b = (i as u8).wrapping_mul(mul) ^ xor;
     }
     let f = |shift: u32| ((key >> shift) & 0xff) as f32 / 255.0 * 2.0 - 1.0;
-    s.target = [f(16), f(24), f(32), f(40)];
+    s.target = [f(16), f(24), f(32), f(40), f(12), f(4), f(44)];
     s.policy_translation_raw = [f(48), f(56), 3.5];
     s.exec_translation = [f(20), f(28), f(36)];
     s.human_translation = [0.0; 3];

@@ -211,6 +211,31 @@ fn pipeline_counts_agree_at_every_hop_and_prometheus_scrapes_every_process() {
     }
     assert!(lines as f64 >= num(&learner, "updates") && lines > 0);
     assert!(run.dir().join("checkpoints/latest.ckpt").exists());
+
+    // The learner keeps the human steps it trained on (its demonstration memory): from the first
+    // batch with a human step on, every batch carries demonstration rows, also once the replay
+    // has evicted those steps and the supervisor has stopped.
+    let rows: Vec<Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json line"))
+        .collect();
+    let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} in {v}"));
+    let first_human = rows
+        .iter()
+        .position(|v| f(v, "human_fraction") > 0.0)
+        .expect("the supervisor intervened in the first minute: some batch has a human step");
+    for v in &rows[first_human + 1..] {
+        assert_eq!(
+            f(v, "demo_steps"),
+            32.0,
+            "learner.demo_rows (default 32): {v}"
+        );
+        assert_eq!(f(v, "batch"), f(v, "demo_steps") + 256.0, "{v}");
+    }
+    assert!(
+        rows.len() > first_human + 1,
+        "no batch after the first human step"
+    );
 }
 
 #[test]

@@ -149,7 +149,9 @@ fn main() -> Result<()> {
     set_threads(1);
     let mut policy = Policy::new(&model, device, 0, 1)?;
     let rgb: Vec<u8> = (0..16 * OBS_BYTES).map(|_| rng.random()).collect();
-    let target: Vec<[f32; 4]> = (0..16).map(|_| [0.1, -0.2, 0.5, 1.0]).collect();
+    let target: Vec<[f32; TARGET_DIM]> = (0..16)
+        .map(|_| [0.1, -0.2, 0.5, 1.0, 0.3, -0.1, -0.5])
+        .collect();
     let obs = ObsBatch {
         rgb: &rgb,
         target: &target,

@@ -21,7 +21,7 @@ pub struct ModelConfig {
     pub conv_channels: [i64; 3],
     /// CNN feature width (paper: 128). Default 128.
     pub feature_dim: i64,
-    /// Width of the shared ReLU layer on the 132-d state before the heads; 0 puts the heads
+    /// Width of the shared ReLU layer on the 135-d state before the heads; 0 puts the heads
     /// directly on the state. Default 128.
     pub hidden_dim: i64,
     /// Initial value of the state-independent log standard deviation of the pre-tanh Gaussian

@@ -1,8 +1,9 @@
 //! The policy network: used with gradients by the learner and without by the actors.
 //!
 //! Architecture (paper sec. 3.1): a Nature-style CNN (conv 8/4, 4/2, 3/2, ReLU, linear to 128)
-//! on the 128x128 RGB image scaled to [0, 1], concatenated with the 4-d target vector into the
-//! 132-d state, a shared ReLU layer, and four heads:
+//! on the 128x128 RGB image scaled to [0, 1], concatenated with the state vector (the paper's 4-d
+//! target vector, then our 3-d wall cue, zero when off: `hippo_proto::TARGET_DIM`) into the
+//! 135-d state (the paper's 132 plus the cue), a shared ReLU layer, and four heads:
 //! - translation: a Gaussian over the pre-squash u in R^3 whose mean is a linear head and whose
 //!   log standard deviation is one state-independent parameter per dimension (as in PPO's
 //!   continuous-control setups: simple, stable, and its entropy is a plain function of it);

@@ -1,7 +1,8 @@
 //! The actor-critic network: CNN encoder on the image, concatenated with the target vector
-//! (paper: 128 + 4 = 132-d state), an optional shared ReLU layer, and five heads: translation
-//! mean, bend logits, the value V(s), the agent-only value V^A(s) and the auxiliary axis offset
-//! (trained on a privileged label, used by nothing that acts).
+//! and the wall cue (paper: 128 + 4 = 132-d state; the cue adds 3, zero when off), an optional
+//! shared ReLU layer, and five heads: translation mean, bend logits, the value V(s), the
+//! agent-only value V^A(s) and the auxiliary axis offset (trained on a privileged label, used by
+//! nothing that acts).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -54,7 +54,7 @@ pub fn boxed_zeroed<T: Pod>() -> Box<T> {
 // The layouts have no padding where code relies on reading them as bytes (the bench, tests).
 const _: () = assert!(
     std::mem::size_of::<StepRecord>()
-        == OBS_BYTES + 8 + 4 * (TARGET_DIM + 3 * TRANSLATION_DIM + 7 + AXIS_OFFSET_DIM) + 4 + 4
+        == OBS_BYTES + 8 + 4 * (TARGET_DIM + 3 * TRANSLATION_DIM + 7 + AXIS_OFFSET_DIM) + 4 + 8
 );
 const _: () = assert!(std::mem::size_of::<ChunkHeader>() == 4 * 4 + 8 * 5);
 const _: () = assert!(
