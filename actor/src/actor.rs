@@ -306,7 +306,11 @@ pub fn run(
             actions[i] = human[i].unwrap_or_else(|| choice.action());
         }
 
+        let t_env = Instant::now();
         venv.step(&actions, &human_flags)?;
+        metrics
+            .env_step_seconds
+            .observe(t_env.elapsed().as_secs_f64());
         steps_per_env += 1;
 
         let mut truncated = Vec::new();

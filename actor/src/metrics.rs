@@ -44,6 +44,8 @@ pub struct ActorMetrics {
     pub last_collisions: Gauge,
     pub last_progress: Gauge,
     pub inference_seconds: Histogram,
+    /// One lock-step of all envs (physics, render, detection, reward).
+    pub env_step_seconds: Histogram,
 }
 
 impl ActorMetrics {
@@ -217,6 +219,12 @@ impl ActorMetrics {
                 r,
                 "hippo_actor_inference_seconds",
                 "Batched policy forward pass",
+                vec![0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1],
+            )?,
+            env_step_seconds: hist(
+                r,
+                "hippo_actor_env_step_seconds",
+                "One lock-step of all the actor's envs",
                 vec![0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1],
             )?,
         })

@@ -1,6 +1,8 @@
 //! The learner's state and one update: forward, HI-PPO loss, backward, gradient clipping, Adam,
 //! and the new priorities of the batch.
 
+use std::time::Instant;
+
 use rand::{RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -57,6 +59,22 @@ pub struct UpdateReport {
     /// The loss or the gradient norm was NaN / infinite: the parameters were left unchanged, the
     /// version did not move, and `priorities` is empty.
     pub skipped: bool,
+    /// Where the update's time went (the training log's profile of every update).
+    #[serde(flatten)]
+    pub phases: UpdatePhases,
+}
+
+/// Milliseconds in each phase of one [`Learner::update`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct UpdatePhases {
+    /// The network's forward pass over the batch.
+    pub forward_ms: f64,
+    /// The HI-PPO loss terms and their statistics.
+    pub loss_ms: f64,
+    /// Backpropagation.
+    pub backward_ms: f64,
+    /// Gradient clipping, the Adam step and the priorities.
+    pub optimizer_ms: f64,
 }
 
 /// Network, optimizer, version and counters.
@@ -148,10 +166,19 @@ impl Learner {
         prio: PriorityParams,
     ) -> Result<UpdateReport, ModelError> {
         self.net.check_input(&batch.obs, &batch.target)?;
+        let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
+        let mut phases = UpdatePhases::default();
+        let t = Instant::now();
         self.adam.zero_grad();
         let out = self.net.forward(&batch.obs, &batch.target);
+        phases.forward_ms = ms(t);
+        let t = Instant::now();
         let loss = hi_ppo_loss(&out, batch, &self.loss_cfg);
+        phases.loss_ms = ms(t);
+        let t = Instant::now();
         loss.total.f_backward()?;
+        phases.backward_ms = ms(t);
+        let t = Instant::now();
         let grad_norm = self.adam.clip_grad_norm(self.max_grad_norm);
         let b = batch.len();
         if !(grad_norm.is_finite() && loss.stats.loss.is_finite()) {
@@ -164,6 +191,7 @@ impl Learner {
                 grad_norm,
                 batch: b,
                 skipped: true,
+                phases,
                 ..Default::default()
             });
         }
@@ -215,6 +243,10 @@ impl Learner {
             },
             batch: b,
             skipped: false,
+            phases: UpdatePhases {
+                optimizer_ms: ms(t),
+                ..phases
+            },
         })
     }
 }

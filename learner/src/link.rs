@@ -55,8 +55,11 @@ fn from_transport(e: TransportError) -> LinkError {
 
 /// The replay server's answer to one request.
 pub enum Answer<'a> {
-    /// A validated minibatch.
-    Batch(&'a [SampledTransition]),
+    /// A validated minibatch, and how many transitions the replay held when it drew it.
+    Batch {
+        items: &'a [SampledTransition],
+        replay_size: u64,
+    },
     /// The replay's rate limiter did not serve within its timeout (too little data, or the
     /// samples-per-insert ratio is ahead of the inserts).
     RateLimited,
@@ -120,7 +123,10 @@ impl ReplayLink for InProcessReplay {
     fn sample(&mut self, req: &SampleRequest, _timeout: Duration) -> Result<Answer<'_>, LinkError> {
         // The server's own wait (its `sample_timeout_s`) bounds this call.
         match self.server.sample(req, &mut self.batch) {
-            BatchStatus::Ok => Ok(Answer::Batch(self.batch.valid_items())),
+            BatchStatus::Ok => Ok(Answer::Batch {
+                items: self.batch.valid_items(),
+                replay_size: self.batch.header.replay_size,
+            }),
             BatchStatus::RateLimited => Ok(Answer::RateLimited),
             BatchStatus::BadRequest => Ok(Answer::BadRequest),
         }
@@ -179,7 +185,10 @@ impl ReplayLink for TransportReplay {
         {
             Ok(Draw::Batch(b)) => {
                 let held = self.held.insert(b);
-                Ok(Answer::Batch(held.valid_items()))
+                Ok(Answer::Batch {
+                    items: held.valid_items(),
+                    replay_size: held.header.replay_size,
+                })
             }
             Ok(Draw::RateLimited) => Ok(Answer::RateLimited),
             Ok(Draw::NoAnswer) => Ok(Answer::NoAnswer),

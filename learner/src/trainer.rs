@@ -83,6 +83,11 @@ pub struct StepTimes {
     pub update_ms: f64,
     /// Priorities sent, weights broadcast, checkpoint (when due).
     pub send_ms: f64,
+    /// Transitions the replay held when it drew this batch (after lag eviction): a store that
+    /// lag eviction keeps emptying shows here first.
+    pub replay_size: u64,
+    /// The newest version published to the actors, from which the batch's lags count.
+    pub published_version: u64,
 }
 
 fn ms(since: Instant) -> f64 {
@@ -147,6 +152,9 @@ pub struct Trainer<R: ReplayLink, W: WeightsSink> {
     waits: Waits,
     /// Human steps kept for imitation after the replay evicts them ([`crate::demo`]).
     demos: DemoMemory,
+    /// The newest version whose weights went out to the actors: the reference of every lag
+    /// (see `run`).
+    published_version: u64,
 }
 
 impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
@@ -168,6 +176,7 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
             epsilon: ckpt_cfg.algo.per_epsilon,
         };
         let demos = DemoMemory::new(cfg.demo_capacity as usize, cfg.seed);
+        let published_version = learner.version();
         Ok(Trainer {
             learner,
             replay,
@@ -181,6 +190,7 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
             summary: RunSummary::default(),
             waits: Waits::default(),
             demos,
+            published_version,
         })
     }
 
@@ -189,6 +199,7 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
         let bytes = self.learner.weights_bytes()?;
         match self.weights.publish(v, &bytes) {
             Ok(()) => {
+                self.published_version = v;
                 self.metrics.weights_published.inc();
                 self.summary.weights_published += 1;
                 Ok(())
@@ -287,24 +298,33 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
                 protocol: PROTOCOL_VERSION,
                 batch: self.cfg.batch_size,
                 request_id: self.next_request,
-                learner_version: self.learner.version(),
+                // Lags count from the newest published weights, not from the learner's own
+                // unpublished updates: no actor can act with those, so with
+                // `broadcast_every` > 1 they would age every chunk by up to that many versions,
+                // and lag eviction would empty the store once per broadcast (measured: the
+                // learner waited 0.5 s every 4th update, the pipeline ran at half speed).
+                learner_version: self.published_version,
                 beta_is,
                 _reserved: 0,
             };
             self.next_request += 1;
             let timeout = Duration::from_secs_f64(self.cfg.sample_timeout_s);
-            let version = self.learner.version();
+            let version = self.published_version;
             let obs_side = self.cfg.model.obs_side;
             let device = self.learner.net().device();
             let t_request = Instant::now();
-            let mut times = StepTimes::default();
+            let mut times = StepTimes {
+                published_version: version,
+                ..StepTimes::default()
+            };
             let answer = self.replay.sample(&req, timeout);
             self.metrics
                 .wait_seconds
                 .inc_by(t_request.elapsed().as_secs_f64());
             let built = match answer {
-                Ok(Answer::Batch(items)) => {
+                Ok(Answer::Batch { items, replay_size }) => {
                     times.wait_ms = ms(t_request);
+                    times.replay_size = replay_size;
                     let t = Instant::now();
                     self.demos.observe(items);
                     let demos = self.demos.draw(self.cfg.demo_rows as usize);

@@ -149,7 +149,10 @@ impl ReplayLink for Scripted {
                 for it in &mut self.items {
                     it.policy_version = req.learner_version;
                 }
-                Ok(Answer::Batch(&self.items[..req.batch as usize]))
+                Ok(Answer::Batch {
+                    items: &self.items[..req.batch as usize],
+                    replay_size: self.items.len() as u64,
+                })
             }
         }
     }

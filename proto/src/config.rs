@@ -173,7 +173,9 @@ pub struct AlgoConfig {
     pub per_gap_beta: f32,
     /// epsilon in rho_i, > 0. Default 0.01.
     pub per_epsilon: f32,
-    /// Data acted by a policy more than this many versions behind the learner is evicted. Default 8.
+    /// Data acted by a policy more than this many versions behind the newest weights the learner
+    /// has published is evicted (with `learner.broadcast_every = 1`, behind the learner).
+    /// Default 8.
     pub max_policy_lag: u64,
     /// Baseline of the human advantage A^H on human steps: "agent_value" (the agent-only value
     /// head V^A: how much better the human did than the agent would have done) or "value" (the

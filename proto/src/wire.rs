@@ -351,7 +351,8 @@ pub struct SampleRequest {
     pub batch: u32,
     /// Echoed in the answer so the learner can match it.
     pub request_id: u64,
-    /// The learner's current policy version (drives lag eviction and the lag metric).
+    /// The newest policy version the learner has published to the actors (drives lag eviction
+    /// and the lag metric; the learner's own later, unpublished updates do not age any data).
     pub learner_version: u64,
     /// Importance-sampling exponent beta_IS in [0, 1] (annealed by the learner).
     pub beta_is: f32,

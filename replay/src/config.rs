@@ -27,12 +27,11 @@ pub struct ReplayConfig {
     /// Refuse to start when the store would need more than this fraction of the machine's
     /// `MemAvailable` (/proc/meminfo). Default 0.8.
     pub max_memory_fraction: f64,
-    /// Transitions stored before a sample is served. Keep it well below the size the store
-    /// settles at under lag eviction, about batch x max_policy_lag / samples_per_insert
-    /// (256 x 8 / 4 = 512 by default) less the versions a chunk spans (chunks are evicted by
-    /// their oldest step; 16-step chunks of 8 envs span about 2 versions: ~380), or the learner
-    /// stalls each time eviction dips below it: at 256 a default run fell into a limit cycle of
-    /// one update per 2 s (inserts waiting on samples, samples on the minimum size). Default 128.
+    /// Transitions stored before the first sample is served. Later samples need only a
+    /// non-empty store and the ratio: lag eviction shrinks the store in waves (a whole
+    /// generation per weights broadcast), and gating every sample on this size made the learner
+    /// stall whenever a wave dipped below it (at 256 a default run once fell into a limit cycle
+    /// of one update per 2 s). Default 128.
     pub min_size_to_sample: usize,
     /// Samples drawn per inserted transition on average (Reverb's samples-per-insert; PPO's
     /// epochs). 0 disables the ratio: only `min_size_to_sample` gates sampling and inserts never

@@ -3,7 +3,8 @@
 //!
 //! With I transitions inserted, S sampled, ratio r and tolerance e, let diff = r I - S and
 //! min_diff = r m - e, max_diff = r m + e for the minimum size m. Then
-//! - a sample of B may proceed when size >= m and diff - B >= min_diff;
+//! - a sample of B may proceed when the store is not empty, diff - B >= min_diff, and, for the
+//!   first sample only, size >= m;
 //! - an insert of n may proceed when size < m (filling up is never held back) or
 //!   diff + r n <= max_diff.
 //!
@@ -12,6 +13,12 @@
 //! hold only if 2e < B + r n <= MAX_BATCH + r CHUNK_LEN, which `ReplayConfig::validate` excludes.
 //! If the sample is blocked by size < m, inserts are free. So one side can always move, and the
 //! timeouts only matter when the other process is absent or dead.
+//!
+//! The minimum size gates the first sample only. Lag eviction removes a whole generation of data
+//! at each weights broadcast, and under a high ratio the store settles near
+//! B x (lag window) / r; gating every sample on m then stalled the learner once per broadcast
+//! (measured: `broadcast_every = 4` with ratio 8 and m = B, the store stuck at m and every fourth
+//! sample waited about 0.5 s for actors to refill it) while the data it held was fresh enough.
 //!
 //! Inserts that wait out their timeout are stored anyway (counted): the limiter shapes the rate,
 //! it never drops data. A snapshot carries I and S, so after a restart the ratio continues.
@@ -63,7 +70,7 @@ impl RateLimiter {
 
     /// May a minibatch of `batch` be sampled now?
     pub fn can_sample(&self, s: &LimiterState, batch: usize) -> bool {
-        if s.size == 0 || s.size < self.min_size {
+        if s.size == 0 || (s.sampled == 0 && s.size < self.min_size) {
             return false;
         }
         if self.samples_per_insert <= 0.0 {
@@ -133,6 +140,22 @@ mod tests {
         // diff = 20, min_diff = 14: up to 6 samples.
         assert!(L.can_sample(&s, 6));
         assert!(!L.can_sample(&s, 7));
+    }
+
+    #[test]
+    fn min_size_gates_the_first_sample_only() {
+        // After a first batch, lag eviction left 3 < 10 transitions: the ratio alone decides.
+        let s = LimiterState {
+            inserted: 20,
+            sampled: 10,
+            size: 3,
+        };
+        // diff = 30, min_diff = 14: up to 16 samples.
+        assert!(L.can_sample(&s, 16));
+        assert!(!L.can_sample(&s, 17));
+        assert!(!L.can_sample(&LimiterState { size: 0, ..s }, 1));
+        // Inserts are free below the minimum size, as before the first sample.
+        assert!(L.can_insert(&s, 16));
     }
 
     #[test]

@@ -379,10 +379,29 @@ fn bench(
     let mut renderer = Renderer::new(&cfg.camera);
     let mut frame = Frame::new();
     let mut render_ms = Vec::with_capacity(poses.len());
+    // Per-frame work of the rasterizer, summed: says whether triangles or pixels cost the time.
+    let mut work = [0u64; 4];
     for pose in &poses {
         let t = Instant::now();
         renderer.render(env.colon(), pose, &mut frame);
         render_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        let st = renderer.last_stats();
+        for (w, x) in work
+            .iter_mut()
+            .zip([st.triangles, st.rasterized, st.pixels, st.rows])
+        {
+            *w += x as u64;
+        }
+    }
+    let per_frame = |w: u64| w as f64 / poses.len().max(1) as f64;
+    let kernel = renderer.kernel_name();
+    // The same frames with the portable kernels, for the vector kernels' gain.
+    renderer.set_vector_kernels(false);
+    let mut render_scalar_ms = Vec::with_capacity(poses.len());
+    for pose in &poses {
+        let t = Instant::now();
+        renderer.render(env.colon(), pose, &mut frame);
+        render_scalar_ms.push(t.elapsed().as_secs_f64() * 1e3);
     }
     // Physics alone (clamp query + placement with rapier contacts), on the same tips; the far
     // wall distance without a hint here, so this is an upper bound.
@@ -453,6 +472,12 @@ fn bench(
         "step_us_p99": percentile(&mut step_us, 0.99),
         "render_ms_p50": percentile(&mut render_ms, 0.5),
         "render_ms_p99": percentile(&mut render_ms, 0.99),
+        "render_kernel": kernel,
+        "render_scalar_ms_p50": percentile(&mut render_scalar_ms, 0.5),
+        "render_triangles_per_frame": per_frame(work[0]),
+        "render_rasterized_per_frame": per_frame(work[1]),
+        "render_pixels_per_frame": per_frame(work[2]),
+        "render_rows_per_frame": per_frame(work[3]),
         "physics_us_p50": percentile(&mut physics_us, 0.5),
         "physics_us_p99": percentile(&mut physics_us, 0.99),
         "physics_contact_us_p50": percentile(&mut contact_us, 0.5),

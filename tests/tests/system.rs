@@ -367,3 +367,71 @@ fn bad_input_is_refused_before_anything_starts() {
         assert!(hippo_proto::transport::leftovers(&id).is_empty());
     }
 }
+
+/// Pacing under several legal settings (reduced mode, 40 s each): no env work is thrown away
+/// (nothing arrives or is stored too old), both actors are served alike, and the learner finds
+/// a batch ready when it asks. Before lags counted from the published weights, the broadcast
+/// cadence alone broke the last: with `broadcast_every = 4` lag eviction emptied the store once
+/// per broadcast, and 62 of 129 samples had to wait for data (the pipeline at half speed).
+#[test]
+fn pacing_keeps_both_sides_busy_under_several_settings() {
+    let _one_at_a_time = serial();
+    let settings: [(&str, &[&str]); 3] = [
+        ("bcast4", &["learner.broadcast_every=4"]),
+        (
+            "bcast4-spi8",
+            &["learner.broadcast_every=4", "replay.samples_per_insert=8.0"],
+        ),
+        ("spi05", &["replay.samples_per_insert=0.5"]),
+    ];
+    for (tag, sets) in settings {
+        let id = unique_run_id(tag);
+        let mut args = vec!["--duration-s", "40", "--no-eval"];
+        for s in sets {
+            args.extend(["--set", s]);
+        }
+        let mut run = LaunchedRun::start(&id, &args);
+        let status = run.wait_exit(3 * MIN);
+        assert!(
+            status.success(),
+            "{tag}: launcher failed: {status}\n{}\n{}",
+            run.stdout().join("\n"),
+            run.stderr()
+        );
+        let replay = run.summary_of("replay");
+        let c = &replay["counts"];
+        assert_eq!(num(c, "too_old_chunks"), 0.0, "{tag}: {c}");
+        assert_eq!(num(c, "evicted_lag_at_insert"), 0.0, "{tag}: {c}");
+        let accepted: Vec<f64> = replay["streams"]
+            .as_array()
+            .expect("streams")
+            .iter()
+            .map(|s| num(s, "accepted"))
+            .collect();
+        assert_eq!(accepted.len(), 2, "{tag}: {replay}");
+        let (lo, hi) = (accepted[0].min(accepted[1]), accepted[0].max(accepted[1]));
+        assert!(
+            lo >= 0.7 * hi,
+            "{tag}: actors served unequally: {accepted:?}"
+        );
+        // A sample that waits is one the learner could not train on at once. A few happen while
+        // the run starts (the learner's first weights, the store filling to its minimum size).
+        let ok = num(c, "batches_ok");
+        let waits = num(c, "sample_waits");
+        assert!(ok >= 10.0, "{tag}: too few batches to judge: {c}");
+        assert!(
+            waits <= 0.1 * ok + 5.0,
+            "{tag}: {waits} of {ok} samples waited for data: {c}"
+        );
+        // Every lag counts from the weights the actors had, and stays within the limit.
+        let log = std::fs::read_to_string(run.dir().join("train.jsonl")).expect("train log");
+        for line in log.lines() {
+            let v: Value = serde_json::from_str(line).expect("train.jsonl line");
+            assert!(num(&v, "lag_max") <= 8.0, "{tag}: {line}");
+            assert!(
+                num(&v, "published_version") <= num(&v, "version"),
+                "{tag}: {line}"
+            );
+        }
+    }
+}

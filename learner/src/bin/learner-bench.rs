@@ -10,7 +10,11 @@
 //! f32 on one batch with the same parameters, `|b - f| / max(|f|, 0.01)`. The last stdout line
 //! is one JSON object.
 //!
-//! Flags: `--updates N` (default 12 timed after 3 warm-up), `--infer N` (default 200), `--quick`
+//! `update_phases_ms` (and `_f32`) split the mean update into forward, loss, backward and
+//! optimizer (clipping, Adam, priorities); `gather_ms_b256` times the gather alone.
+//!
+//! Flags: `--device cpu|cuda` (default cpu; `deploy/cuda-bench.sh` builds against CUDA
+//! libtorch and passes `cuda`), `--updates N` (default 12 timed after 3 warm-up), `--infer N` (default 200), `--quick`
 //! (4 updates, 50 inference calls: for `deploy/run.sh --bench`).
 
 use std::time::Instant;
@@ -37,6 +41,12 @@ fn arg(name: &str, default: usize) -> Result<usize> {
             .with_context(|| format!("{name}: not a number")),
         None => Ok(default),
     }
+}
+
+fn flag_value(name: &str) -> Option<String> {
+    let args: Vec<String> = std::env::args().collect();
+    let i = args.iter().position(|a| a == name)?;
+    args.get(i + 1).cloned()
 }
 
 /// 256 plausible transitions: random images, a quarter human-controlled.
@@ -84,7 +94,18 @@ fn main() -> Result<()> {
     let model = ModelConfig::default();
     let lcfg = LearnerConfig::default();
     let algo = AlgoConfig::default();
-    let device = tch::Device::Cpu;
+    let device = match flag_value("--device").as_deref() {
+        None | Some("cpu") => tch::Device::Cpu,
+        Some("cuda") => {
+            if !tch::Cuda::is_available() {
+                anyhow::bail!(
+                    "--device cuda: libtorch sees no CUDA device (a CPU libtorch, or no driver)"
+                );
+            }
+            tch::Device::Cuda(0)
+        }
+        Some(other) => anyhow::bail!("--device {other}: expected cpu or cuda"),
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(7);
 
     // --- training, 2 threads ------------------------------------------------------------------
@@ -114,17 +135,31 @@ fn main() -> Result<()> {
     let bf16_terms = learner.evaluate_loss(&batch)?;
     let loss_rel_diff = max_rel_diff(&f32_terms, &bf16_terms);
 
-    let time_updates = |learner: &mut Learner| -> Result<f64> {
+    // Seconds for the timed updates, and the mean of their phases (ms).
+    let time_updates = |learner: &mut Learner| -> Result<(f64, [f64; 4])> {
         for _ in 0..warmup {
             learner.update(&batch, &info, prio)?;
         }
+        let mut phases = [0.0; 4];
         let t0 = Instant::now();
         for _ in 0..updates {
-            learner.update(&batch, &info, prio)?;
+            let p = learner.update(&batch, &info, prio)?.phases;
+            for (sum, x) in
+                phases
+                    .iter_mut()
+                    .zip([p.forward_ms, p.loss_ms, p.backward_ms, p.optimizer_ms])
+            {
+                *sum += x / updates as f64;
+            }
         }
-        Ok(t0.elapsed().as_secs_f64())
+        Ok((t0.elapsed().as_secs_f64(), phases))
     };
-    let train_s = time_updates(&mut learner)?;
+    let phase_json = |p: [f64; 4]| {
+        serde_json::json!({
+            "forward_ms": p[0], "loss_ms": p[1], "backward_ms": p[2], "optimizer_ms": p[3],
+        })
+    };
+    let (train_s, phases_bf16) = time_updates(&mut learner)?;
     let train_sps = (updates * 256) as f64 / train_s;
 
     let t0 = Instant::now();
@@ -133,6 +168,12 @@ fn main() -> Result<()> {
         learner.update(&b, &i, prio)?;
     }
     let gather_sps = (updates * 256) as f64 / t0.elapsed().as_secs_f64();
+    // The gather alone: 256 `SampledTransition`s into tensors.
+    let t0 = Instant::now();
+    for _ in 0..updates {
+        std::hint::black_box(TrainBatch::from_sampled(&items, model.obs_side, 0, device)?);
+    }
+    let gather_ms = t0.elapsed().as_secs_f64() * 1e3 / updates as f64;
     let t0 = Instant::now();
     let mut wbytes = 0;
     for _ in 0..5 {
@@ -141,7 +182,7 @@ fn main() -> Result<()> {
     let weights_ms = t0.elapsed().as_secs_f64() * 1e3 / 5.0;
 
     let mut learner_f32 = new_learner()?;
-    let train_f32_s = time_updates(&mut learner_f32)?;
+    let (train_f32_s, phases_f32) = time_updates(&mut learner_f32)?;
     let train_f32_sps = (updates * 256) as f64 / train_f32_s;
     drop(learner_f32);
 
@@ -183,6 +224,9 @@ fn main() -> Result<()> {
         "train_ms_per_update_b256": train_s * 1e3 / updates as f64,
         "train_with_gather_samples_per_s": gather_sps,
         "train_samples_per_s_f32": train_f32_sps,
+        "update_phases_ms": phase_json(phases_bf16),
+        "update_phases_ms_f32": phase_json(phases_f32),
+        "gather_ms_b256": gather_ms,
         "train_ms_per_update_b256_f32": train_f32_s * 1e3 / updates as f64,
         "bf16_loss_rel_diff": loss_rel_diff,
         "infer_samples_per_s_batch16_1thread": infer_bf16_sps,
@@ -195,6 +239,7 @@ fn main() -> Result<()> {
         "weights_bytes": wbytes,
         "weights_encode_ms": weights_ms,
         "threads_train": 2,
+        "device": format!("{device:?}"),
         "batch": 256,
         "obs_side": model.obs_side,
         "timed_updates": updates,

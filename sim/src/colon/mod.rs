@@ -43,7 +43,7 @@ pub use procedural::Complexity;
 pub use segment::{SEGMENT_SPECS, Segment, SegmentSpec};
 pub use texture::{
     MIP_LEVELS, TEXEL_LENGTH_M, TEXTURE_ROWS, TEXTURE_U, TEXTURE_VARIANTS, Texture, mix64,
-    texture_variant,
+    texel_index, texture_variant,
 };
 pub use validate::{GeometryReport, geometry_report};
 

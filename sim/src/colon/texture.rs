@@ -158,7 +158,23 @@ impl Texture {
         let level = level.min(MIP_LEVELS - 1);
         self.level_offset[level] + tiled(u >> level, v >> level, (TEXTURE_U >> level) as u32)
     }
+}
 
+/// [`Texture::index`] by arithmetic alone, no table (so the shading pass vectorises it):
+/// `level < MIP_LEVELS`, `u < TEXTURE_U`, `v < TEXTURE_ROWS`. Level l starts after the levels
+/// above it, 4/3 x (1 - 4^-l) x the texels of level 0 (a geometric series, exact in integers);
+/// inside a level, 8x8 tiles in rows of `(TEXTURE_U >> l) / 8`.
+#[inline(always)]
+pub fn texel_index(level: u32, u: u32, v: u32) -> u32 {
+    const FOUR_LEVEL0: u32 = 4 * (TEXTURE_U * TEXTURE_ROWS) as u32;
+    const TILES_LOG: u32 = (TEXTURE_U / 8).trailing_zeros();
+    let offset = (FOUR_LEVEL0 - (FOUR_LEVEL0 >> (2 * level))) / 3;
+    let (u, v) = (u >> level, v >> level);
+    let tile = ((v >> 3) << (TILES_LOG - level)) + (u >> 3);
+    offset + ((tile << 6) | ((v & 7) << 3) | (u & 7))
+}
+
+impl Texture {
     /// RGB of level-0 texel (u, v) (wrapped) at mip `level`.
     pub fn rgb(&self, level: usize, u: u32, v: u32) -> [u8; 3] {
         let u = u % TEXTURE_U as u32;
@@ -236,5 +252,32 @@ impl Texture {
             }
         }
         tex
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn texel_index_is_the_table_formula() {
+        let tex = Texture::blank();
+        for level in 0..MIP_LEVELS {
+            let rows = (0..TEXTURE_ROWS as u32)
+                .step_by(7)
+                .chain([TEXTURE_ROWS as u32 - 1]);
+            for v in rows {
+                let cols = (0..TEXTURE_U as u32)
+                    .step_by(3)
+                    .chain([TEXTURE_U as u32 - 1]);
+                for u in cols {
+                    assert_eq!(
+                        texel_index(level as u32, u, v) as usize,
+                        tex.index(level, u, v),
+                        "level {level} u {u} v {v}"
+                    );
+                }
+            }
+        }
     }
 }

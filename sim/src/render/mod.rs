@@ -11,6 +11,7 @@
 //! local +Y. Pinhole, square pixels, principal point at the image centre (64, 64).
 
 mod bench;
+mod kernels;
 pub mod png;
 mod raster;
 mod rings;
@@ -161,6 +162,22 @@ impl Renderer {
         self.stats
     }
 
+    /// The rasterizer's and shader's vector kernels ("avx2") where the CPU has them, or the
+    /// portable ones ("scalar"). Both give the same frames bit for bit; the switch is for
+    /// benchmarks and tests.
+    pub fn set_vector_kernels(&mut self, on: bool) {
+        self.targets.kernel = if on {
+            kernels::Kernel::detect()
+        } else {
+            kernels::Kernel::Scalar
+        };
+    }
+
+    /// The kernels in use: "avx2" or "scalar".
+    pub fn kernel_name(&self) -> &'static str {
+        self.targets.kernel.name()
+    }
+
     /// Render `colon` from `camera` (camera-to-world pose) into `out`.
     pub fn render(&mut self, colon: &Colon, camera: &Isometry3<f64>, out: &mut Frame) {
         if out.rgb.len() != IMG_W * IMG_H * 3 || out.depth_m.len() != IMG_W * IMG_H {
@@ -247,16 +264,14 @@ impl Renderer {
             }
         }
 
-        shade::shade(
-            &mut self.targets,
-            &self.ray_factor,
-            self.focal_px as f32,
-            colon.texture(),
-            self.cfg.light_reference_m as f32,
-            self.cfg.ambient,
-            &mut out.rgb,
-            &mut out.depth_m,
-        );
+        let light = shade::Light {
+            ray_factor: &self.ray_factor,
+            focal_px: self.focal_px as f32,
+            texture: colon.texture(),
+            light_ref_m: self.cfg.light_reference_m as f32,
+            ambient: self.cfg.ambient,
+        };
+        shade::shade(&mut self.targets, &light, &mut out.rgb, &mut out.depth_m);
         if self.cfg.depth_noise_rel > 0.0 {
             add_depth_noise(
                 &mut out.depth_m,
@@ -280,5 +295,56 @@ fn add_depth_noise(depth: &mut [f32], sigma: f32, seed: u64, frame: u64) {
         let sum = (h & 0xFFFF) + ((h >> 16) & 0xFFFF) + ((h >> 32) & 0xFFFF) + (h >> 48);
         let g = sum as f32 / 65536.0 - 2.0;
         *d *= (1.0 + scale * g).max(0.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The vector kernels must not change a single bit of any frame: the sim is deterministic
+    /// across CPUs. Poses off the axis and tilted (small and clipped triangles alike), plus
+    /// a camera pushed through the wall (no culling) and one at the wall (huge near triangles).
+    #[test]
+    fn vector_kernels_give_the_same_frames_as_the_scalar_ones() {
+        let mut portable = Renderer::new(&CameraConfig::default());
+        portable.set_vector_kernels(false);
+        let mut vector = Renderer::new(&CameraConfig::default());
+        vector.set_vector_kernels(true);
+        if vector.kernel_name() == "scalar" {
+            eprintln!("no vector kernel on this CPU: the comparison is scalar against scalar");
+        }
+        let (mut a, mut b) = (Frame::new(), Frame::new());
+        for preset in [1, 2] {
+            let colon = Colon::preset(preset).expect("preset colon");
+            let mut poses = perturbed_poses(&colon, 150, 11);
+            for s in [0.05, 0.3, 0.6] {
+                let c = colon.sample_at(s);
+                for frac in [0.97, 1.0, 1.3] {
+                    let base = colon.pose_at(s);
+                    let off = c.normal * (frac * c.radius_m);
+                    poses.push(Isometry3::from_parts(
+                        nalgebra::Translation3::from(c.position.coords + off),
+                        base.rotation,
+                    ));
+                }
+            }
+            let mut pixels = 0u64;
+            for p in &poses {
+                portable.render(&colon, p, &mut a);
+                vector.render(&colon, p, &mut b);
+                assert_eq!(portable.last_stats(), vector.last_stats());
+                assert!(a.rgb == b.rgb, "rgb differs at {p:?}");
+                let same_depth = a
+                    .depth_m
+                    .iter()
+                    .zip(&b.depth_m)
+                    .all(|(x, y)| x.to_bits() == y.to_bits());
+                assert!(same_depth, "depth differs at {p:?}");
+                pixels += a.depth_m.iter().filter(|d| d.is_finite()).count() as u64;
+            }
+            // The frames are not empty (the comparison compares something).
+            assert!(pixels > (poses.len() * IMG_W * IMG_H / 2) as u64);
+        }
     }
 }

@@ -6,6 +6,7 @@
 //! near-plane clipping a vertex can project far off screen); with 4 subpixel bits the edge
 //! products stay below 2^55.
 
+use super::kernels::{self, Cover, Kernel, LANES, Rows};
 use super::{IMG_H, IMG_W};
 
 /// Subpixel resolution of snapped vertex coordinates.
@@ -14,6 +15,11 @@ const SUB: f64 = 16.0;
 const SPAN_MIN_WIDTH: i64 = 8;
 /// Clamp of projected coordinates, px.
 const CLAMP_PX: f32 = 4_194_304.0;
+/// Triangles whose snapped vertices all lie within this many subpixels of the image origin
+/// (512 px) have edge functions below 2^30 over the whole image, so their rows go to the
+/// kernels as i32 edge functions; others (vertices far off screen after near-plane clipping)
+/// solve each row's span exactly in i64 first.
+const SMALL_COORD: i64 = 1 << 13;
 
 /// A vertex in camera space with its attributes and (when in front of the near plane) its
 /// projection.
@@ -67,29 +73,36 @@ impl Projector {
     }
 }
 
-/// Per-pixel attribute buffers (structure of arrays, so the shading pass vectorises).
+/// Per-pixel attribute buffers (structure of arrays, so the shading pass vectorises). The four
+/// attribute buffers hold `LANES` padding entries past the image for the vector row kernel.
 #[derive(Debug, Clone)]
 pub(crate) struct Targets {
+    /// The row kernel (AVX2 where the CPU has it).
+    pub kernel: Kernel,
     /// 1/z; 0 where nothing was drawn.
     pub inv_z: Vec<f32>,
     pub u_z: Vec<f32>,
     pub v_z: Vec<f32>,
     pub l_z: Vec<f32>,
-    /// Shading scratch: light gain and packed texel address per pixel.
+    /// Shading scratch: light gain, texel storage index and texel RGB per pixel.
     pub gain: Vec<f32>,
     pub addr: Vec<u32>,
+    pub texel: Vec<u32>,
 }
 
 impl Targets {
     pub fn new() -> Targets {
         let n = IMG_W * IMG_H;
+        let padded = n + LANES;
         Targets {
-            inv_z: vec![0.0; n],
-            u_z: vec![0.0; n],
-            v_z: vec![0.0; n],
-            l_z: vec![0.0; n],
+            kernel: Kernel::detect(),
+            inv_z: vec![0.0; padded],
+            u_z: vec![0.0; padded],
+            v_z: vec![0.0; padded],
+            l_z: vec![0.0; padded],
             gain: vec![0.0; n],
             addr: vec![0; n],
+            texel: vec![0; n],
         }
     }
 
@@ -298,9 +311,29 @@ fn setup(t: &mut Targets, stats: &mut RasterStats, cull: bool, a: &Vert, b: &Ver
         inv_area,
     );
 
-    let (zdx, udx, vdx, ldx) = (pz.1 as f32, pu.1 as f32, pv.1 as f32, pl.1 as f32);
+    let planes = [pz, pu, pv, pl];
     let width = x1 - x0;
     stats.rows += (y1 - y0 + 1) as u32;
+    let kernel = t.kernel;
+    let mut rows = Rows {
+        x0: x0 as u32,
+        y0: y0 as u32,
+        y1: y1 as u32,
+        width: width as u32,
+        planes,
+        cover: Cover::Span { k0: 0, k1: 0 },
+    };
+    let small = px.iter().chain(py.iter()).all(|c| c.abs() <= SMALL_COORD);
+    if small {
+        // |E| < 2^30 anywhere in the image (see SMALL_COORD): exact in i32.
+        rows.cover = Cover::Edges {
+            e: e_row.map(|v| v as i32),
+            step_x: step_x.map(|v| v as i32),
+            step_y: step_y.map(|v| v as i32),
+        };
+        stats.pixels += kernels::draw(kernel, t, &rows);
+        return;
+    }
     for y in y0..=y1 {
         // Exact span of this row where all three edge functions are >= 0:
         // E(k) = e + step * k for pixel x0 + k. Narrow boxes: test every pixel (cheaper than
@@ -345,25 +378,12 @@ fn setup(t: &mut Targets, stats: &mut RasterStats, cull: bool, a: &Vert, b: &Ver
         if k0 > k1 {
             continue;
         }
-        let cyf = y as f64 + 0.5;
-        let cxf = (x0 + k0) as f64 + 0.5;
-        let mut zv = (pz.0 + pz.1 * cxf + pz.2 * cyf) as f32;
-        let mut uv = (pu.0 + pu.1 * cxf + pu.2 * cyf) as f32;
-        let mut vv = (pv.0 + pv.1 * cxf + pv.2 * cyf) as f32;
-        let mut lv = (pl.0 + pl.1 * cxf + pl.2 * cyf) as f32;
-        stats.pixels += (k1 - k0 + 1) as u32;
-        let row = y as usize * IMG_W + x0 as usize;
-        for idx in row + k0 as usize..=row + k1 as usize {
-            if zv > t.inv_z[idx] {
-                t.inv_z[idx] = zv;
-                t.u_z[idx] = uv;
-                t.v_z[idx] = vv;
-                t.l_z[idx] = lv;
-            }
-            zv += zdx;
-            uv += udx;
-            vv += vdx;
-            lv += ldx;
-        }
+        rows.y0 = y as u32;
+        rows.y1 = y as u32;
+        rows.cover = Cover::Span {
+            k0: k0 as u32,
+            k1: k1 as u32,
+        };
+        stats.pixels += kernels::draw(kernel, t, &rows);
     }
 }
