@@ -64,6 +64,11 @@ pub struct UpdateReport {
     pub phases: UpdatePhases,
 }
 
+/// Milliseconds since `since` (the learner's and the trainer's phase timings).
+pub(crate) fn ms(since: Instant) -> f64 {
+    since.elapsed().as_secs_f64() * 1e3
+}
+
 /// Milliseconds in each phase of one [`Learner::update`].
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct UpdatePhases {
@@ -166,7 +171,6 @@ impl Learner {
         prio: PriorityParams,
     ) -> Result<UpdateReport, ModelError> {
         self.net.check_input(&batch.obs, &batch.target)?;
-        let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
         let mut phases = UpdatePhases::default();
         let t = Instant::now();
         self.adam.zero_grad();

@@ -19,7 +19,7 @@ use crate::checkpoint::{self, CheckpointConfig, CheckpointError};
 use crate::config::LearnerConfig;
 use crate::demo::DemoMemory;
 use crate::error::ModelError;
-use crate::learner::{Learner, PriorityParams};
+use crate::learner::{Learner, PriorityParams, ms};
 use crate::link::{Answer, LinkError, ReplayLink, WeightsSink};
 use crate::metrics::{LearnerMetrics, LogLine, TrainLog};
 use hippo_proto::{PROTOCOL_VERSION, PriorityItem, SampleRequest};
@@ -88,10 +88,6 @@ pub struct StepTimes {
     pub replay_size: u64,
     /// The newest version published to the actors, from which the batch's lags count.
     pub published_version: u64,
-}
-
-fn ms(since: Instant) -> f64 {
-    since.elapsed().as_secs_f64() * 1e3
 }
 
 /// Updates and samples per second over the last (up to) 20 updates.

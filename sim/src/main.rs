@@ -378,31 +378,31 @@ fn bench(
     // Rendering alone, on the same poses.
     let mut renderer = Renderer::new(&cfg.camera);
     let mut frame = Frame::new();
-    let mut render_ms = Vec::with_capacity(poses.len());
-    // Per-frame work of the rasterizer, summed: says whether triangles or pixels cost the time.
-    let mut work = [0u64; 4];
-    for pose in &poses {
-        let t = Instant::now();
-        renderer.render(env.colon(), pose, &mut frame);
-        render_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        let st = renderer.last_stats();
-        for (w, x) in work
-            .iter_mut()
-            .zip([st.triangles, st.rasterized, st.pixels, st.rows])
-        {
-            *w += x as u64;
+    // Each frame's time (ms), and the rasterizer's work summed over the frames: says whether
+    // triangles or pixels cost the time.
+    let mut time_renders = |renderer: &mut Renderer| {
+        let mut ms = Vec::with_capacity(poses.len());
+        let mut work = [0u64; 4];
+        for pose in &poses {
+            let t = Instant::now();
+            renderer.render(env.colon(), pose, &mut frame);
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+            let st = renderer.last_stats();
+            for (w, x) in work
+                .iter_mut()
+                .zip([st.triangles, st.rasterized, st.pixels, st.rows])
+            {
+                *w += x as u64;
+            }
         }
-    }
-    let per_frame = |w: u64| w as f64 / poses.len().max(1) as f64;
+        (ms, work)
+    };
+    let (mut render_ms, work) = time_renders(&mut renderer);
     let kernel = renderer.kernel_name();
     // The same frames with the portable kernels, for the vector kernels' gain.
     renderer.set_vector_kernels(false);
-    let mut render_scalar_ms = Vec::with_capacity(poses.len());
-    for pose in &poses {
-        let t = Instant::now();
-        renderer.render(env.colon(), pose, &mut frame);
-        render_scalar_ms.push(t.elapsed().as_secs_f64() * 1e3);
-    }
+    let (mut render_scalar_ms, _) = time_renders(&mut renderer);
+    let per_frame = |w: u64| w as f64 / poses.len().max(1) as f64;
     // Physics alone (clamp query + placement with rapier contacts), on the same tips; the far
     // wall distance without a hint here, so this is an upper bound.
     let mut physics = Physics::new(Wall::from_colon(env.colon())?, cfg.physics.clone());

@@ -155,12 +155,12 @@ impl Texture {
     /// Storage index of level-0 texel (u, v) (already wrapped to the tile) at mip `level`.
     #[inline(always)]
     pub fn index(&self, level: usize, u: u32, v: u32) -> usize {
-        let level = level.min(MIP_LEVELS - 1);
-        self.level_offset[level] + tiled(u >> level, v >> level, (TEXTURE_U >> level) as u32)
+        texel_index(level.min(MIP_LEVELS - 1) as u32, u, v) as usize
     }
 }
 
-/// [`Texture::index`] by arithmetic alone, no table (so the shading pass vectorises it):
+/// [`Texture::index`]: the layout `generate` writes, by arithmetic alone, no table (so the
+/// shading pass vectorises it):
 /// `level < MIP_LEVELS`, `u < TEXTURE_U`, `v < TEXTURE_ROWS`. Level l starts after the levels
 /// above it, 4/3 x (1 - 4^-l) x the texels of level 0 (a geometric series, exact in integers);
 /// inside a level, 8x8 tiles in rows of `(TEXTURE_U >> l) / 8`.
@@ -260,7 +260,8 @@ mod tests {
     use super::*;
 
     #[test]
-    fn texel_index_is_the_table_formula() {
+    fn texel_index_reads_where_generation_writes() {
+        // `generate` writes level l at `level_offset[l] + tiled(..)`.
         let tex = Texture::blank();
         for level in 0..MIP_LEVELS {
             let rows = (0..TEXTURE_ROWS as u32)
@@ -271,9 +272,11 @@ mod tests {
                     .step_by(3)
                     .chain([TEXTURE_U as u32 - 1]);
                 for u in cols {
+                    let written = tex.level_offset[level]
+                        + tiled(u >> level, v >> level, (TEXTURE_U >> level) as u32);
                     assert_eq!(
                         texel_index(level as u32, u, v) as usize,
-                        tex.index(level, u, v),
+                        written,
                         "level {level} u {u} v {v}"
                     );
                 }

@@ -117,17 +117,13 @@ fn draw_scalar(t: &mut Targets, r: &Rows) -> u32 {
     for y in r.y0..=r.y1 {
         let (a, d) = row_start(&r.planes, r.x0, y);
         let idx0 = y as usize * IMG_W + r.x0 as usize;
-        let (lo, hi) = match r.cover {
-            Cover::Edges { .. } => (0, r.width),
-            Cover::Span { k0, k1 } => (k0, k1),
-        };
-        // Edge functions at this row's left pixel, stepped along the row.
-        let mut e = match r.cover {
+        // The offsets to visit, and the edge functions at this row's left pixel.
+        let (lo, hi, mut e) = match r.cover {
             Cover::Edges { e, step_y, .. } => {
                 let yi = (y - r.y0) as i32;
-                [0, 1, 2].map(|i| e[i] + step_y[i] * yi)
+                (0, r.width, [0, 1, 2].map(|i| e[i] + step_y[i] * yi))
             }
-            Cover::Span { .. } => [0; 3],
+            Cover::Span { k0, k1 } => (k0, k1, [0; 3]),
         };
         let mut seen = false;
         for k in lo..=hi {
