@@ -144,6 +144,14 @@ pub fn run(
     );
 
     let mut venv = VecEnv::new(setup.env.clone(), n)?;
+    if let Some(env) = venv.envs().first() {
+        tracing::info!(
+            actor = setup.actor_id,
+            colon = env.colon().name(),
+            length_mm = (env.colon().length_m() * 1e3).round(),
+            "colon built"
+        );
+    }
     let sup_cfg = env_supervisor_config(setup);
     let schedule = Schedule::new(setup);
     let mut lanes: Vec<Lane> = (0..n)

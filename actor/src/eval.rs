@@ -144,8 +144,8 @@ pub struct EvalReport {
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalFile {
     pub checkpoint: String,
-    /// Preset id.
-    pub colon: u8,
+    /// Colon name (`1`, `2`, `3` or a bundled real colon's).
+    pub colon: String,
     pub reports: Vec<EvalReport>,
 }
 
@@ -244,7 +244,10 @@ pub fn evaluate(
     mode: EvalMode,
 ) -> Result<EvalReport, ActorError> {
     let mut env = Env::new(env_cfg.clone())?;
-    let colon = format!("{:?}", env_cfg.colon);
+    let colon = env_cfg
+        .colon
+        .short_name()
+        .unwrap_or_else(|| format!("{:?}", env_cfg.colon));
     evaluate_in(&mut env, &colon, policy, episodes, seed, mode, &|| false)
 }
 

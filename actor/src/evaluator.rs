@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 
 use hippo_learner::model::policy::Policy;
 use hippo_proto::transport::{Transport, TransportError};
-use hippo_sim::env::{ColonSpec, Env, EnvConfig};
+use hippo_sim::env::{ColonSpec, Env, EnvConfig, EnvError};
 use prometheus::{GaugeVec, IntCounter, Opts, Registry};
 
 use crate::error::ActorError;
@@ -28,7 +28,7 @@ use crate::seeds::episode_seed;
 
 /// The colons of the evaluation during training: the training colon No.1 and the test colon
 /// No.3.
-pub const DURING_COLONS: [u8; 2] = [1, 3];
+pub const DURING_COLONS: [&str; 2] = ["1", "3"];
 
 /// Everything the evaluator is configured with.
 #[derive(Debug, Clone)]
@@ -40,8 +40,8 @@ pub struct EvaluatorSetup {
     pub interval_s: f64,
     /// Episodes per colon and round.
     pub episodes: u32,
-    /// Colon preset ids.
-    pub colons: Vec<u8>,
+    /// Colon names (`ColonSpec::from_name`).
+    pub colons: Vec<String>,
     /// Episode seeds derive from this.
     pub seed: u64,
     /// How long to wait for the first weights before logging and waiting again, s.
@@ -54,7 +54,7 @@ pub struct EvaluatorSetup {
     pub precision: hippo_learner::model::Precision,
 }
 
-/// The evaluator's Prometheus series (labels: colon = preset id, mode = evaluation mode).
+/// The evaluator's Prometheus series (labels: colon = colon name, mode = evaluation mode).
 pub struct EvaluatorMetrics {
     pub success_rate: GaugeVec,
     pub progress: GaugeVec,
@@ -142,12 +142,13 @@ pub fn run(
 
     // Build the colons first: a bad colon is an error before any waiting.
     let mut envs = Vec::new();
-    for &id in &setup.colons {
+    let insufflation = setup.env.colon.insufflation().cloned().unwrap_or_default();
+    for id in &setup.colons {
         let cfg = EnvConfig {
-            colon: ColonSpec::Preset { id },
+            colon: ColonSpec::from_name_with(id, &insufflation).map_err(EnvError::from)?,
             ..setup.env.clone()
         };
-        envs.push((id, Env::new(cfg)?));
+        envs.push((id.clone(), Env::new(cfg)?));
     }
 
     let mut weights = transport.weights_subscriber()?;
@@ -192,7 +193,7 @@ pub fn run(
         }
         let t_round = Instant::now();
         for (id, env) in envs.iter_mut() {
-            let colon = id.to_string();
+            let colon = id.clone();
             let report = eval::evaluate_in(
                 env,
                 &colon,
@@ -249,7 +250,7 @@ pub fn run(
                 .with_label_values(&labels)
                 .set(version as f64);
             tracing::info!(
-                colon = id,
+                colon = id.as_str(),
                 version,
                 success = s.success_rate,
                 progress = s.mean_progress,

@@ -73,9 +73,9 @@ struct Cli {
     /// Learner checkpoint to evaluate.
     #[arg(long)]
     checkpoint: Option<PathBuf>,
-    /// Colon preset to evaluate on (1, 2, 3).
-    #[arg(long, default_value_t = 3)]
-    colon: u8,
+    /// Colon to evaluate on: 1, 2, 3 (presets) or a bundled real colon (`hippo-sim colons`).
+    #[arg(long, default_value = "3")]
+    colon: String,
     /// Evaluation episodes (--eval: per mode; --evaluator: per colon and round).
     #[arg(long, default_value_t = 3)]
     episodes: u32,
@@ -245,10 +245,9 @@ fn run_eval(cli: &Cli, s: &mut Sections) -> Result<()> {
         .checkpoint
         .as_ref()
         .context("--eval needs --checkpoint PATH")?;
-    if !(1..=3).contains(&cli.colon) {
-        bail!("--colon must be 1, 2 or 3 (got {})", cli.colon);
-    }
-    s.sim.colon = ColonSpec::Preset { id: cli.colon };
+    let insufflation = s.sim.colon.insufflation().cloned().unwrap_or_default();
+    s.sim.colon = ColonSpec::from_name_with(&cli.colon, &insufflation)
+        .with_context(|| format!("--colon {}", cli.colon))?;
     let weights = hippo_actor::files::checkpoint_weights(ckpt)?;
     if cli.check {
         s.sim.colon.build()?;
@@ -276,7 +275,7 @@ fn run_eval(cli: &Cli, s: &mut Sections) -> Result<()> {
     if let Some(p) = &cli.report {
         let file = EvalFile {
             checkpoint: ckpt.display().to_string(),
-            colon: cli.colon,
+            colon: cli.colon.clone(),
             reports,
         };
         std::fs::write(p, serde_json::to_string_pretty(&file)?)
@@ -293,10 +292,10 @@ fn run_evaluator(cli: &Cli, s: Sections) -> Result<()> {
         );
     }
     if cli.check {
-        for id in evaluator::DURING_COLONS {
-            ColonSpec::Preset { id }
+        for name in evaluator::DURING_COLONS {
+            ColonSpec::from_name(name)?
                 .build()
-                .with_context(|| format!("colon {id}"))?;
+                .with_context(|| format!("colon {name}"))?;
         }
         println!("config ok");
         return Ok(());
@@ -322,7 +321,7 @@ fn run_evaluator(cli: &Cli, s: Sections) -> Result<()> {
         env: s.sim,
         interval_s: cli.eval_interval_s,
         episodes: cli.episodes,
-        colons: evaluator::DURING_COLONS.to_vec(),
+        colons: evaluator::DURING_COLONS.map(String::from).to_vec(),
         seed: s.actor.seed,
         first_weights_timeout_s: s.actor.first_weights_timeout_s,
         log: cli.eval_log.clone(),

@@ -24,8 +24,11 @@ pub struct LaunchConfig {
     pub stop_timeout_s: f64,
     /// Start a Prometheus server scraping every process when `prometheus` is on PATH. Default true.
     pub prometheus: bool,
-    /// Colon the final evaluation runs on (the paper's test colon). Default 3.
-    pub eval_colon: u8,
+    /// Colon the final evaluation runs on, by name: 1, 2, 3 (presets) or a bundled real colon
+    /// (`hippo-sim colons`). Default "3" (the paper's test colon). An integer is read as a
+    /// preset's name.
+    #[serde(deserialize_with = "colon_name")]
+    pub eval_colon: String,
     /// Episodes of the final evaluation; 0 skips it. Default 3.
     pub eval_episodes: u32,
     /// Seconds between the evaluator's rounds of the policy alone during training (no
@@ -48,7 +51,7 @@ impl Default for LaunchConfig {
             max_restarts: 20,
             stop_timeout_s: 30.0,
             prometheus: true,
-            eval_colon: 3,
+            eval_colon: "3".into(),
             eval_episodes: 3,
             eval_interval_s: 180.0,
             eval_episodes_during: 1,
@@ -96,12 +99,12 @@ impl LaunchConfig {
                 "at most 16 (the transport's publisher limit)",
             );
         }
-        if !(1..=3).contains(&self.eval_colon) {
-            return bad(
-                "launch.eval_colon",
-                self.eval_colon as f64,
-                "must be 1, 2 or 3",
-            );
+        if hippo_sim::env::ColonSpec::from_name(&self.eval_colon).is_err() {
+            return Err(ConfigError::Invalid {
+                key: "launch.eval_colon",
+                value: self.eval_colon.clone(),
+                why: "a colon name: 1, 2, 3 or a bundled real colon (hippo-sim colons)",
+            });
         }
         if !(self.eval_interval_s >= 0.0 && self.eval_interval_s.is_finite()) {
             return bad(
@@ -129,6 +132,20 @@ impl LaunchConfig {
                 .clamp(1, 16)
         }
     }
+}
+
+/// A colon name from TOML: a string, or an integer (a preset's id, as older configs wrote it).
+fn colon_name<'de, D: serde::Deserializer<'de>>(d: D) -> Result<String, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Name {
+        Id(u64),
+        Name(String),
+    }
+    Ok(match Name::deserialize(d)? {
+        Name::Id(i) => i.to_string(),
+        Name::Name(s) => s,
+    })
 }
 
 /// Applies `key.path=value` overrides (from `--set`) to a TOML table. The value is parsed as a
@@ -200,7 +217,7 @@ mod tests {
         };
         assert!(c.validate().is_err());
         let c = LaunchConfig {
-            eval_colon: 7,
+            eval_colon: "7".into(),
             ..Default::default()
         };
         assert!(c.validate().is_err());
@@ -221,6 +238,17 @@ mod tests {
         let c: LaunchConfig =
             toml::from_str("eval_interval_s = 60.0\neval_episodes_during = 2").unwrap();
         assert_eq!((c.eval_interval_s, c.eval_episodes_during), (60.0, 2));
+        // The final evaluation's colon by name, or by a preset's id as older configs wrote it.
+        let c: LaunchConfig = toml::from_str("eval_colon = \"gca20\"").unwrap();
+        assert_eq!(c.eval_colon, "gca20");
+        c.validate().unwrap();
+        let c: LaunchConfig = toml::from_str("eval_colon = 2").unwrap();
+        assert_eq!(c.eval_colon, "2");
+        let c = LaunchConfig {
+            eval_colon: "gca99".into(),
+            ..Default::default()
+        };
+        assert!(c.validate().is_err());
         assert_eq!(c.duration_s, 900.0, "unset keys keep their defaults");
         let off: LaunchConfig = toml::from_str("eval_interval_s = 0.0").unwrap();
         off.validate().unwrap();

@@ -428,7 +428,7 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
 fn run_eval(
     req: &LaunchRequest,
     run: &RunDir,
-    colon: u8,
+    colon: &str,
     episodes: u32,
     mode: &str,
     report: &Path,
@@ -469,7 +469,14 @@ fn learning_bench(
             req.bench_episodes
         );
         let report = run.bench_eval_report(colon);
-        run_eval(req, run, colon, req.bench_episodes, "both", &report)?;
+        run_eval(
+            req,
+            run,
+            &colon.to_string(),
+            req.bench_episodes,
+            "both",
+            &report,
+        )?;
         let text = std::fs::read_to_string(&report).map_err(io(&report))?;
         eval.insert(colon, bench::read_eval_file(&text)?);
     }
@@ -511,7 +518,7 @@ fn evaluate(req: &LaunchRequest, run: &RunDir, launch: &LaunchConfig) -> Result<
     run_eval(
         req,
         run,
-        launch.eval_colon,
+        &launch.eval_colon,
         launch.eval_episodes,
         "deterministic",
         &run.eval_report(),

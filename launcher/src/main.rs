@@ -44,6 +44,13 @@ struct Cli {
     /// Continue training from this learner checkpoint.
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// Train on this colon: 1, 2, 3 (presets) or a bundled real colon (`hippo-sim colons`);
+    /// sets `[sim.colon]`.
+    #[arg(long)]
+    colon: Option<String>,
+    /// Colon of the final evaluation (sets `launch.eval_colon`).
+    #[arg(long)]
+    eval_colon: Option<String>,
     /// Skip the final evaluation on the test colon.
     #[arg(long)]
     no_eval: bool,
@@ -70,6 +77,16 @@ fn main() -> Result<()> {
     overrides.push(format!("run.run_id=\"{run_id}\""));
     if let Some(a) = cli.actors {
         overrides.push(format!("launch.actors={a}"));
+    }
+    if let Some(c) = &cli.colon {
+        let spec =
+            hippo_sim::env::ColonSpec::from_name(c).with_context(|| format!("--colon {c}"))?;
+        let table = toml::Value::try_from(&spec).context("--colon")?;
+        overrides.push(format!("sim.colon={table}"));
+    }
+    if let Some(c) = &cli.eval_colon {
+        hippo_sim::env::ColonSpec::from_name(c).with_context(|| format!("--eval-colon {c}"))?;
+        overrides.push(format!("launch.eval_colon=\"{c}\""));
     }
     if let Some(d) = cli.duration_s {
         overrides.push(format!("launch.duration_s={d:?}"));

@@ -234,7 +234,7 @@ pub fn check_args(spec: &ProcSpec) -> Vec<String> {
 pub fn eval_args(
     run: &RunDir,
     checkpoint: &Path,
-    colon: u8,
+    colon: &str,
     episodes: u32,
     mode: &str,
     report: &Path,
@@ -313,7 +313,7 @@ mod tests {
         let a = eval_args(
             &run,
             Path::new("c.ckpt"),
-            3,
+            "3",
             4,
             "both",
             &run.bench_eval_report(3),

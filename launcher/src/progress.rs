@@ -88,8 +88,8 @@ pub struct Snapshot {
     pub min_actor_version: Option<f64>,
     /// Evaluator rounds completed; `None` when no evaluator answered.
     pub eval_rounds: Option<f64>,
-    /// The evaluator's last deterministic round, by colon preset id.
-    pub eval: BTreeMap<u8, EvalRound>,
+    /// The evaluator's last deterministic round, by colon name.
+    pub eval: BTreeMap<String, EvalRound>,
 }
 
 fn rate(num: f64, den: f64) -> f64 {
@@ -112,7 +112,7 @@ impl Snapshot {
             if scrape::label(&s.labels, "mode").as_deref() != Some("deterministic") {
                 continue;
             }
-            let Some(colon) = scrape::label(&s.labels, "colon").and_then(|c| c.parse().ok()) else {
+            let Some(colon) = scrape::label(&s.labels, "colon") else {
                 continue;
             };
             *field(self.eval.entry(colon).or_default()) = s.value;
@@ -389,11 +389,11 @@ mod tests {
         let mut s = Snapshot::default();
         s.add_samples(&scrape::parse(text).unwrap());
         assert_eq!(s.eval_rounds, Some(2.0));
-        assert_eq!(s.eval[&1].progress, 0.5);
-        assert_eq!(s.eval[&1].success_rate, 1.0);
+        assert_eq!(s.eval["1"].progress, 0.5);
+        assert_eq!(s.eval["1"].success_rate, 1.0);
         // The sampled gauge does not overwrite the deterministic one.
-        assert_eq!(s.eval[&3].progress, 0.125);
-        assert_eq!(s.eval[&3].ate_mm, 2.5);
+        assert_eq!(s.eval["3"].progress, 0.125);
+        assert_eq!(s.eval["3"].ate_mm, 2.5);
         assert_eq!(
             s.eval_text().unwrap(),
             "policy alone v12: colon1 progress 50.0% success 100%, colon3 progress 12.5% success 0%"

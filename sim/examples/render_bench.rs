@@ -12,7 +12,7 @@ fn main() -> anyhow::Result<()> {
         .and_then(|a| a.parse().ok())
         .unwrap_or(2000);
     let mut colons: Vec<Colon> = (1..=3).map(Colon::preset).collect::<Result<_, _>>()?;
-    colons.push(Colon::real_vhm(0.015)?);
+    colons.push(Colon::named("vhm", &Default::default())?);
     let (cam, tgt) = (CameraConfig::default(), TargetConfig::default());
     let mut results = Vec::new();
     for c in &colons {

@@ -21,7 +21,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::colon::{Colon, ColonError, Complexity, FamilyComplexity, Segment};
+use crate::colon::{Colon, ColonError, Complexity, FamilyComplexity, InsufflationConfig, Segment};
 use crate::endoscope::{Action, ActionError, Endoscope, EndoscopeConfig};
 use crate::metrics::{EpisodeMetrics, MetricsAccumulator, MetricsConfig, StepSample};
 use crate::physics::{
@@ -60,21 +60,35 @@ pub enum ColonSpec {
         #[serde(default)]
         complexity: FamilyComplexity,
     },
-    /// The bundled HuBMAP visible-human colon, inflated to at least `min_radius_m`.
-    RealVhm {
-        /// Minimum lumen radius after inflation, m.
-        min_radius_m: f64,
+    /// A colon by its short name: a bundled real colon (`hippo-sim colons` lists the names).
+    Bundled {
+        /// Name, e.g. `vhm`, `gca20`, `gca60`.
+        name: String,
+        /// How the real surface is distended. Defaults: `InsufflationConfig`.
+        #[serde(default)]
+        insufflation: InsufflationConfig,
     },
-    /// A surface mesh with its mid-line path and landmarks.
+    /// A GCA model folder as published (see `colon::load_gca_dir`).
+    Gca {
+        /// The model's folder.
+        dir: PathBuf,
+        /// How the real surface is distended. Defaults: `InsufflationConfig`.
+        #[serde(default)]
+        insufflation: InsufflationConfig,
+    },
+    /// One surface file (VTK/OBJ/STL, mm) with its mid-line and landmarks where it has them.
     MeshFiles {
-        /// Closed surface mesh (VTK/OBJ/STL, mm).
+        /// Surface mesh.
         mesh: PathBuf,
-        /// Mid-line path JSON (mm).
-        path: PathBuf,
-        /// Landmarks JSON.
-        landmarks: PathBuf,
-        /// Minimum lumen radius after inflation, m.
-        min_radius_m: f64,
+        /// Mid-line path JSON (mm); without it the mid-line is computed from the surface.
+        #[serde(default)]
+        path: Option<PathBuf>,
+        /// Landmarks JSON; without it the segments follow the typical lengths.
+        #[serde(default)]
+        landmarks: Option<PathBuf>,
+        /// How the real surface is distended. Defaults: `InsufflationConfig`.
+        #[serde(default)]
+        insufflation: InsufflationConfig,
     },
 }
 
@@ -83,10 +97,6 @@ impl Default for ColonSpec {
         ColonSpec::Preset { id: 1 }
     }
 }
-
-/// Default inflation radius of the real colon, m: 15 mm, so that the 12 mm endoscope has
-/// 9 mm of clearance where the CT colon had collapsed.
-pub const DEFAULT_REAL_MIN_RADIUS_M: f64 = 0.015;
 
 impl ColonSpec {
     /// Builds the colon.
@@ -97,13 +107,63 @@ impl ColonSpec {
             ColonSpec::Family { seed, complexity } => {
                 Colon::family(*seed, 0, *complexity).map(|(colon, _)| colon)
             }
-            ColonSpec::RealVhm { min_radius_m } => Colon::real_vhm(*min_radius_m),
+            ColonSpec::Bundled { name, insufflation } => Colon::named(name, insufflation),
+            ColonSpec::Gca { dir, insufflation } => Colon::gca(dir, insufflation),
             ColonSpec::MeshFiles {
                 mesh,
                 path,
                 landmarks,
-                min_radius_m,
-            } => Colon::from_mesh_files(mesh, path, landmarks, *min_radius_m),
+                insufflation,
+            } => Colon::from_mesh_files(mesh, path.as_deref(), landmarks.as_deref(), insufflation),
+        }
+    }
+
+    /// The spec of a name a user types: `1`, `2`, `3` (presets) or a bundled real colon's name.
+    pub fn from_name(name: &str) -> Result<ColonSpec, ColonError> {
+        match name {
+            "1" | "2" | "3" => Ok(ColonSpec::Preset {
+                id: name.as_bytes()[0] - b'0',
+            }),
+            n if crate::colon::bundled(n).is_some() => Ok(ColonSpec::Bundled {
+                name: n.to_string(),
+                insufflation: InsufflationConfig::default(),
+            }),
+            n => Err(ColonError::UnknownColon(n.to_string())),
+        }
+    }
+
+    /// As `from_name`, a real colon distended with `insufflation` (an evaluation on another
+    /// colon keeps the run's insufflation settings).
+    pub fn from_name_with(
+        name: &str,
+        insufflation: &InsufflationConfig,
+    ) -> Result<ColonSpec, ColonError> {
+        Ok(match ColonSpec::from_name(name)? {
+            ColonSpec::Bundled { name, .. } => ColonSpec::Bundled {
+                name,
+                insufflation: insufflation.clone(),
+            },
+            other => other,
+        })
+    }
+
+    /// The insufflation settings of a real colon's spec.
+    pub fn insufflation(&self) -> Option<&InsufflationConfig> {
+        match self {
+            ColonSpec::Bundled { insufflation, .. }
+            | ColonSpec::Gca { insufflation, .. }
+            | ColonSpec::MeshFiles { insufflation, .. } => Some(insufflation),
+            _ => None,
+        }
+    }
+
+    /// The short name of a preset or bundled colon (`None` for the other kinds): what
+    /// `from_name` takes and what metrics label a colon with.
+    pub fn short_name(&self) -> Option<String> {
+        match self {
+            ColonSpec::Preset { id } => Some(id.to_string()),
+            ColonSpec::Bundled { name, .. } => Some(name.clone()),
+            _ => None,
         }
     }
 }
@@ -1007,8 +1067,12 @@ mod tests {
     #[test]
     fn config_round_trips_through_toml_with_defaults() {
         let mut cfg = EnvConfig {
-            colon: ColonSpec::RealVhm {
-                min_radius_m: 0.014,
+            colon: ColonSpec::Bundled {
+                name: "gca20".into(),
+                insufflation: InsufflationConfig {
+                    min_radius_m: 0.014,
+                    ..InsufflationConfig::default()
+                },
             },
             ..EnvConfig::default()
         };

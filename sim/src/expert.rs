@@ -179,7 +179,7 @@ pub fn bend_vector(g: &Vector3<f64>, theta: f64) -> [f64; 2] {
 mod tests {
     use super::*;
     use crate::colon::Segment;
-    use crate::env::{ColonSpec, DEFAULT_REAL_MIN_RADIUS_M, EnvConfig};
+    use crate::env::{ColonSpec, EnvConfig};
     use crate::reward::Outcome;
 
     /// Runs the expert on a colon and checks it reaches the cecum safely and accurately.
@@ -216,9 +216,13 @@ mod tests {
         assert!(m.success && m.progress > 0.95, "{name}");
         assert!(t.ate_m < 0.003, "{name}: ATE {} mm", t.ate_m * 1e3);
         assert!(t.security > 0.85, "{name}: S {}", t.security);
-        // Every segment was driven through, in order.
+        // Every segment that starts before the goal zone was driven through. (A real colon's
+        // cecum can lie inside the zone: GCA 00060's is 35 mm long as published.)
+        let goal = env.colon().length_m() - env.config().reward.goal_zone_m;
         for seg in Segment::ALL {
-            assert!(m.per_segment[seg.index()].steps > 0, "{name}: {seg}");
+            if env.colon().segment_range_m(seg).0 < goal {
+                assert!(m.per_segment[seg.index()].steps > 0, "{name}: {seg}");
+            }
         }
         m
     }
@@ -239,10 +243,16 @@ mod tests {
     }
 
     #[test]
-    fn expert_reaches_the_cecum_of_the_real_colon() {
-        reaches_cecum(ColonSpec::RealVhm {
-            min_radius_m: DEFAULT_REAL_MIN_RADIUS_M,
-        });
+    fn expert_reaches_the_cecum_of_every_bundled_real_colon() {
+        for b in crate::colon::BUNDLED_COLONS {
+            let m = reaches_cecum(ColonSpec::from_name(b.name).unwrap());
+            assert!(
+                m.total.security >= 0.9,
+                "{}: S {}",
+                b.name,
+                m.total.security
+            );
+        }
     }
 
     #[test]

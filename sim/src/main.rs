@@ -6,9 +6,11 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
-use hippo_sim::colon::{Colon, FamilyComplexity, Segment, TEXTURE_VARIANTS, texture_variant};
+use hippo_sim::colon::{
+    Colon, FamilyComplexity, Segment, TEXTURE_VARIANTS, colon_names, texture_variant,
+};
 use hippo_sim::endoscope::Action;
-use hippo_sim::env::{ColonSpec, DEFAULT_REAL_MIN_RADIUS_M, Env, EnvConfig, Step};
+use hippo_sim::env::{ColonSpec, Env, EnvConfig, Step};
 use hippo_sim::expert::{Expert, ExpertConfig, run_episode};
 use hippo_sim::metrics::EpisodeMetrics;
 use hippo_sim::physics::{Physics, Wall};
@@ -30,7 +32,8 @@ struct Cli {
 enum Cmd {
     /// Writes PNG frames (RGB and depth, target marked) along the expert's path.
     Render {
-        /// Colon: 1, 2, 3 or `real` (default: the config's, preset 1 without a config).
+        /// Colon name: 1, 2, 3 or a bundled real colon (`hippo-sim colons`; default: the
+        /// config's, preset 1 without a config).
         #[arg(long)]
         colon: Option<String>,
         /// Output folder.
@@ -48,7 +51,8 @@ enum Cmd {
     },
     /// Runs the scripted expert and prints a per-segment table.
     Expert {
-        /// Colon: 1, 2, 3 or `real` (default: the config's, preset 1 without a config).
+        /// Colon name: 1, 2, 3 or a bundled real colon (`hippo-sim colons`; default: the
+        /// config's, preset 1 without a config).
         #[arg(long)]
         colon: Option<String>,
         /// Reset seed.
@@ -60,7 +64,8 @@ enum Cmd {
     },
     /// Measures env steps per second; the last stdout line is one JSON object.
     Bench {
-        /// Colon: 1, 2, 3 or `real` (default: the config's, preset 1 without a config).
+        /// Colon name: 1, 2, 3 or a bundled real colon (`hippo-sim colons`; default: the
+        /// config's, preset 1 without a config).
         #[arg(long)]
         colon: Option<String>,
         /// Single-thread env steps to time.
@@ -77,20 +82,16 @@ enum Cmd {
         #[arg(long, default_value_t = 0)]
         family_resets: usize,
     },
+    /// Lists every colon name `--colon` takes, one per line, the name first.
+    Colons {
+        /// Also build each real colon and print its insufflation report (slower).
+        #[arg(long)]
+        report: bool,
+    },
 }
 
 fn colon_spec(name: &str) -> Result<ColonSpec> {
-    Ok(match name {
-        "real" | "vhm" => ColonSpec::RealVhm {
-            min_radius_m: DEFAULT_REAL_MIN_RADIUS_M,
-        },
-        n => {
-            let id: u8 = n
-                .parse()
-                .with_context(|| format!("--colon {n}: expected 1, 2, 3 or real"))?;
-            ColonSpec::Preset { id }
-        }
-    })
+    ColonSpec::from_name(name).with_context(|| format!("--colon {name}"))
 }
 
 fn load_config(path: &Option<PathBuf>, colon: &Option<String>) -> Result<EnvConfig> {
@@ -129,6 +130,7 @@ fn main() -> Result<()> {
             *seed,
         ),
         Cmd::Expert { colon, seed, csv } => expert(load_config(&cli.config, colon)?, *seed, csv),
+        Cmd::Colons { report } => colons(*report, &load_config(&cli.config, &None)?),
         Cmd::Bench {
             colon,
             steps,
@@ -219,6 +221,34 @@ fn expert(cfg: EnvConfig, seed: u64, csv: &Option<PathBuf>) -> Result<()> {
         secs
     );
     print_table(&m);
+    if let Some(r) = env.colon().insufflation() {
+        print_insufflation(r, env.config().physics.tip_radius_m);
+    }
+    Ok(())
+}
+
+fn print_insufflation(r: &hippo_sim::colon::InsufflationReport, tip_radius_m: f64) {
+    println!("{}", r.describe(tip_radius_m));
+}
+
+fn colons(report: bool, cfg: &EnvConfig) -> Result<()> {
+    for (name, about) in colon_names() {
+        println!("{name}\t{about}");
+        if report
+            && ColonSpec::from_name(&name).is_ok_and(|s| !matches!(s, ColonSpec::Preset { .. }))
+        {
+            let c = Colon::named(&name, &Default::default())
+                .with_context(|| format!("colon {name}"))?;
+            if let Some(r) = c.insufflation() {
+                print_insufflation(r, cfg.physics.tip_radius_m);
+                println!(
+                    "length {:.0} mm, built in {:.2} s",
+                    c.length_m() * 1e3,
+                    r.build_s
+                );
+            }
+        }
+    }
     Ok(())
 }
 

@@ -1,11 +1,12 @@
 //! Mesh, mid-line and landmark loading: good files in every format, bad files each with the
-//! right typed error (never a panic), and the inflation of real anatomy.
+//! right typed error (never a panic), published surfaces as they come (open, in pieces, with
+//! duplicates and degenerate triangles), and the insufflation of real anatomy.
 
 use std::path::{Path, PathBuf};
 
 use hippo_sim::colon::{
-    Colon, ColonError, InflationConfig, Segment, geometry_report, load_landmarks, load_mesh,
-    load_mesh_with, load_midline_path,
+    BUNDLED_COLONS, Colon, ColonError, InsufflationConfig, Segment, SurfaceIndex, geometry_report,
+    load_gca_dir, load_landmarks, load_mesh, load_midline_path,
 };
 
 fn dir(name: &str) -> PathBuf {
@@ -97,7 +98,7 @@ fn bad_files_give_the_right_error() {
     match load_mesh(&write(&d, "trunc.vtk", truncated)) {
         Err(ColonError::Parse { line, message, .. }) => {
             assert!(line >= 9, "line {line}");
-            assert!(message.contains("end of file"), "{message}");
+            assert!(message.contains("holds only"), "{message}");
         }
         other => panic!("truncated: {other:?}"),
     }
@@ -123,22 +124,19 @@ fn bad_files_give_the_right_error() {
         load_mesh(&write(&d, "neg.vtk", &neg)),
         Err(ColonError::IndexOutOfRange { .. })
     ));
-    // Open: one face missing (declared 3 polygons).
-    let open = format!(
-        "# vtk DataFile Version 3.0\nt\nASCII\nDATASET POLYDATA\nPOINTS 4 float\n{TET_POINTS}POLYGONS 3 12\n3 0 2 1\n3 0 1 3\n3 1 2 3\n"
-    );
-    match load_mesh(&write(&d, "open.vtk", &open)) {
-        Err(ColonError::OpenMesh { count, .. }) => assert_eq!(count, 1),
-        other => panic!("open: {other:?}"),
+    // A declared count far larger than the file holds is refused before anything is
+    // allocated for it (a billion points would be 24 GB).
+    let huge = full.replace("POINTS 4 float", "POINTS 1000000000 float");
+    match load_mesh(&write(&d, "huge.vtk", &huge)) {
+        Err(ColonError::Parse { message, .. }) => {
+            assert!(message.contains("declares 1000000000 points"), "{message}")
+        }
+        other => panic!("huge: {other:?}"),
     }
-    // Non-manifold: a face repeated (edges in 3 triangles) is refused even with boundary loops.
-    let dup = format!(
-        "# vtk DataFile Version 3.0\nt\nASCII\nDATASET POLYDATA\nPOINTS 4 float\n{TET_POINTS}POLYGONS 5 20\n{}3 0 2 1\n",
-        tet_polys()
-    );
+    let huge_cells = full.replace("POLYGONS 4 16", "POLYGONS 4000000000 16000000000");
     assert!(matches!(
-        load_mesh_with(&write(&d, "dup.vtk", &dup), true),
-        Err(ColonError::OpenMesh { count: 3, .. })
+        load_mesh(&write(&d, "huge_cells.vtk", &huge_cells)),
+        Err(ColonError::Parse { .. })
     ));
     // Declared cell list size does not match.
     let size = tet_vtk(TET_POINTS, &tet_polys()).replace("POLYGONS 4 16", "POLYGONS 4 15");
@@ -182,26 +180,61 @@ fn bad_files_give_the_right_error() {
     let p = d.join("short.stl");
     std::fs::write(&p, &short).unwrap();
     assert!(matches!(load_mesh(&p), Err(ColonError::Parse { .. })));
-    // Repeated vertex in a triangle.
-    let degenerate = tet_vtk(TET_POINTS, "3 0 0 1\n3 0 1 3\n3 1 2 3\n3 0 3 2\n");
-    assert!(matches!(
-        load_mesh(&write(&d, "deg.vtk", &degenerate)),
-        Err(ColonError::DegenerateTriangle { .. })
-    ));
+    // Open, repeated and degenerate triangles are published-surface facts, not errors: the
+    // parser keeps them, `repair` drops and counts them.
+    let open = format!(
+        "# vtk DataFile Version 3.0\nt\nASCII\nDATASET POLYDATA\nPOINTS 4 float\n{TET_POINTS}POLYGONS 5 20\n3 0 2 1\n3 0 1 3\n3 1 2 3\n3 0 0 1\n3 1 3 0\n"
+    );
+    let m = load_mesh(&write(&d, "open.vtk", &open)).unwrap();
+    let (r, rep) = hippo_sim::colon::repair(&m, 1, &d).unwrap();
+    assert_eq!((rep.degenerate_triangles, rep.duplicate_triangles), (1, 1));
+    assert_eq!(
+        (r.triangles.len(), rep.boundary_edges, rep.boundary_loops),
+        (3, 3, 1)
+    );
 }
 
 #[test]
-fn bundled_model_is_open_tubes_and_paths_validate() {
-    let vhm = Colon::vhm_dir();
+fn every_bundled_colon_loads_through_the_general_path() {
+    // Facts of the published files (see sim/data/README.md): one whole surface of open parts
+    // with a double wall (HuBMAP), ten segment surfaces sharing their boundary loops (GCA).
+    let expect = [
+        ("vhm", 1, 15_405, 30_078, 17),
+        ("gca20", 10, 46_309, 92_589, 1),
+        ("gca60", 10, 95_634, 191_178, 1),
+    ];
+    for (name, pieces, vertices, triangles, components) in expect {
+        let d = load_gca_dir(&Colon::bundled_dir(name).unwrap()).unwrap();
+        let s = &d.surface;
+        assert_eq!(
+            (s.pieces, s.vertices, s.triangles, s.components),
+            (pieces, vertices, triangles, components),
+            "{name}: {s:?}"
+        );
+        assert!(s.boundary_loops > 0, "{name}: published surfaces are open");
+        let path = d.path.as_ref().unwrap();
+        // The path runs from the anus: its first point is at the open end, within a few mm of
+        // the surface.
+        let idx = SurfaceIndex::new(&d.mesh).unwrap();
+        assert!(idx.distance_m(&path[0]) < 0.005, "{name}");
+        for lm in ["DSJ", "SF", "HF", "ICVc", "AO"] {
+            assert!(d.landmarks.get(lm).is_some(), "{name}: {lm}");
+        }
+    }
+    // GCA models are written in CT voxels: the loader scales by the model's voxel size, so the
+    // large intestine has a human length (anus to appendix orifice, mm).
+    let d = load_gca_dir(&Colon::bundled_dir("gca20").unwrap()).unwrap();
+    assert_eq!(d.voxel_size_mm, [0.808594, 0.808594, 0.7]);
+    let p = d.path.unwrap();
+    let ao = d.landmarks.get("AO").unwrap();
+    let len: f64 = p[..=ao].windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+    assert!((2.30..2.40).contains(&len), "gca20 length {len} m");
+}
+
+#[test]
+fn paths_and_landmarks_validate() {
+    let vhm = Colon::bundled_dir("vhm").unwrap();
     let mesh = vhm.join("large-intestine.vtk");
-    // The real model is 18 open tubes: the strict loader refuses it...
-    assert!(matches!(
-        load_mesh(&mesh),
-        Err(ColonError::OpenMesh { count: 1, .. })
-    ));
-    // ...and accepts it when boundary loops are allowed.
-    let m = load_mesh_with(&mesh, true).unwrap();
-    assert_eq!((m.vertices.len(), m.triangles.len()), (15_406, 30_078));
     let p = load_midline_path(&vhm.join("large_intestine_path.jsn")).unwrap();
     assert_eq!(p.points.len(), 1464);
     let l = load_landmarks(&vhm.join("landmarks.json")).unwrap();
@@ -239,74 +272,154 @@ fn bundled_model_is_open_tubes_and_paths_validate() {
         "order.json",
         r#"{"landmarks": [{"abbrev":"DSJ","index":700},{"abbrev":"SF","index":600},{"abbrev":"HF","index":1100},{"abbrev":"ICVc","index":1300}]}"#,
     );
-    let cfg = InflationConfig {
-        allow_boundary_loops: true,
-        ..InflationConfig::default()
-    };
-    let r = Colon::from_mesh_files_with(&mesh, &vhm.join("large_intestine_path.jsn"), &lm, &cfg);
+    let cfg = InsufflationConfig::default();
+    let path = vhm.join("large_intestine_path.jsn");
+    let r = Colon::from_mesh_files(&mesh, Some(&path), Some(&lm), &cfg);
     assert!(matches!(r, Err(ColonError::BadLandmarks { .. })), "{r:?}");
     let lm = write(
         &d,
         "range.json",
         r#"{"landmarks": [{"abbrev":"DSJ","index":400},{"abbrev":"SF","index":600},{"abbrev":"HF","index":1100},{"abbrev":"ICVc","index":9999}]}"#,
     );
-    let r = Colon::from_mesh_files_with(&mesh, &vhm.join("large_intestine_path.jsn"), &lm, &cfg);
+    let r = Colon::from_mesh_files(&mesh, Some(&path), Some(&lm), &cfg);
     assert!(matches!(r, Err(ColonError::BadLandmarks { .. })), "{r:?}");
+    // A path outside its surface (here moved 20 cm sideways: wrong file or wrong units).
+    let text = std::fs::read_to_string(&path).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let moved: Vec<Vec<f64>> = v["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            let p: Vec<f64> = p
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect();
+            vec![p[0] + 200.0, p[1], p[2]]
+        })
+        .collect();
+    let off = write(
+        &d,
+        "off.jsn",
+        &serde_json::json!({ "points": moved }).to_string(),
+    );
+    let lm = vhm.join("landmarks.json");
+    let r = Colon::from_mesh_files(&mesh, Some(&off), Some(&lm), &cfg);
+    assert!(
+        matches!(r, Err(ColonError::PathOutsideSurface { .. })),
+        "{r:?}"
+    );
+    // Bad insufflation settings are refused with their name.
+    let bad = InsufflationConfig {
+        min_radius_m: f64::NAN,
+        ..InsufflationConfig::default()
+    };
+    match Colon::named("vhm", &bad) {
+        Err(ColonError::Config(m)) => assert!(m.contains("min_radius_m"), "{m}"),
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(
+        Colon::named("gca99", &cfg),
+        Err(ColonError::UnknownColon(_))
+    ));
+    // A folder with no surface, and a surface that bounds no tube (no mid-line can be found).
+    let empty = dir("empty-gca");
+    match Colon::gca(&empty, &cfg) {
+        Err(ColonError::BadPath { message, .. }) => {
+            assert!(message.contains("no large-intestine surface"), "{message}")
+        }
+        other => panic!("{other:?}"),
+    }
+    let tet = dir("tet-gca");
+    write(
+        &tet,
+        "large-intestine.vtk",
+        &tet_vtk(TET_POINTS, &tet_polys()),
+    );
+    let r = Colon::gca(&tet, &cfg);
+    assert!(
+        r.is_err(),
+        "a tetrahedron is no colon: {:?}",
+        r.map(|c| c.length_m())
+    );
 }
 
 #[test]
-fn real_colon_inflation() {
-    for min_r in [0.015, 0.02] {
-        let c = Colon::real_vhm(min_r).unwrap();
-        let hippo_sim::colon::ColonSource::Mesh { inflation, .. } = c.source().clone() else {
-            panic!("not a mesh colon")
-        };
+fn every_bundled_colon_is_insufflated_with_its_mid_line_inside() {
+    for b in BUNDLED_COLONS {
+        let c = Colon::named(b.name, &InsufflationConfig::default()).unwrap();
+        let r = c.insufflation().unwrap().clone();
         let g = geometry_report(&c);
         println!(
-            "real colon, min radius {:.0} mm: measured median radius {:.2} mm (min {:.2}, max {:.2}), \
-             {:.0} % inflated, length {:.3} m (mid-line {:.3} m), max shift {:.1} mm, \
-             curvature x radius {:.3}, clearance {:.1} mm",
-            min_r * 1e3,
-            inflation.measured_median_radius_m * 1e3,
-            inflation.measured_min_radius_m * 1e3,
-            inflation.measured_max_radius_m * 1e3,
-            inflation.fraction_inflated * 100.0,
+            "{}: length {:.3} m, kappa r {:.2}, clearance {:.1} mm\n{}",
+            b.name,
             c.length_m(),
-            inflation.path_length_m,
-            inflation.max_smoothing_shift_m * 1e3,
             g.max_kappa_r,
-            g.min_clearance_m * 1e3
+            g.min_clearance_m * 1e3,
+            r.describe(0.006)
         );
-        // The CT colon is collapsed: median about 12 mm, below 1 mm in places.
-        assert!((0.010..0.014).contains(&inflation.measured_median_radius_m));
-        assert!(inflation.measured_min_radius_m < 0.001);
-        // Inflated: never below the minimum outside the cecum cap.
-        let cap = c.length_m() - c.dome_radius_m();
-        for s in c.centerline().iter().filter(|s| s.s_m < cap) {
+        assert_eq!(r.midline, "published", "{}", b.name);
+        // CT colons are collapsed in places: the gas widened most of the mid-line.
+        assert!(r.measured_min_radius_m < 0.006, "{}", b.name);
+        assert!(r.fraction_distended > 0.5, "{}", b.name);
+        assert_eq!(r.path_points_outside, 0, "{}", b.name);
+        // Every re-traced sample lies inside the distended surface...
+        assert_eq!(r.midline_outside_points, 0, "{}", b.name);
+        // ...and, checked independently of the report, near the published surface: enclosed by
+        // it, or within the distance the wall may have moved.
+        let d = load_gca_dir(&Colon::bundled_dir(b.name).unwrap()).unwrap();
+        let idx = SurfaceIndex::new(&d.mesh).unwrap();
+        for s in c.centerline() {
+            let ok =
+                idx.enclosed(&s.position, &s.tangent, 0.06) || idx.distance_m(&s.position) < 0.03;
             assert!(
-                s.radius_m >= min_r - 1e-9,
-                "radius {} at {}",
-                s.radius_m,
-                s.s_m
+                ok,
+                "{}: centreline sample at {:.3} m is outside",
+                b.name, s.s_m
             );
         }
-        assert!(g.max_kappa_r <= 0.7 && g.min_clearance_m > 0.0, "{g:?}");
-        // Length kept within 10 % of the real mid-line (anus to appendix orifice).
-        assert!((c.length_m() / inflation.path_length_m - 1.0).abs() < 0.1);
+        // Rings never fold, limbs never touch.
+        assert!(
+            g.max_kappa_r <= 0.7 && g.min_clearance_m > 0.0,
+            "{}: {g:?}",
+            b.name
+        );
+        // The re-traced mid-line keeps the anatomy's length within 10 %.
+        assert!(
+            (c.length_m() / r.path_length_m - 1.0).abs() < 0.1,
+            "{}: {} vs {}",
+            b.name,
+            c.length_m(),
+            r.path_length_m
+        );
+        // Segments: from the landmarks, the rectum by the rule (no RSJ in these models).
+        assert!(
+            r.segment_sources[0].starts_with("rule: rectum"),
+            "{:?}",
+            r.segment_sources
+        );
+        for (k, lm) in ["DSJ", "SF", "HF", "ICVc"].iter().enumerate() {
+            assert_eq!(r.segment_sources[k + 1], format!("landmark {lm}"));
+        }
+        assert_eq!(r.cecum_end, "AO");
         let (r0, r1) = c.segment_range_m(Segment::Rectum);
-        assert!(r0 == 0.0 && (r1 - 0.13).abs() < 0.01, "rectum ends at {r1}");
+        assert!(
+            r0 == 0.0 && (r1 - 0.13).abs() < 0.02,
+            "{}: rectum ends at {r1}",
+            b.name
+        );
         for w in Segment::ALL.windows(2) {
-            let (a, b) = (c.segment_range_m(w[0]), c.segment_range_m(w[1]));
-            assert!(a.1 == b.0 && b.1 > b.0, "{} {:?} {} {:?}", w[0], a, w[1], b);
+            let (x, y) = (c.segment_range_m(w[0]), c.segment_range_m(w[1]));
+            assert!(x.1 == y.0 && y.1 > y.0, "{} {:?} {} {:?}", w[0], x, w[1], y);
         }
     }
 }
 
-#[test]
-fn wide_mesh_keeps_its_radius_and_narrow_mesh_is_inflated() {
-    // A closed straight tube of radius 20 mm, 600 mm long, along +z, with its path and landmarks.
-    let d = dir("tube");
-    let (rings, sides, len_mm, r_mm) = (121usize, 32usize, 600.0f64, 20.0f64);
+/// A closed straight tube along +z, 600 mm long, radius `r_mm(z_mm)`, as VTK text.
+fn tube_vtk(r_mm: impl Fn(f64) -> f64) -> String {
+    let (rings, sides, len_mm) = (601usize, 32usize, 600.0f64);
     let mut vtk = String::new();
     let nv = rings * sides + 2;
     vtk +=
@@ -315,7 +428,7 @@ fn wide_mesh_keeps_its_radius_and_narrow_mesh_is_inflated() {
         let z = len_mm * i as f64 / (rings - 1) as f64;
         for k in 0..sides {
             let th = std::f64::consts::TAU * k as f64 / sides as f64;
-            vtk += &format!("{} {} {}\n", r_mm * th.cos(), r_mm * th.sin(), z);
+            vtk += &format!("{} {} {}\n", r_mm(z) * th.cos(), r_mm(z) * th.sin(), z);
         }
     }
     vtk += &format!("0 0 -5\n0 0 {}\n", len_mm + 5.0);
@@ -337,6 +450,14 @@ fn wide_mesh_keeps_its_radius_and_narrow_mesh_is_inflated() {
     for t in &tris {
         vtk += &format!("3 {} {} {}\n", t[0], t[1], t[2]);
     }
+    vtk
+}
+
+#[test]
+fn wide_mesh_keeps_its_radius_and_narrow_mesh_is_inflated() {
+    // A closed straight tube of radius 20 mm, 600 mm long, along +z, with its path and landmarks.
+    let d = dir("tube");
+    let vtk = tube_vtk(|_| 20.0);
     let mesh = write(&d, "tube.vtk", &vtk);
     let pts: Vec<String> = (0..=600).map(|z| format!("[0, 0, {z}]")).collect();
     let path = write(
@@ -349,8 +470,10 @@ fn wide_mesh_keeps_its_radius_and_narrow_mesh_is_inflated() {
         "lm.json",
         r#"{"landmarks": [{"abbrev":"anus","index":0},{"abbrev":"DSJ","index":200},{"abbrev":"SF","index":300},{"abbrev":"HF","index":420},{"abbrev":"ICVc","index":520}]}"#,
     );
-    // Minimum 15 mm < 20 mm: the mesh radius is kept (nearest vertex 20 mm on ring planes).
-    let c = Colon::from_mesh_files(&mesh, &path, &lm, 0.015).unwrap();
+    // Targets below 20 mm: the mesh radius is kept (the 32-gon's flat sides are 19.95 mm from
+    // the axis).
+    let cfg = InsufflationConfig::default();
+    let c = Colon::from_mesh_files(&mesh, Some(&path), Some(&lm), &cfg).unwrap();
     let mid = c.radius_at(0.3);
     assert!((mid - 0.02).abs() < 0.0005, "kept radius {mid}");
     assert!(
@@ -363,7 +486,40 @@ fn wide_mesh_keeps_its_radius_and_narrow_mesh_is_inflated() {
         (a - 0.2).abs() < 0.003 && (b - 0.3).abs() < 0.003,
         "{a} {b}"
     );
-    // Minimum 25 mm > 20 mm: inflated everywhere outside the cap.
-    let c = Colon::from_mesh_files(&mesh, &path, &lm, 0.025).unwrap();
-    assert!((c.radius_at(0.3) - 0.025).abs() < 1e-9);
+    // Targets of 25 mm > 20 mm: distended everywhere outside the cap, no fold to keep.
+    let wide = InsufflationConfig {
+        target_radius_m: [0.025; 6],
+        ..InsufflationConfig::default()
+    };
+    let c = Colon::from_mesh_files(&mesh, Some(&path), Some(&lm), &wide).unwrap();
+    assert!(
+        (c.radius_at(0.3) - 0.025).abs() < 1e-6,
+        "{}",
+        c.radius_at(0.3)
+    );
+    // A fold (the wall pinched to 12 mm at z = 300 mm) keeps its shape under distension: the
+    // wall moves out by the same 5 mm at the crest and in the trough, up to the deepest fold
+    // kept (here half the target: the 8 mm fold is kept whole).
+    let folded = write(
+        &d,
+        "fold.vtk",
+        &tube_vtk(|z| 20.0 - 8.0 * (-((z - 300.0) / 4.0).powi(2)).exp()),
+    );
+    let deep = InsufflationConfig {
+        max_fold_depth: 0.5,
+        ..wide.clone()
+    };
+    let c = Colon::from_mesh_files(&folded, Some(&path), Some(&lm), &deep).unwrap();
+    let crest = c.radius_at(0.25);
+    let trough = c.radius_at(0.3);
+    assert!((crest - 0.025).abs() < 1e-4, "crest {crest}");
+    // 25 - 8 = 17 mm, raised a little by the +-4 mm smoothing of a 4 mm wide fold.
+    assert!((0.017..0.0195).contains(&trough), "trough {trough}");
+    // With the default cap (a quarter of the target, 6.25 mm) the fold is shallower.
+    let c = Colon::from_mesh_files(&folded, Some(&path), Some(&lm), &wide).unwrap();
+    let capped = c.radius_at(0.3);
+    assert!(
+        capped > trough && capped < 0.0205,
+        "capped {capped} vs {trough}"
+    );
 }

@@ -255,7 +255,7 @@ fn camera_outside_or_far_away_does_not_panic() {
 fn lumen_visible_from_the_axis_along_every_colon() {
     use hippo_sim::target::{Detector, TargetConfig};
     let mut colons: Vec<Colon> = (1..=3).map(|id| Colon::preset(id).unwrap()).collect();
-    colons.push(Colon::real_vhm(0.015).unwrap());
+    colons.push(Colon::named("vhm", &Default::default()).unwrap());
     let mut r = Renderer::new(&CameraConfig::default());
     let mut det = Detector::new(&TargetConfig::default());
     let mut f = Frame::new();

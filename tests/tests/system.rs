@@ -330,15 +330,28 @@ fn faults_killed_processes_come_back_and_training_goes_on() {
 #[test]
 fn bad_input_is_refused_before_anything_starts() {
     let _one_at_a_time = serial();
-    let cases: [(&str, Vec<String>, &str); 3] = [
+    let cases: [(&str, Vec<String>, &str); 5] = [
         ("badcfg", vec!["--set".into(), "algo.gamma=7.0".into()], "gamma"),
         (
             "nocolon",
             vec![
                 "--set".into(),
-                "sim.colon={ kind = \"mesh_files\", mesh = \"/nonexistent/colon.vtk\", path = \"/nonexistent/p.jsn\", landmarks = \"/nonexistent/l.json\", min_radius_m = 0.015 }".into(),
+                "sim.colon={ kind = \"mesh_files\", mesh = \"/nonexistent/colon.vtk\", path = \"/nonexistent/p.jsn\", landmarks = \"/nonexistent/l.json\" }".into(),
             ],
             "nonexistent",
+        ),
+        (
+            "badname",
+            vec!["--colon".into(), "gca99".into()],
+            "unknown colon",
+        ),
+        (
+            "badinsuf",
+            vec![
+                "--set".into(),
+                "sim.colon={ kind = \"bundled\", name = \"gca20\", insufflation = { min_radius_m = -1.0 } }".into(),
+            ],
+            "min_radius_m",
         ),
         ("badckpt", vec!["--resume".into(), "CORRUPT".into()], "checkpoint"),
     ];
@@ -366,6 +379,59 @@ fn bad_input_is_refused_before_anything_starts() {
         assert!(!run.dir().exists(), "{tag}: run folder left behind");
         assert!(hippo_proto::transport::leftovers(&id).is_empty());
     }
+}
+
+/// A real colon by its name in training and in evaluation: the actors train on GCA 00020 (the
+/// run's config says so), the final evaluation runs on the HuBMAP colon, and both name them.
+#[test]
+fn a_real_colon_by_name_in_training_and_evaluation() {
+    let _one_at_a_time = serial();
+    let id = unique_run_id("real");
+    let mut run = LaunchedRun::start(
+        &id,
+        &[
+            "--colon",
+            "gca20",
+            "--eval-colon",
+            "vhm",
+            "--duration-s",
+            "25",
+            "--set",
+            "launch.eval_interval_s=0",
+        ],
+    );
+    let status = run.wait_exit(5 * MIN);
+    assert!(
+        status.success(),
+        "launcher failed: {status}\n{}\n{}",
+        run.stdout().join("\n"),
+        run.stderr()
+    );
+    let cfg: toml::Table = std::fs::read_to_string(run.dir().join("config.toml"))
+        .expect("run config")
+        .parse()
+        .expect("toml");
+    let colon = &cfg["sim"]["colon"];
+    assert_eq!(colon["kind"].as_str(), Some("bundled"));
+    assert_eq!(colon["name"].as_str(), Some("gca20"));
+    assert_eq!(cfg["launch"]["eval_colon"].as_str(), Some("vhm"));
+    // The actors built that colon and stepped it.
+    for a in ["actor0.log", "actor1.log"] {
+        let log = std::fs::read_to_string(run.dir().join(a)).expect("actor log");
+        assert!(
+            log.lines()
+                .any(|l| l.contains("colon built") && l.contains("gca20")),
+            "{a}:\n{log}"
+        );
+    }
+    let out = run.stdout().join("\n");
+    assert!(out.contains("on colon vhm"), "{out}");
+    let report: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(run.dir().join("eval.json")).expect("eval.json"),
+    )
+    .expect("json");
+    assert_eq!(report["colon"], "vhm");
+    assert_eq!(report["reports"][0]["colon"], "vhm");
 }
 
 /// Pacing under several legal settings (reduced mode, 40 s each): no env work is thrown away

@@ -35,23 +35,20 @@ pub enum ColonError {
         vertices: usize,
         triangles: usize,
     },
-    #[error("{path}: mesh is not closed: edge ({a}, {b}) is shared by {count} triangle(s), not 2")]
-    OpenMesh {
+    #[error(
+        "{path}: the mid-line lies outside the surface at {outside} of {checked} points checked \
+         (more than a quarter: wrong path, wrong units or wrong surface)"
+    )]
+    PathOutsideSurface {
         path: PathBuf,
-        a: u32,
-        b: u32,
-        count: u32,
+        outside: usize,
+        checked: usize,
     },
     #[error(
-        "{path}: boundary is not a set of closed loops: vertex {vertex} has {edges} boundary edges"
+        "unknown colon {0:?}: the names are 1, 2, 3 (presets) and the bundled real colons \
+         (`hippo-sim colons` lists them)"
     )]
-    BoundaryNotLoop {
-        path: PathBuf,
-        vertex: u32,
-        edges: u32,
-    },
-    #[error("{path}: degenerate triangle with repeated vertex {vertex}")]
-    DegenerateTriangle { path: PathBuf, vertex: u32 },
+    UnknownColon(String),
     #[error("{path}: bad JSON: {source}")]
     Json {
         path: PathBuf,

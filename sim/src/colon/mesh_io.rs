@@ -1,9 +1,11 @@
 //! Surface mesh loading: legacy VTK POLYDATA (ASCII), Wavefront OBJ, STL (ASCII and binary).
 //!
 //! Files are in millimetres (as CT-derived anatomy models are); vertices are converted to metres.
-//! A mesh is accepted only if it is non-empty, finite, every index is in range, no triangle
-//! repeats a vertex, and it is closed: every edge is shared by exactly two triangles. Anything
-//! else is a typed `ColonError`, never a panic.
+//! A file is refused (a typed `ColonError`, never a panic) when it cannot be read as written:
+//! bad syntax, a count it declares but does not hold (refused before anything is allocated for
+//! it), coordinates that are not finite numbers, indices out of range, no triangles. Open ends,
+//! several pieces, duplicate vertices and degenerate triangles are how published anatomy
+//! surfaces look: they are accepted here and handled by `surface::repair`.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -13,23 +15,15 @@ use super::ColonError;
 /// Millimetres (file units) to metres.
 pub const MM_TO_M: f64 = 1e-3;
 
-/// A closed triangle surface mesh, metres.
+/// A triangle surface mesh, metres (open, in pieces or closed).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct SurfaceMesh {
     pub vertices: Vec<[f64; 3]>,
     pub triangles: Vec<[u32; 3]>,
 }
 
-/// Load a closed mesh (.vtk legacy POLYDATA ASCII, .obj, .stl), converting mm to m.
+/// Load a mesh (.vtk legacy POLYDATA ASCII, .obj, .stl), converting mm to m.
 pub fn load_mesh(path: &Path) -> Result<SurfaceMesh, ColonError> {
-    load_mesh_with(path, false)
-}
-
-/// As `load_mesh`; with `allow_boundary_loops` a mesh made of open tubes is accepted too, as long
-/// as it is manifold (no edge in more than two triangles) and its boundary edges form closed
-/// loops (every boundary vertex has exactly two boundary edges). The bundled HuBMAP model is
-/// such a mesh: 18 per-part tubes whose 34 open ends meet at the junctions.
-pub fn load_mesh_with(path: &Path, allow_boundary_loops: bool) -> Result<SurfaceMesh, ColonError> {
     let ext = path
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
@@ -49,11 +43,6 @@ pub fn load_mesh_with(path: &Path, allow_boundary_loops: bool) -> Result<Surface
         }
     };
     validate(&mesh, path)?;
-    if allow_boundary_loops {
-        check_boundary_loops(&mesh, path)?;
-    } else {
-        check_closed(&mesh, path)?;
-    }
     Ok(mesh)
 }
 
@@ -106,6 +95,25 @@ impl<'a> Tokens<'a> {
             }
             None => Err(self.err(format!("unexpected end of file, expected {what}"))),
         }
+    }
+
+    /// Tokens not read yet.
+    fn remaining(&self) -> usize {
+        self.toks.len() - self.pos.min(self.toks.len())
+    }
+
+    /// Refuse a declared count the rest of the file cannot hold (`per_item` tokens each) before
+    /// anything is allocated for it.
+    fn check_declared(&self, what: &str, n: usize, per_item: usize) -> Result<(), ColonError> {
+        if n.checked_mul(per_item)
+            .is_none_or(|need| need > self.remaining())
+        {
+            return Err(self.err(format!(
+                "declares {n} {what} but the rest of the file holds only {} numbers",
+                self.remaining()
+            )));
+        }
+        Ok(())
     }
 
     fn peek(&self) -> Option<&'a str> {
@@ -195,6 +203,7 @@ pub fn parse_vtk(path: &Path, text: &str) -> Result<SurfaceMesh, ColonError> {
             "POINTS" => {
                 let n = t.count("point count")?;
                 let _dtype = t.next("point data type")?;
+                t.check_declared("points", n, 3)?;
                 mesh.vertices.reserve(n);
                 for _ in 0..n {
                     let x = t.float("x")?;
@@ -211,6 +220,7 @@ pub fn parse_vtk(path: &Path, text: &str) -> Result<SurfaceMesh, ColonError> {
                 let cells = t.count("cell count")?;
                 let size = t.count("cell list size")?;
                 let nv = mesh.vertices.len();
+                t.check_declared("cells", cells, 1)?;
                 let mut lists: Vec<Vec<u32>> = Vec::with_capacity(cells);
                 if t.peek().is_some_and(|p| p.eq_ignore_ascii_case("OFFSETS")) {
                     // VTK 5: `cells` is the offsets count (cells + 1), `size` the connectivity size.
@@ -225,6 +235,7 @@ pub fn parse_vtk(path: &Path, text: &str) -> Result<SurfaceMesh, ColonError> {
                         return Err(t.err(format!("expected CONNECTIVITY, found {kw2:?}")));
                     }
                     let _ = t.next("connectivity type")?;
+                    t.check_declared("connectivity entries", size, 1)?;
                     let mut conn = Vec::with_capacity(size);
                     for _ in 0..size {
                         let i = t.int("vertex index")?;
@@ -237,6 +248,7 @@ pub fn parse_vtk(path: &Path, text: &str) -> Result<SurfaceMesh, ColonError> {
                         lists.push(conn[w[0]..w[1]].to_vec());
                     }
                 } else {
+                    t.check_declared("cell list entries", size, 1)?;
                     let mut used = 0usize;
                     for _ in 0..cells {
                         let k = t.count("cell vertex count")?;
@@ -447,7 +459,7 @@ pub fn parse_stl(path: &Path, bytes: &[u8]) -> Result<SurfaceMesh, ColonError> {
     Ok(weld(&tris))
 }
 
-/// Non-empty, finite, no repeated vertex in a triangle, indices in range.
+/// Non-empty, finite, indices in range.
 fn validate(mesh: &SurfaceMesh, path: &Path) -> Result<(), ColonError> {
     if mesh.vertices.is_empty() || mesh.triangles.is_empty() {
         return Err(ColonError::EmptyMesh {
@@ -470,88 +482,6 @@ fn validate(mesh: &SurfaceMesh, path: &Path) -> Result<(), ColonError> {
         for &i in t {
             index(path, "vertex", i as i64, mesh.vertices.len())?;
         }
-        if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] {
-            let vertex = if t[0] == t[1] || t[0] == t[2] {
-                t[0]
-            } else {
-                t[1]
-            };
-            return Err(ColonError::DegenerateTriangle {
-                path: path.to_path_buf(),
-                vertex,
-            });
-        }
     }
     Ok(())
-}
-
-/// Sorted undirected edges with their triangle counts.
-fn edge_counts(mesh: &SurfaceMesh) -> Vec<((u32, u32), u32)> {
-    let mut edges: Vec<(u32, u32)> = Vec::with_capacity(mesh.triangles.len() * 3);
-    for t in &mesh.triangles {
-        for k in 0..3 {
-            let (a, b) = (t[k], t[(k + 1) % 3]);
-            edges.push((a.min(b), a.max(b)));
-        }
-    }
-    edges.sort_unstable();
-    let mut out = Vec::with_capacity(edges.len() / 2 + 1);
-    let mut i = 0;
-    while i < edges.len() {
-        let mut j = i + 1;
-        while j < edges.len() && edges[j] == edges[i] {
-            j += 1;
-        }
-        out.push((edges[i], (j - i) as u32));
-        i = j;
-    }
-    out
-}
-
-/// Check that every (undirected) edge is shared by exactly two triangles; report the first
-/// offending edge in sorted order (deterministic).
-pub fn check_closed(mesh: &SurfaceMesh, path: &Path) -> Result<(), ColonError> {
-    for ((a, b), count) in edge_counts(mesh) {
-        if count != 2 {
-            return Err(ColonError::OpenMesh {
-                path: path.to_path_buf(),
-                a,
-                b,
-                count,
-            });
-        }
-    }
-    Ok(())
-}
-
-/// Check the mesh is manifold with closed boundary loops; returns the number of boundary edges.
-pub fn check_boundary_loops(mesh: &SurfaceMesh, path: &Path) -> Result<usize, ColonError> {
-    let mut boundary_degree = vec![0u32; mesh.vertices.len()];
-    let mut boundary = 0;
-    for ((a, b), count) in edge_counts(mesh) {
-        match count {
-            2 => {}
-            1 => {
-                boundary += 1;
-                boundary_degree[a as usize] += 1;
-                boundary_degree[b as usize] += 1;
-            }
-            _ => {
-                return Err(ColonError::OpenMesh {
-                    path: path.to_path_buf(),
-                    a,
-                    b,
-                    count,
-                });
-            }
-        }
-    }
-    if let Some(v) = boundary_degree.iter().position(|&d| d != 0 && d != 2) {
-        return Err(ColonError::BoundaryNotLoop {
-            path: path.to_path_buf(),
-            vertex: v as u32,
-            edges: boundary_degree[v],
-        });
-    }
-    Ok(boundary)
 }

@@ -9,8 +9,10 @@
 //! tube is blind at the cecum end and open at the anus.
 
 mod build;
+mod catalog;
 mod error;
 mod family;
+mod gca;
 mod inflate;
 mod lod;
 mod mesh_io;
@@ -18,6 +20,8 @@ mod path_io;
 mod procedural;
 mod query;
 mod segment;
+mod skeleton;
+mod surface;
 mod texture;
 mod validate;
 mod wall_mesh;
@@ -27,20 +31,21 @@ use std::sync::Arc;
 
 use nalgebra::{Isometry3, Point3, Rotation3, UnitQuaternion, Vector3};
 
+pub use catalog::{BUNDLED_COLONS, BundledColon, bundled, colon_names};
 pub use error::ColonError;
 pub use family::{
     FAMILY_DRAWS, FamilyComplexity, FamilyMember, HELD_OUT_TEXTURE_VARIANTS, family_member,
     is_held_out_seed,
 };
-pub use inflate::{InflationConfig, InflationReport, inflate, measure_radius_profile};
+pub use gca::{RealColonData, load_gca_dir, load_mesh_files};
+pub use inflate::{InsufflationConfig, InsufflationReport, insufflate};
 pub use lod::{LOD_LEVELS, LodTables};
-pub use mesh_io::{
-    MM_TO_M, SurfaceMesh, check_boundary_loops, check_closed, load_mesh, load_mesh_with, parse_obj,
-    parse_stl, parse_vtk,
-};
+pub use mesh_io::{MM_TO_M, SurfaceMesh, load_mesh, parse_obj, parse_stl, parse_vtk};
 pub use path_io::{Landmarks, MidlinePath, load_landmarks, load_midline_path};
 pub use procedural::Complexity;
 pub use segment::{SEGMENT_SPECS, Segment, SegmentSpec};
+pub use skeleton::{SkeletonReport, midline_from_surface};
+pub use surface::{SurfaceIndex, SurfaceReport, WELD_TOLERANCE_M, join, repair};
 pub use texture::{
     MIP_LEVELS, TEXEL_LENGTH_M, TEXTURE_ROWS, TEXTURE_U, TEXTURE_VARIANTS, Texture, mix64,
     texel_index, texture_variant,
@@ -96,10 +101,10 @@ pub enum ColonSource {
         seed: u64,
         complexity: Complexity,
     },
-    /// A real surface mesh, rebuilt as an inflated tube.
+    /// A real surface, rebuilt as an insufflated tube.
     Mesh {
         name: String,
-        inflation: InflationReport,
+        insufflation: Box<InsufflationReport>,
     },
 }
 
@@ -150,54 +155,62 @@ impl Colon {
         procedural::generate(seed, complexity)
     }
 
-    /// A real colon from a closed surface mesh (VTK POLYDATA ASCII, OBJ or STL; units mm), its
-    /// mid-line path JSON (mm) and landmarks JSON, inflated to at least `min_radius_m`. The mesh
-    /// must be closed (every edge in exactly two triangles).
+    /// A real colon from a GCA model folder (see `load_gca_dir`), insufflated.
+    pub fn gca(dir: &Path, cfg: &InsufflationConfig) -> Result<Colon, ColonError> {
+        insufflate(&load_gca_dir(dir)?, cfg)
+    }
+
+    /// A real colon from one surface file (VTK/OBJ/STL, mm), with its mid-line (mm) and
+    /// landmarks where there are any (without a path the mid-line is computed from the surface,
+    /// without landmarks the segments follow the typical lengths), insufflated.
     pub fn from_mesh_files(
         mesh: &Path,
-        path: &Path,
-        landmarks: &Path,
-        min_radius_m: f64,
+        path: Option<&Path>,
+        landmarks: Option<&Path>,
+        cfg: &InsufflationConfig,
     ) -> Result<Colon, ColonError> {
-        let cfg = InflationConfig {
-            min_radius_m,
-            ..InflationConfig::default()
-        };
-        inflate::from_files(mesh, path, landmarks, &cfg)
+        insufflate(&load_mesh_files(mesh, path, landmarks)?, cfg)
     }
 
-    /// As `from_mesh_files` with every inflation setting.
-    pub fn from_mesh_files_with(
-        mesh: &Path,
-        path: &Path,
-        landmarks: &Path,
-        cfg: &InflationConfig,
-    ) -> Result<Colon, ColonError> {
-        inflate::from_files(mesh, path, landmarks, cfg)
+    /// A colon by the name a user types: `1`, `2`, `3` (presets) or a bundled real colon's
+    /// name (`colon_names` lists them), real ones insufflated with `cfg`.
+    pub fn named(name: &str, cfg: &InsufflationConfig) -> Result<Colon, ColonError> {
+        match name {
+            "1" | "2" | "3" => Colon::preset(name.as_bytes()[0] - b'0'),
+            _ => match bundled(name) {
+                Some(b) => {
+                    let mut c = Colon::gca(&catalog::data_dir().join(b.dir), cfg)?;
+                    c.source = match c.source {
+                        ColonSource::Mesh { insufflation, .. } => ColonSource::Mesh {
+                            name: b.name.to_string(),
+                            insufflation,
+                        },
+                        other => other,
+                    };
+                    Ok(c)
+                }
+                None => Err(ColonError::UnknownColon(name.to_string())),
+            },
+        }
     }
 
-    /// Directory of the bundled HuBMAP model (`sim/data/colons/hubmap-vhm/`).
-    pub fn vhm_dir() -> std::path::PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("data/colons/hubmap-vhm")
+    /// Folder of a bundled real colon's data.
+    pub fn bundled_dir(name: &str) -> Option<std::path::PathBuf> {
+        bundled(name).map(|b| catalog::data_dir().join(b.dir))
     }
 
-    /// The bundled HuBMAP visible human male large intestine (`sim/data/colons/hubmap-vhm/`,
-    /// CC BY 4.0, see its SOURCE.md), inflated to at least `min_radius_m`. That model is 18
-    /// open per-part tubes meeting at the junctions (34 boundary loops), not one closed
-    /// surface: it is loaded with `allow_boundary_loops` (the strict closed check rejects it).
-    pub fn real_vhm(min_radius_m: f64) -> Result<Colon, ColonError> {
-        let dir = Colon::vhm_dir();
-        let cfg = InflationConfig {
-            min_radius_m,
-            allow_boundary_loops: true,
-            ..InflationConfig::default()
-        };
-        inflate::from_files(
-            &dir.join("large-intestine.vtk"),
-            &dir.join("large_intestine_path.jsn"),
-            &dir.join("landmarks.json"),
-            &cfg,
-        )
+    /// The insufflation report of a real colon (`None` for procedural ones).
+    pub fn insufflation(&self) -> Option<&InsufflationReport> {
+        match &self.source {
+            ColonSource::Mesh { insufflation, .. } => Some(insufflation),
+            _ => None,
+        }
+    }
+
+    pub(crate) fn set_mesh_report(&mut self, report: InsufflationReport) {
+        if let ColonSource::Mesh { insufflation, .. } = &mut self.source {
+            **insufflation = report;
+        }
     }
 
     /// Dense centerline, uniform in arc length (about 1 mm apart), from the anus (s = 0) to the
@@ -237,7 +250,7 @@ impl Colon {
         &self.source
     }
 
-    /// Short name for reports: `preset1`, `seed42-complex`, `hubmap-vhm`.
+    /// Short name for reports: `preset1`, `seed42-complex`, `gca20`.
     pub fn name(&self) -> String {
         match &self.source {
             ColonSource::Preset { id, .. } => format!("preset{id}"),
