@@ -29,6 +29,9 @@ use crate::outbox::{ChunkSink, Outbox};
 use crate::record::{PolicyChoice, fill_after, fill_before};
 use crate::seeds::episode_seed;
 
+/// The weights service's errors are logged at most this often (they are all counted).
+const WARN_EVERY: Duration = Duration::from_secs(10);
+
 /// Everything one actor process is configured with.
 #[derive(Debug, Clone)]
 pub struct ActorSetup {
@@ -134,6 +137,7 @@ pub fn run(
     let mut policy = Policy::from_weights(first.bytes(), tch::Device::Cpu, rng_seed)?;
     policy.set_precision(cfg.inference_precision());
     let mut version = first.version();
+    let mut last_weights_warning: Option<Instant> = None;
     drop(first);
     metrics.policy_version.set(version as i64);
     metrics.weights_loaded.inc();
@@ -223,15 +227,17 @@ pub fn run(
                 }
             },
             Ok(_) => {}
-            Err(e) if !e.is_fatal() => {
-                metrics
-                    .weights_rejected
-                    .with_label_values(&["transport"])
-                    .inc();
-                tracing::warn!(error = %e, "weights broadcast refused");
-            }
             Err(TransportError::TerminationRequested) => break,
-            Err(e) => return Err(e.into()),
+            // Whatever the weights service reports, the actor keeps acting with the weights it
+            // has: counted, logged at most every few seconds, tried again at the next step.
+            Err(e) => {
+                let cause = if e.is_fatal() { "receive" } else { "transport" };
+                metrics.weights_rejected.with_label_values(&[cause]).inc();
+                if last_weights_warning.is_none_or(|t: Instant| t.elapsed() >= WARN_EVERY) {
+                    tracing::warn!(error = %e, version, "weights not received; acting on");
+                    last_weights_warning = Some(Instant::now());
+                }
+            }
         }
 
         rgb.clear();

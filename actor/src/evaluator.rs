@@ -188,8 +188,9 @@ pub fn run(
             },
             Ok(None) => {}
             Err(TransportError::TerminationRequested) => break,
-            Err(e) if !e.is_fatal() => tracing::warn!(error = %e, "weights broadcast refused"),
-            Err(e) => return Err(e.into()),
+            // A round on the weights it has is still a measurement: counted by the transport,
+            // logged, tried again next round.
+            Err(e) => tracing::warn!(error = %e, version, "weights not received; evaluating on"),
         }
         let t_round = Instant::now();
         for (id, env) in envs.iter_mut() {

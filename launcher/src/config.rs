@@ -18,8 +18,11 @@ pub struct LaunchConfig {
     pub restart_backoff_initial_s: f64,
     /// Largest restart delay, seconds. Default 30.
     pub restart_backoff_max_s: f64,
-    /// Crashes of one process after which the run is stopped. Default 20.
+    /// Crashes of one process in a row after which the run is stopped. Default 20.
     pub max_restarts: u32,
+    /// A process that ran this long before it crashed starts a fresh count of crashes in a
+    /// row, seconds. Default 60.
+    pub restart_reset_after_s: f64,
     /// Grace period after SIGTERM before SIGKILL, seconds. Default 30.
     pub stop_timeout_s: f64,
     /// Start a Prometheus server scraping every process when `prometheus` is on PATH. Default true.
@@ -49,6 +52,7 @@ impl Default for LaunchConfig {
             restart_backoff_initial_s: 1.0,
             restart_backoff_max_s: 30.0,
             max_restarts: 20,
+            restart_reset_after_s: 60.0,
             stop_timeout_s: 30.0,
             prometheus: true,
             eval_colon: "3".into(),
@@ -91,6 +95,13 @@ impl LaunchConfig {
         }
         if self.stop_timeout_s.is_nan() || self.stop_timeout_s <= 0.0 {
             return bad("launch.stop_timeout_s", self.stop_timeout_s, "must be > 0");
+        }
+        if !(self.restart_reset_after_s.is_finite() && self.restart_reset_after_s >= 0.0) {
+            return bad(
+                "launch.restart_reset_after_s",
+                self.restart_reset_after_s,
+                "must be a finite number >= 0",
+            );
         }
         if self.actors > 16 {
             return bad(

@@ -23,6 +23,11 @@ pub enum LaunchError {
     Supervise(#[from] SuperviseError),
     #[error("run folder {0} already exists; pick another run id")]
     RunExists(String),
+    #[error(
+        "run id {run_id} is in use: {nodes} live process(es) of another launch hold its shared \
+         memory; pick another run id"
+    )]
+    RunIdInUse { run_id: String, nodes: usize },
     #[error("{path}: {source}")]
     Io {
         path: String,
@@ -210,6 +215,18 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     if run.root.exists() {
         return Err(LaunchError::RunExists(run.root.display().to_string()));
     }
+    // Another launch on this id (in another runs folder) would share one shared-memory
+    // namespace with this one: chunks and weights would cross.
+    match hippo_proto::transport::live_nodes(&run_cfg.run_id) {
+        Ok(0) => {}
+        Ok(nodes) => {
+            return Err(LaunchError::RunIdInUse {
+                run_id: run_cfg.run_id.clone(),
+                nodes,
+            });
+        }
+        Err(e) => tracing::warn!(error = %e, "could not list the run id's live processes"),
+    }
     std::fs::create_dir_all(run.checkpoints()).map_err(io(&run.root))?;
     let text = toml::to_string_pretty(&table)
         .map_err(|e| LaunchError::Aborted(format!("cannot write the effective config: {e}")))?;
@@ -313,14 +330,23 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     let mut progress_log = JsonLines::create(&run.progress_log());
     let mut abort: Option<String> = None;
 
-    while !signals::stop_requested() && abort.is_none() {
+    let mut finished = false;
+    while !signals::stop_requested() && abort.is_none() && !finished {
         let now = Instant::now();
         if launch.duration_s > 0.0 && now.duration_since(t0).as_secs_f64() >= launch.duration_s {
             break;
         }
         for m in &mut procs {
             if let Some(status) = m.poll_exit() {
-                let delay = match m.schedule_restart(backoff, launch.max_restarts) {
+                // A learner that exits cleanly has finished (`learner.max_updates`): the run
+                // ends as if its time were up, and nothing is restarted.
+                if m.spec.role == Role::Learner && status.success() {
+                    println!("learner finished ({status}); the run ends");
+                    finished = true;
+                    break;
+                }
+                let healthy = Duration::from_secs_f64(launch.restart_reset_after_s);
+                let delay = match m.schedule_restart(backoff, launch.max_restarts, healthy) {
                     Ok(d) => d,
                     // The evaluator only measures: giving up on it must not end the training.
                     Err(e) if m.spec.role == Role::Evaluator => {

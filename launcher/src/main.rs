@@ -148,12 +148,22 @@ fn main() -> Result<()> {
     Ok(())
 }
 
+/// `run-<unix seconds>-<pid>-<4 hex digits>`: launches in the same second (also from one
+/// process) get different ids, so never one shared-memory namespace. At most 27 characters.
 fn default_run_id() -> String {
-    let secs = std::time::SystemTime::now()
+    use std::hash::{BuildHasher, Hasher};
+    let now = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    format!("run-{secs}")
+        .unwrap_or_default();
+    // The std hasher's per-process random keys, mixed with the clock's nanoseconds.
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u128(now.as_nanos());
+    format!(
+        "run-{}-{}-{:04x}",
+        now.as_secs(),
+        std::process::id(),
+        h.finish() & 0xffff
+    )
 }
 
 fn bench_json(out: &launch::RunOutcome) -> String {
@@ -170,4 +180,23 @@ fn bench_json(out: &launch::RunOutcome) -> String {
         "mean_policy_lag": if lag_n > 0.0 { (e.lag_sum - s.lag_sum) / lag_n } else { 0.0 },
     });
     v.to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn default_run_ids_are_unique_and_valid() {
+        let ids: Vec<String> = (0..50).map(|_| super::default_run_id()).collect();
+        let mut uniq = ids.clone();
+        uniq.sort();
+        uniq.dedup();
+        assert_eq!(uniq.len(), ids.len(), "{ids:?}");
+        for id in &ids {
+            assert!(id.starts_with("run-") && id.len() <= 32, "{id}");
+            assert!(
+                id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-'),
+                "{id}"
+            );
+        }
+    }
 }

@@ -22,7 +22,7 @@ pub enum SuperviseError {
         path: String,
         source: std::io::Error,
     },
-    #[error("{name} crashed {count} times; giving up")]
+    #[error("{name} crashed {count} times in a row; giving up")]
     TooManyRestarts { name: String, count: u32 },
 }
 
@@ -45,7 +45,12 @@ impl Backoff {
 pub struct Managed {
     pub spec: ProcSpec,
     child: Option<Child>,
+    /// Restarts over the whole run (reports).
     pub restarts: u32,
+    /// Failures since the process last ran for `healthy_after` (what the limit counts, as
+    /// RLlib's consecutive-failure tolerance: crashes spread over days do not add up).
+    pub consecutive_failures: u32,
+    started_at: Option<Instant>,
     restart_at: Option<Instant>,
     pub last_exit: Option<ExitStatus>,
 }
@@ -56,6 +61,8 @@ impl Managed {
             spec,
             child: None,
             restarts: 0,
+            consecutive_failures: 0,
+            started_at: None,
             restart_at: None,
             last_exit: None,
         }
@@ -114,6 +121,7 @@ impl Managed {
         })?;
         tracing::info!(name = %self.spec.name, pid = child.id(), "started");
         self.child = Some(child);
+        self.started_at = Some(Instant::now());
         self.restart_at = None;
         Ok(())
     }
@@ -135,20 +143,36 @@ impl Managed {
         }
     }
 
-    /// Schedules a restart after the back-off; errors past `max_restarts`.
+    /// How long the process has been running (since its last start), if it is.
+    pub fn uptime(&self) -> Option<Duration> {
+        self.started_at.map(|t| t.elapsed())
+    }
+
+    /// Schedules a restart after the back-off. A process that ran for at least
+    /// `healthy_after` before this exit starts a fresh count; past `max_restarts` consecutive
+    /// failures it is an error.
     pub fn schedule_restart(
         &mut self,
         backoff: Backoff,
         max_restarts: u32,
+        healthy_after: Duration,
     ) -> Result<Duration, SuperviseError> {
+        if self
+            .started_at
+            .is_some_and(|t| t.elapsed() >= healthy_after)
+        {
+            self.consecutive_failures = 0;
+        }
+        self.started_at = None;
         self.restarts += 1;
-        if self.restarts > max_restarts {
+        self.consecutive_failures += 1;
+        if self.consecutive_failures > max_restarts {
             return Err(SuperviseError::TooManyRestarts {
                 name: self.spec.name.clone(),
-                count: self.restarts,
+                count: self.consecutive_failures,
             });
         }
-        let d = backoff.delay(self.restarts);
+        let d = backoff.delay(self.consecutive_failures);
         self.restart_at = Some(Instant::now() + d);
         Ok(d)
     }
@@ -253,18 +277,60 @@ mod tests {
             };
             assert_eq!(st.code(), Some(3));
             if round < 2 {
-                m.schedule_restart(b, 2).unwrap();
+                m.schedule_restart(b, 2, Duration::from_secs(3600)).unwrap();
                 std::thread::sleep(Duration::from_millis(20));
                 assert!(m.restart_due(Instant::now()));
             } else {
                 assert!(matches!(
-                    m.schedule_restart(b, 2),
+                    m.schedule_restart(b, 2, Duration::from_secs(3600)),
                     Err(SuperviseError::TooManyRestarts { .. })
                 ));
             }
         }
         let text = std::fs::read_to_string(&log).unwrap();
         assert_eq!(text.matches("ran").count(), 3);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn failures_count_in_a_row_and_a_healthy_run_resets_the_count() {
+        let dir = std::env::temp_dir().join(format!("hippo-launch-row-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let log = dir.join("r.log");
+        let b = Backoff {
+            initial_s: 0.01,
+            max_s: 0.01,
+        };
+        let run_once = |m: &mut Managed, script: &str| {
+            m.spec.args = vec!["-c".into(), script.into()];
+            m.start().unwrap();
+            while m.poll_exit().is_none() {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        };
+        let mut m = Managed::new(spec("/bin/sh", &["-c", "exit 1"], &log));
+        // Healthy after 150 ms: a crash after a long run starts a fresh count, so 5 crashes
+        // with a limit of 2 are fine as long as no three come quickly in a row.
+        let healthy = Duration::from_millis(150);
+        for round in 0..5 {
+            run_once(
+                &mut m,
+                if round % 2 == 0 {
+                    "exit 1"
+                } else {
+                    "sleep 0.3; exit 1"
+                },
+            );
+            m.schedule_restart(b, 2, healthy).unwrap();
+        }
+        // Quick, long, quick, long, quick: each long run reset the count, so the last quick
+        // crash is the second in a row.
+        assert_eq!(m.restarts, 5);
+        assert_eq!(m.consecutive_failures, 2);
+        // A third quick crash in a row exceeds the limit of 2.
+        run_once(&mut m, "exit 1");
+        let e = m.schedule_restart(b, 2, healthy).unwrap_err();
+        assert!(e.to_string().contains("3 times in a row"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -188,6 +188,49 @@ fn weights_reach_a_late_subscriber_and_bad_checksums_are_refused() {
     assert!(transport::leftovers(&run).is_empty());
 }
 
+/// The borrow limit of the weights service (one sample per subscriber) is reached as soon as a
+/// sample is held while another waits: in an actor, when new weights land between the two
+/// receives of one `try_latest`. That was `Err(ExceedsMaxBorrows)`, fatal, and killed actors in
+/// normal runs. Now the waiting sample stays queued for the next call, and the deferral is
+/// counted.
+#[test]
+fn weights_arriving_while_one_is_held_wait_for_the_next_call() {
+    let run = run_id("wb");
+    {
+        let t = transport(&run, "wb");
+        let mut wp = t.weights_publisher(64).unwrap();
+        let mut ws = t.weights_subscriber().unwrap();
+        wp.publish(1, &[1u8; 16]).unwrap();
+        let held = ws
+            .wait_latest(Duration::from_secs(5))
+            .unwrap()
+            .expect("version 1");
+        assert_eq!(held.version(), 1);
+        // Version 2 arrives while version 1 is still borrowed: the limit is taken.
+        wp.publish(2, &[2u8; 16]).unwrap();
+        assert!(ws.try_latest().unwrap().is_none());
+        assert!(ws.try_latest().unwrap().is_none());
+        assert_eq!(t.metrics().deferred_count("weights"), 2);
+        // Released: the waiting version is handed out, intact.
+        drop(held);
+        let w = ws.try_latest().unwrap().expect("version 2");
+        assert_eq!((w.version(), w.bytes()), (2, &[2u8; 16][..]));
+        drop(w);
+        // Many versions while one is held: only the newest is ever handed out afterwards.
+        wp.publish(3, &[3u8; 16]).unwrap();
+        let held = ws.try_latest().unwrap().expect("version 3");
+        for v in 4..20u64 {
+            wp.publish(v, &[v as u8; 16]).unwrap();
+            assert!(ws.try_latest().unwrap().is_none());
+        }
+        drop(held);
+        let w = ws.try_latest().unwrap().expect("the newest");
+        assert_eq!(w.version(), 19);
+        assert_eq!(t.metrics().deferred_count("weights"), 2 + 16);
+    }
+    assert!(transport::leftovers(&run).is_empty());
+}
+
 #[test]
 fn a_peer_of_another_protocol_version_is_refused_both_ways() {
     let run = run_id("ver");
@@ -292,4 +335,18 @@ fn publishers_are_served_in_turn() {
     for pair in got.chunks(2) {
         assert!((pair[0] < 100) != (pair[1] < 100), "not in turn: {got:?}");
     }
+}
+
+#[test]
+fn live_nodes_of_a_run_are_listed() {
+    let run = run_id("live");
+    assert_eq!(transport::live_nodes(&run).unwrap(), 0);
+    {
+        let _a = transport(&run, "a");
+        let _b = transport(&run, "b");
+        assert_eq!(transport::live_nodes(&run).unwrap(), 2);
+        // Another run's nodes are not this run's.
+        assert_eq!(transport::live_nodes(&run_id("other")).unwrap(), 0);
+    }
+    assert_eq!(transport::live_nodes(&run).unwrap(), 0);
 }

@@ -133,6 +133,14 @@ fn bad_files_give_the_right_error() {
         }
         other => panic!("huge: {other:?}"),
     }
+    // A file larger than any anatomy surface is refused before it is read (a sparse file: no
+    // disk is used).
+    let big = d.join("big.vtk");
+    let f = std::fs::File::create(&big).unwrap();
+    f.set_len(hippo_sim::colon::MAX_FILE_BYTES + 1).unwrap();
+    drop(f);
+    assert!(matches!(load_mesh(&big), Err(ColonError::TooLarge { .. })));
+    std::fs::remove_file(&big).unwrap();
     let huge_cells = full.replace("POLYGONS 4 16", "POLYGONS 4000000000 16000000000");
     assert!(matches!(
         load_mesh(&write(&d, "huge_cells.vtk", &huge_cells)),

@@ -49,7 +49,12 @@ fn collect(pipe: impl std::io::Read + Send + 'static, into: Arc<Mutex<Vec<String
 impl LaunchedRun {
     /// Starts `hippo-launch --config deploy/configs/ci.toml` with `args` in a fresh runs folder.
     pub fn start(run_id: &str, args: &[&str]) -> LaunchedRun {
-        let runs_dir = std::env::temp_dir().join(format!("hippo-e2e-{run_id}"));
+        LaunchedRun::start_in(run_id, run_id, args)
+    }
+
+    /// As `start`, in the runs folder named by `folder` (two launches of one run id).
+    pub fn start_in(run_id: &str, folder: &str, args: &[&str]) -> LaunchedRun {
+        let runs_dir = std::env::temp_dir().join(format!("hippo-e2e-{folder}"));
         let _ = std::fs::remove_dir_all(&runs_dir);
         std::fs::create_dir_all(&runs_dir).expect("runs dir");
         let mut cmd = Command::new(bin_dir().join("hippo-launch"));

@@ -434,6 +434,69 @@ fn a_real_colon_by_name_in_training_and_evaluation() {
     assert_eq!(report["reports"][0]["colon"], "vhm");
 }
 
+/// Two launches on one run id (different runs folders) would share one shared-memory namespace
+/// and exchange chunks and weights: the second is refused while the first has live processes,
+/// and the first goes on.
+#[test]
+fn a_run_id_with_live_processes_is_refused() {
+    let _one_at_a_time = serial();
+    let id = unique_run_id("twice");
+    let mut first = LaunchedRun::start(&id, &["--duration-s", "30", "--no-eval"]);
+    // Its processes hold their shared memory once they step: wait for the first progress line.
+    first.wait_line(MIN, "the first progress line", |l| l.contains("env steps"));
+    let mut second = LaunchedRun::start_in(&id, &format!("{id}-b"), &["--no-eval"]);
+    let status = second.wait_exit(MIN);
+    assert!(
+        !status.success(),
+        "a second launch on a live run id was accepted"
+    );
+    let err = second.stderr();
+    assert!(
+        err.contains("is in use") && err.contains("live process"),
+        "{err}"
+    );
+    assert!(
+        !second.dir().exists(),
+        "the refused launch left a run folder"
+    );
+    let status = first.wait_exit(3 * MIN);
+    assert!(
+        status.success(),
+        "the first launch failed: {status}\n{}",
+        first.stderr()
+    );
+}
+
+/// A learner that exits cleanly at `learner.max_updates` ends the run: it is not restarted in a
+/// loop, and the launcher stops the rest in order and exits 0 long before the configured time.
+#[test]
+fn a_learner_that_finishes_ends_the_run() {
+    let _one_at_a_time = serial();
+    let id = unique_run_id("done");
+    let t0 = std::time::Instant::now();
+    let mut run = LaunchedRun::start(
+        &id,
+        &[
+            "--duration-s",
+            "600",
+            "--no-eval",
+            "--set",
+            "learner.max_updates=3",
+        ],
+    );
+    let status = run.wait_exit(5 * MIN);
+    let out = run.stdout().join("\n");
+    assert!(
+        status.success(),
+        "launcher failed: {status}\n{out}\n{}",
+        run.stderr()
+    );
+    assert!(out.contains("learner finished"), "{out}");
+    assert!(!out.contains("restart"), "something was restarted:\n{out}");
+    assert!(t0.elapsed() < std::time::Duration::from_secs(300), "{out}");
+    assert!(out.contains("nothing of the run left in /dev/shm"), "{out}");
+}
+
 /// Pacing under several legal settings (reduced mode, 40 s each): no env work is thrown away
 /// (nothing arrives or is stored too old), both actors are served alike, and the learner finds
 /// a batch ready when it asks. Before lags counted from the published weights, the broadcast

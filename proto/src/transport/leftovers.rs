@@ -58,3 +58,26 @@ pub fn cleanup_dead(run_id: &str) -> Result<u64, TransportError> {
     let t = Transport::new(&run, "cleanup", Default::default(), metrics)?;
     Ok(t.cleanup_dead_nodes())
 }
+
+/// Nodes of run `run_id` that are not known dead: alive, or held by a process whose liveness
+/// this one cannot check (iceoryx2's `Inaccessible`). Another launch on the same run id would
+/// exchange chunks and weights with them.
+pub fn live_nodes(run_id: &str) -> Result<usize, TransportError> {
+    let run = RunConfig {
+        run_id: run_id.to_string(),
+        ..Default::default()
+    };
+    let config = naming::iceoryx_config(&run)?;
+    let mut alive = 0;
+    iceoryx2::node::Node::<super::Ipc>::list(&config, |state| {
+        match state {
+            iceoryx2::node::NodeState::Alive(_) | iceoryx2::node::NodeState::Inaccessible(_) => {
+                alive += 1
+            }
+            iceoryx2::node::NodeState::Dead(_) | iceoryx2::node::NodeState::Undefined(_) => {}
+        }
+        iceoryx2::prelude::CallbackProgression::Continue
+    })
+    .map_err(|e| TransportError::ice("node list", "nodes", e))?;
+    Ok(alive)
+}

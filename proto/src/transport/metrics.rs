@@ -12,6 +12,7 @@ pub struct TransportMetrics {
     rejected: IntCounterVec,
     dead_nodes_cleaned: IntCounter,
     protocol_mismatch: IntCounterVec,
+    receive_deferred: IntCounterVec,
 }
 
 impl TransportMetrics {
@@ -25,6 +26,7 @@ impl TransportMetrics {
         registry.register(Box::new(m.rejected.clone()))?;
         registry.register(Box::new(m.dead_nodes_cleaned.clone()))?;
         registry.register(Box::new(m.protocol_mismatch.clone()))?;
+        registry.register(Box::new(m.receive_deferred.clone()))?;
         Ok(m)
     }
 
@@ -68,6 +70,12 @@ impl TransportMetrics {
                 "Peers of this run found speaking another protocol version.",
                 &["service"],
             )?,
+            receive_deferred: vec(
+                "hippo_transport_receive_deferred_total",
+                "Receives put off because this process held its borrow limit of samples \
+                 (iceoryx2's ExceedsMaxBorrows); the next call takes them.",
+                &["service"],
+            )?,
         })
     }
 
@@ -89,6 +97,9 @@ impl TransportMetrics {
     pub(crate) fn dead_nodes_cleaned(&self, n: u64) {
         self.dead_nodes_cleaned.inc_by(n);
     }
+    pub(crate) fn receive_deferred(&self, service: &str) {
+        self.receive_deferred.with_label_values(&[service]).inc();
+    }
     pub(crate) fn protocol_mismatch(&self, service: &str) {
         self.protocol_mismatch.with_label_values(&[service]).inc();
     }
@@ -103,6 +114,10 @@ impl TransportMetrics {
             .iter()
             .map(|why| self.send_timeouts.with_label_values(&[service, why]).get())
             .sum()
+    }
+    /// Current value of `hippo_transport_receive_deferred_total{service}`.
+    pub fn deferred_count(&self, service: &str) -> u64 {
+        self.receive_deferred.with_label_values(&[service]).get()
     }
     /// Current value of `hippo_transport_sent_total{service}`.
     pub fn sent_count(&self, service: &str) -> u64 {

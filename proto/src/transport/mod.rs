@@ -42,7 +42,7 @@ mod weights;
 
 pub use context::Transport;
 pub use error::TransportError;
-pub use leftovers::{ALWAYS_KEPT_SUFFIX, cleanup_dead, leftovers};
+pub use leftovers::{ALWAYS_KEPT_SUFFIX, cleanup_dead, leftovers, live_nodes};
 pub use message::{Message, Pod, boxed_zeroed};
 pub use metrics::TransportMetrics;
 pub use naming::{event_name, parse_service_name, prefix, service_name};

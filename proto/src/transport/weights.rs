@@ -10,6 +10,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use iceoryx2::port::ReceiveError;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -265,6 +266,14 @@ impl WeightsSubscriber {
             let sample = match self.port.receive() {
                 Ok(Some(s)) => s,
                 Ok(None) => break,
+                // The borrow limit (one sample) is taken: by the newest found in this call, or
+                // by weights the caller still holds. A sample that arrived after the one held
+                // waits in the queue for the next call: never an error (an actor died of it
+                // twice in four 15-minute runs).
+                Err(ReceiveError::ExceedsMaxBorrows) => {
+                    self.inner.metrics.receive_deferred(spec::WEIGHTS.base);
+                    break;
+                }
                 Err(e) => return Err(TransportError::ice("receive", &self.opened.name, e)),
             };
             let header = *sample.user_header();

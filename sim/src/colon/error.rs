@@ -18,6 +18,8 @@ pub enum ColonError {
         line: usize,
         message: String,
     },
+    #[error("{path}: {bytes} bytes, more than the {max} an anatomy file may have")]
+    TooLarge { path: PathBuf, bytes: u64, max: u64 },
     #[error("{path}: unsupported mesh format (expected .vtk, .obj or .stl)")]
     UnsupportedFormat { path: PathBuf },
     #[error("{path}: {what} index {index} out of range (count {count})")]

@@ -98,10 +98,7 @@ fn find_model_json(dir: &Path) -> Result<Option<(PathBuf, Model)>, ColonError> {
         .collect();
     files.sort();
     for f in files {
-        let text = std::fs::read_to_string(&f).map_err(|source| ColonError::Io {
-            path: f.clone(),
-            source,
-        })?;
+        let text = super::mesh_io::read_capped_text(&f)?;
         let model: Model = serde_json::from_str(&text).map_err(|source| ColonError::Json {
             path: f.clone(),
             source,

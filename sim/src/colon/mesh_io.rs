@@ -15,6 +15,40 @@ use super::ColonError;
 /// Millimetres (file units) to metres.
 pub const MM_TO_M: f64 = 1e-3;
 
+/// Largest anatomy file read, bytes (512 MiB: a 10-million-triangle ASCII surface; the bundled
+/// ones are 1-3 MB). A larger file is refused before it is read.
+pub const MAX_FILE_BYTES: u64 = 512 << 20;
+
+/// Reads a whole file, refusing one larger than [`MAX_FILE_BYTES`] before reading it.
+pub(crate) fn read_capped(path: &Path) -> Result<Vec<u8>, ColonError> {
+    let io = |source| ColonError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let len = std::fs::metadata(path).map_err(io)?.len();
+    if len > MAX_FILE_BYTES {
+        return Err(ColonError::TooLarge {
+            path: path.to_path_buf(),
+            bytes: len,
+            max: MAX_FILE_BYTES,
+        });
+    }
+    std::fs::read(path).map_err(io)
+}
+
+/// As [`read_capped`], as UTF-8 text.
+pub(crate) fn read_capped_text(path: &Path) -> Result<String, ColonError> {
+    let bytes = read_capped(path)?;
+    String::from_utf8(bytes).map_err(|e| ColonError::Parse {
+        path: path.to_path_buf(),
+        line: 1 + e.as_bytes()[..e.utf8_error().valid_up_to()]
+            .iter()
+            .filter(|&&b| b == b'\n')
+            .count(),
+        message: "not UTF-8 text".into(),
+    })
+}
+
 /// A triangle surface mesh, metres (open, in pieces or closed).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct SurfaceMesh {
@@ -28,10 +62,7 @@ pub fn load_mesh(path: &Path) -> Result<SurfaceMesh, ColonError> {
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
-    let bytes = std::fs::read(path).map_err(|source| ColonError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let bytes = read_capped(path)?;
     let mesh = match ext.as_str() {
         "vtk" => parse_vtk(path, text(path, &bytes)?)?,
         "obj" => parse_obj(path, text(path, &bytes)?)?,

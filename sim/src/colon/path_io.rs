@@ -52,10 +52,7 @@ struct LandmarkFile {
 }
 
 fn read(path: &Path) -> Result<String, ColonError> {
-    std::fs::read_to_string(path).map_err(|source| ColonError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    super::mesh_io::read_capped_text(path)
 }
 
 /// Load a mid-line path (mm in the file, metres out).
