@@ -123,7 +123,8 @@ pub fn encode(learner: &Learner, config: &CheckpointConfig) -> Result<Vec<u8>, C
     Ok(out)
 }
 
-/// Writes `bytes` to `path` atomically (tmp file, fsync, rename, fsync of the folder).
+/// Writes `bytes` to `path` atomically (owner-only tmp file, fsync, rename, fsync of the
+/// folder); the tmp file is removed on failure.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
     let io = |source| CheckpointError::Io {
         path: path.to_path_buf(),
@@ -134,15 +135,17 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
         _ => PathBuf::from("."),
     };
     std::fs::create_dir_all(&dir).map_err(io)?;
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    let tmp = PathBuf::from(tmp);
-    {
-        let mut f = File::create(&tmp).map_err(io)?;
-        f.write_all(bytes).map_err(io)?;
-        f.sync_all().map_err(io)?;
+    // Owner-only, a unique name, never through a planted link (`private_file`).
+    let (mut f, tmp) = hippo_proto::private_file::create_private_temp(path).map_err(io)?;
+    let written = f
+        .write_all(bytes)
+        .and_then(|()| f.sync_all())
+        .and_then(|()| std::fs::rename(&tmp, path));
+    drop(f);
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io(e));
     }
-    std::fs::rename(&tmp, path).map_err(io)?;
     // Make the rename itself durable.
     File::open(&dir).and_then(|d| d.sync_all()).map_err(io)?;
     Ok(())

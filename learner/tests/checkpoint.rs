@@ -115,10 +115,16 @@ fn round_trip_is_bit_identical() {
     train(&mut l, 0..3);
     let path = tmp("roundtrip");
     checkpoint::save(&path, &l, &c).unwrap();
-    assert!(
-        !path.with_extension("hck.tmp").exists(),
-        "the temporary file is renamed away"
-    );
+    // The temporary was renamed into place: no other file beside it, owner-only.
+    let dir = path.parent().unwrap();
+    let tmps: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".tmp"))
+        .collect();
+    assert!(tmps.is_empty(), "{tmps:?}");
+    use std::os::unix::fs::MetadataExt;
+    assert_eq!(std::fs::metadata(&path).unwrap().mode() & 0o777, 0o600);
     let ck = checkpoint::load(&path).unwrap();
     assert!(ck.check_config(&c, false).unwrap().is_empty());
     let r = ck

@@ -11,6 +11,7 @@
 pub mod config;
 pub mod error;
 pub mod metrics;
+pub mod private_file;
 pub mod transport;
 pub mod wire;
 

@@ -107,12 +107,31 @@ pub fn write<'a>(
     n_records: u64,
     records: impl Iterator<Item = (&'a SlotMeta, &'a StepRecord)>,
 ) -> Result<u64, SnapshotError> {
+    // Owner-only, a unique name, never through a planted link (`private_file`); removed on
+    // any failure.
+    let (file, tmp) = hippo_proto::private_file::create_private_temp(path).map_err(|source| {
+        SnapshotError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    })?;
+    write_into(file, &tmp, path, state, n_records, records).inspect_err(|_| {
+        let _ = std::fs::remove_file(&tmp);
+    })
+}
+
+fn write_into<'a>(
+    file: File,
+    tmp: &Path,
+    path: &Path,
+    state: &SnapshotState,
+    n_records: u64,
+    records: impl Iterator<Item = (&'a SlotMeta, &'a StepRecord)>,
+) -> Result<u64, SnapshotError> {
     let io = |source| SnapshotError::Io {
         path: path.to_path_buf(),
         source,
     };
-    let tmp = tmp_path(path);
-    let file = File::create(&tmp).map_err(io)?;
     let mut w = CrcWriter {
         inner: BufWriter::with_capacity(1 << 20, file),
         crc: crc32fast::Hasher::new(),
@@ -136,7 +155,6 @@ pub fn write<'a>(
         written += 1;
     }
     if written != n_records {
-        let _ = std::fs::remove_file(&tmp);
         return Err(SnapshotError::Corrupt {
             path: path.to_path_buf(),
             what: format!("writer produced {written} records, announced {n_records}"),
@@ -155,7 +173,7 @@ pub fn write<'a>(
     file.write_all(&header).map_err(io)?;
     file.sync_all().map_err(io)?;
     drop(file);
-    std::fs::rename(&tmp, path).map_err(io)?;
+    std::fs::rename(tmp, path).map_err(io)?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty())
         && let Ok(d) = File::open(dir)
     {
@@ -163,15 +181,6 @@ pub fn write<'a>(
         let _ = d.sync_all();
     }
     Ok(HEADER_BYTES + len)
-}
-
-fn tmp_path(path: &Path) -> PathBuf {
-    let mut name = path
-        .file_name()
-        .map(|n| n.to_os_string())
-        .unwrap_or_default();
-    name.push(".tmp");
-    path.with_file_name(name)
 }
 
 struct CrcWriter<W: Write> {

@@ -96,10 +96,15 @@ fn round_trip_keeps_contents_streams_and_limiter() {
     let a = populated(128);
     let bytes = a.write_snapshot(&path).unwrap();
     assert_eq!(bytes, std::fs::metadata(&path).unwrap().len());
-    assert!(
-        !path.with_file_name("replay.snap.tmp").exists(),
-        "the temporary was renamed"
-    );
+    // The temporary was renamed into place: nothing else in the folder, owner-only.
+    let dir = path.parent().unwrap();
+    let names: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(names, [path.file_name().unwrap()], "{names:?}");
+    use std::os::unix::fs::MetadataExt;
+    assert_eq!(std::fs::metadata(&path).unwrap().mode() & 0o777, 0o600);
 
     let b = ReplayServer::with_store(cfg(128), AlgoConfig::default()).unwrap();
     assert_eq!(b.load_snapshot(&path).unwrap(), a.len());
@@ -229,4 +234,19 @@ fn corrupt_truncated_and_foreign_files_are_clear_errors() {
     let busy = populated(128);
     assert!(busy.load_snapshot(&path).is_err());
     assert_eq!(busy.len(), 50);
+}
+
+/// A write that fails half way leaves no temporary file behind (and no snapshot).
+#[test]
+fn a_failed_write_leaves_nothing_behind() {
+    let path = tmp("failed");
+    let state = hippo_replay::snapshot::SnapshotState::default();
+    // Five records announced, none given: refused after the header and state are written.
+    let r = hippo_replay::snapshot::write(&path, &state, 5, std::iter::empty());
+    assert!(matches!(r, Err(SnapshotError::Corrupt { .. })), "{r:?}");
+    let left: Vec<_> = std::fs::read_dir(path.parent().unwrap())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
 }
