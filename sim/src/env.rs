@@ -21,7 +21,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::colon::{Colon, ColonError, Complexity, FamilyComplexity, InsufflationConfig, Segment};
+use crate::colon::{
+    Colon, ColonError, ColonName, Complexity, FamilyComplexity, InsufflationConfig, Segment,
+};
 use crate::endoscope::{Action, ActionError, Endoscope, EndoscopeConfig};
 use crate::metrics::{EpisodeMetrics, MetricsAccumulator, MetricsConfig, StepSample};
 use crate::physics::{
@@ -120,16 +122,7 @@ impl ColonSpec {
 
     /// The spec of a name a user types: `1`, `2`, `3` (presets) or a bundled real colon's name.
     pub fn from_name(name: &str) -> Result<ColonSpec, ColonError> {
-        match name {
-            "1" | "2" | "3" => Ok(ColonSpec::Preset {
-                id: name.as_bytes()[0] - b'0',
-            }),
-            n if crate::colon::bundled(n).is_some() => Ok(ColonSpec::Bundled {
-                name: n.to_string(),
-                insufflation: InsufflationConfig::default(),
-            }),
-            n => Err(ColonError::UnknownColon(n.to_string())),
-        }
+        ColonSpec::from_name_with(name, &InsufflationConfig::default())
     }
 
     /// As `from_name`, a real colon distended with `insufflation` (an evaluation on another
@@ -138,12 +131,12 @@ impl ColonSpec {
         name: &str,
         insufflation: &InsufflationConfig,
     ) -> Result<ColonSpec, ColonError> {
-        Ok(match ColonSpec::from_name(name)? {
-            ColonSpec::Bundled { name, .. } => ColonSpec::Bundled {
-                name,
+        Ok(match crate::colon::parse_name(name)? {
+            ColonName::Preset(id) => ColonSpec::Preset { id },
+            ColonName::Bundled(b) => ColonSpec::Bundled {
+                name: b.name.to_string(),
                 insufflation: insufflation.clone(),
             },
-            other => other,
         })
     }
 

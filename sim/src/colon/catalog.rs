@@ -60,6 +60,27 @@ pub fn colon_names() -> Vec<(String, String)> {
     v
 }
 
+/// What a name a user types stands for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ColonName {
+    /// Preset 1, 2 or 3.
+    Preset(u8),
+    /// A bundled real colon.
+    Bundled(&'static BundledColon),
+}
+
+/// Parses a name from `colon_names`: `1`, `2`, `3` or a bundled real colon's.
+pub fn parse_name(name: &str) -> Result<ColonName, super::ColonError> {
+    match name {
+        "1" => Ok(ColonName::Preset(1)),
+        "2" => Ok(ColonName::Preset(2)),
+        "3" => Ok(ColonName::Preset(3)),
+        n => bundled(n)
+            .map(ColonName::Bundled)
+            .ok_or_else(|| super::ColonError::UnknownColon(n.to_string())),
+    }
+}
+
 /// The bundled colon of a name.
 pub fn bundled(name: &str) -> Option<&'static BundledColon> {
     BUNDLED_COLONS.iter().find(|b| b.name == name)

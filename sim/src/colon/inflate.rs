@@ -510,19 +510,22 @@ fn limit_to_neighbours(pts: &[Point3<f64>], r: &mut [f64], ds: f64, gap: f64, h:
             }
         }
     }
-    // Erode the factors, then average over the same window: each sample ends at or under its
-    // own factor, the samples between the checked ones are covered, and no step is cut into
-    // the wall.
-    let w = h.max(stride);
-    let smooth = moving_average(&moving_min(&factor, w), w);
-    let mut limited = 0;
+    scale_by_factors(r, &factor, h.max(stride))
+}
+
+/// Multiplies `r` by `factor` (each at most 1), eroded then averaged over +-`w` samples: each
+/// sample ends at or under its own factor, the samples between checked ones are covered, and no
+/// step is cut into the wall. Returns the number of samples scaled down.
+fn scale_by_factors(r: &mut [f64], factor: &[f64], w: usize) -> usize {
+    let smooth = moving_average(&moving_min(factor, w), w);
+    let mut scaled = 0;
     for (x, f) in r.iter_mut().zip(smooth) {
         if f < 1.0 {
             *x *= f;
-            limited += 1;
+            scaled += 1;
         }
     }
-    limited
+    scaled
 }
 
 /// Pushes that move overlapping stretches apart: for every pair of samples on the `stride`
@@ -711,10 +714,7 @@ fn narrow_to_curvature(pts: &[Point3<f64>], r: &mut [f64], ds: f64, max_kr: f64,
             factor[k] = max_kr / kr;
         }
     }
-    let smooth = moving_average(&moving_min(&factor, h.max(w)), h.max(w));
-    for (x, f) in r.iter_mut().zip(smooth) {
-        *x *= f.min(1.0);
-    }
+    scale_by_factors(r, &factor, h.max(w));
 }
 
 /// Re-traced samples outside the distended lumen, with how far outside, m: a sample is inside

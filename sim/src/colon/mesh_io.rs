@@ -38,15 +38,7 @@ pub(crate) fn read_capped(path: &Path) -> Result<Vec<u8>, ColonError> {
 
 /// As [`read_capped`], as UTF-8 text.
 pub(crate) fn read_capped_text(path: &Path) -> Result<String, ColonError> {
-    let bytes = read_capped(path)?;
-    String::from_utf8(bytes).map_err(|e| ColonError::Parse {
-        path: path.to_path_buf(),
-        line: 1 + e.as_bytes()[..e.utf8_error().valid_up_to()]
-            .iter()
-            .filter(|&&b| b == b'\n')
-            .count(),
-        message: "not UTF-8 text".into(),
-    })
+    text(path, &read_capped(path)?).map(str::to_owned)
 }
 
 /// A triangle surface mesh, metres (open, in pieces or closed).

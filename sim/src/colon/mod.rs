@@ -31,7 +31,7 @@ use std::sync::Arc;
 
 use nalgebra::{Isometry3, Point3, Rotation3, UnitQuaternion, Vector3};
 
-pub use catalog::{BUNDLED_COLONS, BundledColon, bundled, colon_names};
+pub use catalog::{BUNDLED_COLONS, BundledColon, ColonName, bundled, colon_names, parse_name};
 pub use error::ColonError;
 pub use family::{
     FAMILY_DRAWS, FamilyComplexity, FamilyMember, HELD_OUT_TEXTURE_VARIANTS, family_member,
@@ -177,22 +177,15 @@ impl Colon {
     /// A colon by the name a user types: `1`, `2`, `3` (presets) or a bundled real colon's
     /// name (`colon_names` lists them), real ones insufflated with `cfg`.
     pub fn named(name: &str, cfg: &InsufflationConfig) -> Result<Colon, ColonError> {
-        match name {
-            "1" | "2" | "3" => Colon::preset(name.as_bytes()[0] - b'0'),
-            _ => match bundled(name) {
-                Some(b) => {
-                    let mut c = Colon::gca(&catalog::data_dir().join(b.dir), cfg)?;
-                    c.source = match c.source {
-                        ColonSource::Mesh { insufflation, .. } => ColonSource::Mesh {
-                            name: b.name.to_string(),
-                            insufflation,
-                        },
-                        other => other,
-                    };
-                    Ok(c)
+        match parse_name(name)? {
+            ColonName::Preset(id) => Colon::preset(id),
+            ColonName::Bundled(b) => {
+                let mut c = Colon::gca(&catalog::data_dir().join(b.dir), cfg)?;
+                if let ColonSource::Mesh { name, .. } = &mut c.source {
+                    *name = b.name.to_string();
                 }
-                None => Err(ColonError::UnknownColon(name.to_string())),
-            },
+                Ok(c)
+            }
         }
     }
 
