@@ -10,6 +10,9 @@
 #   ./deploy/run.sh --learning-bench   default training, then the final checkpoint with the policy
 #                                   alone on colons 1 and 3 (deterministic and sampled,
 #                                   --bench-episodes N, default 3); last line is one JSON object
+#   ./deploy/run.sh --variant ppo   one of the paper's variants (Table 3), as its preset in
+#                                   deploy/configs/variants/: ppo, eem, rpa, bcs, eem-rpa, eem-bcs,
+#                                   rpa-bcs, hi-ppo (combines with --ci and --config)
 #   ./deploy/run.sh --set algo.kl=false --duration-s 300    any config value, any launcher flag
 #
 # Ctrl-C stops the run in order (learner checkpoint, actors, replay snapshot) and leaves nothing in

@@ -60,8 +60,7 @@ impl ActorConfig {
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let bad =
-            |key: &'static str, v: String, why| Err(ConfigError::Invalid { key, value: v, why });
+        let bad = |key: &str, v: String, why: &str| Err(ConfigError::invalid(key, v, why));
         if self.envs == 0 || self.envs > 64 {
             return bad("actor.envs", self.envs.to_string(), "must be 1..=64");
         }

@@ -11,7 +11,7 @@ use hippo_actor::eval::{EvalFile, EvalMode};
 use hippo_actor::evaluator::{self, EvaluatorMetrics, EvaluatorSetup};
 use hippo_actor::metrics::ActorMetrics;
 use hippo_actor::{ActorConfig, eval};
-use hippo_proto::config::{self, AlgoConfig, RunConfig};
+use hippo_proto::config::{AlgoConfig, RunConfig, RunFileArgs};
 use hippo_proto::metrics::MetricsServer;
 use hippo_proto::transport::{Transport, TransportMetrics, TransportOptions};
 use hippo_sim::env::{ColonSpec, EnvConfig};
@@ -43,9 +43,9 @@ impl ModeArg {
     about = "hippo actor: envs + policy inference + takeovers -> replay server"
 )]
 struct Cli {
-    /// The run's TOML config (sections [run], [algo], [actor], [sim], [supervisor], [transport]).
-    #[arg(long)]
-    config: Option<PathBuf>,
+    /// The run file (sections [run], [algo], [actor], [sim], [supervisor], [transport] are read).
+    #[command(flatten)]
+    file: RunFileArgs,
     /// This actor's id within the run (0..16).
     #[arg(long, default_value_t = 0)]
     actor_id: u32,
@@ -55,10 +55,10 @@ struct Cli {
     /// Append one JSON line per finished episode here.
     #[arg(long)]
     episode_log: Option<PathBuf>,
-    /// Override [run] run_id.
+    /// Sets run.run_id.
     #[arg(long)]
     run_id: Option<String>,
-    /// Override [actor] envs.
+    /// Sets actor.envs.
     #[arg(long)]
     envs: Option<u32>,
     /// Stop after this many steps per env (tests).
@@ -120,27 +120,28 @@ struct Sections {
 }
 
 fn load(cli: &Cli) -> Result<Sections> {
-    let table = match &cli.config {
-        Some(p) => config::load_table(p)?,
-        None => toml::Table::new(),
-    };
-    let mut s = Sections {
-        run: config::section(&table, "run")?,
-        algo: config::section(&table, "algo")?,
-        actor: config::section(&table, "actor")?,
-        sim: config::section(&table, "sim")?,
-        supervisor: config::section(&table, "supervisor")?,
-        transport: config::section(&table, "transport")?,
-    };
+    let mut file = cli.file.load()?;
     if let Some(r) = &cli.run_id {
-        s.run.run_id = r.clone();
+        file.set_path("run.run_id", toml::Value::String(r.clone()))?;
     }
     if let Some(e) = cli.envs {
-        s.actor.envs = e;
+        file.set_path("actor.envs", toml::Value::Integer(e.into()))?;
     }
+    file.check()?;
+    let s = Sections {
+        run: file.section("run")?,
+        algo: file.section("algo")?,
+        actor: file.section("actor")?,
+        sim: file.section("sim")?,
+        supervisor: file.section("supervisor")?,
+        transport: file.section("transport")?,
+    };
     s.run.validate()?;
     s.algo.validate()?;
     s.actor.validate()?;
+    s.sim.validate()?;
+    s.supervisor.validate()?;
+    s.transport.validate()?;
     Ok(s)
 }
 

@@ -67,13 +67,7 @@ impl Default for LaunchConfig {
 impl LaunchConfig {
     /// Range checks serde cannot express.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let bad = |key: &'static str, value: f64, why| {
-            Err(ConfigError::Invalid {
-                key,
-                value: value.to_string(),
-                why,
-            })
-        };
+        let bad = |key: &str, value: f64, why: &str| Err(ConfigError::invalid(key, value, why));
         if !(self.duration_s >= 0.0 && self.duration_s.is_finite()) {
             return bad("launch.duration_s", self.duration_s, "must be >= 0");
         }
@@ -111,11 +105,11 @@ impl LaunchConfig {
             );
         }
         if hippo_sim::env::ColonSpec::from_name(&self.eval_colon).is_err() {
-            return Err(ConfigError::Invalid {
-                key: "launch.eval_colon",
-                value: self.eval_colon.clone(),
-                why: "a colon name: 1, 2, 3 or a bundled real colon (hippo-sim colons)",
-            });
+            return Err(ConfigError::invalid(
+                "launch.eval_colon",
+                &self.eval_colon,
+                "a colon name: 1, 2, 3 or a bundled real colon (hippo-sim colons)",
+            ));
         }
         if !(self.eval_interval_s >= 0.0 && self.eval_interval_s.is_finite()) {
             return bad(
@@ -159,65 +153,9 @@ fn colon_name<'de, D: serde::Deserializer<'de>>(d: D) -> Result<String, D::Error
     })
 }
 
-/// Applies `key.path=value` overrides (from `--set`) to a TOML table. The value is parsed as a
-/// TOML value when it parses, else taken as a string, so `--set launch.actors=3` and
-/// `--set run.run_id=abc` both work.
-pub fn apply_override(table: &mut toml::Table, spec: &str) -> Result<(), ConfigError> {
-    let (path, raw) = spec.split_once('=').ok_or(ConfigError::Invalid {
-        key: "--set",
-        value: spec.to_string(),
-        why: "expected section.key=value",
-    })?;
-    let keys: Vec<&str> = path.trim().split('.').collect();
-    if keys.len() < 2 || keys.iter().any(|k| k.is_empty()) {
-        return Err(ConfigError::Invalid {
-            key: "--set",
-            value: spec.to_string(),
-            why: "expected section.key=value",
-        });
-    }
-    let value = parse_value(raw.trim());
-    let mut cur = table;
-    for k in &keys[..keys.len() - 1] {
-        let entry = cur
-            .entry(k.to_string())
-            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-        cur = entry.as_table_mut().ok_or(ConfigError::Invalid {
-            key: "--set",
-            value: spec.to_string(),
-            why: "path goes through a non-table value",
-        })?;
-    }
-    cur.insert(keys[keys.len() - 1].to_string(), value);
-    Ok(())
-}
-
-fn parse_value(raw: &str) -> toml::Value {
-    let doc = format!("v = {raw}");
-    match doc.parse::<toml::Table>() {
-        Ok(mut t) => t
-            .remove("v")
-            .unwrap_or_else(|| toml::Value::String(raw.to_string())),
-        Err(_) => toml::Value::String(raw.to_string()),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn overrides_parse_numbers_bools_and_strings() {
-        let mut t = toml::Table::new();
-        apply_override(&mut t, "launch.actors=3").unwrap();
-        apply_override(&mut t, "algo.kl=false").unwrap();
-        apply_override(&mut t, "run.run_id=abc-1").unwrap();
-        assert_eq!(t["launch"]["actors"].as_integer(), Some(3));
-        assert_eq!(t["algo"]["kl"].as_bool(), Some(false));
-        assert_eq!(t["run"]["run_id"].as_str(), Some("abc-1"));
-        assert!(apply_override(&mut t, "noequals").is_err());
-        assert!(apply_override(&mut t, "nosection=1").is_err());
-    }
 
     #[test]
     fn defaults_validate_and_bad_values_do_not() {

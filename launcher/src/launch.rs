@@ -6,10 +6,10 @@ use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
-use hippo_proto::config::{self, ConfigError, RunConfig};
+use hippo_proto::config::{ConfigError, RunConfig, RunFile};
 
 use crate::bench::{self, BenchError, LearningInputs, SeriesPoint};
-use crate::config::{LaunchConfig, apply_override};
+use crate::config::LaunchConfig;
 use crate::plan::{self, ProcSpec, Role, RunClock, RunDir};
 use crate::progress::Snapshot;
 use crate::supervise::{Backoff, Managed, SuperviseError, stop_rank};
@@ -55,7 +55,9 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> LaunchError + '_ {
 /// What the caller asked for on the command line.
 #[derive(Debug, Clone)]
 pub struct LaunchRequest {
-    pub config_path: PathBuf,
+    /// The run files, layered in order (later ones win key by key).
+    pub config_paths: Vec<PathBuf>,
+    /// `section.key=value` overrides, applied after the files.
     pub overrides: Vec<String>,
     pub bin_dir: PathBuf,
     pub resume: Option<PathBuf>,
@@ -90,14 +92,12 @@ pub struct RunOutcome {
 pub fn effective_config(
     req: &LaunchRequest,
 ) -> Result<(toml::Table, LaunchConfig, RunConfig), LaunchError> {
-    let mut table = config::load_table(&req.config_path)?;
-    for o in &req.overrides {
-        apply_override(&mut table, o)?;
-    }
-    let launch: LaunchConfig = config::section(&table, "launch")?;
+    let file = RunFile::load(&req.config_paths, &req.overrides)?;
+    let launch: LaunchConfig = file.section("launch")?;
     launch.validate()?;
-    let run: RunConfig = config::section(&table, "run")?;
+    let run: RunConfig = file.section("run")?;
     run.validate()?;
+    let mut table = file.table().clone();
     anneal_over_the_run(&mut table, &launch);
     Ok((table, launch, run))
 }
@@ -565,7 +565,8 @@ mod tests {
     #[test]
     fn beta_is_anneals_over_the_planned_run_unless_set() {
         // Unset (0): the run's duration.
-        let mut t = config::parse_table("[learner]\nbeta_is_anneal_s = 0.0\n").unwrap();
+        let mut t =
+            hippo_proto::config::parse_table("[learner]\nbeta_is_anneal_s = 0.0\n").unwrap();
         anneal_over_the_run(&mut t, &launch(900.0));
         assert_eq!(t["learner"]["beta_is_anneal_s"].as_float(), Some(900.0));
         // No [learner] section at all: the same.
@@ -573,11 +574,13 @@ mod tests {
         anneal_over_the_run(&mut t, &launch(300.0));
         assert_eq!(t["learner"]["beta_is_anneal_s"].as_float(), Some(300.0));
         // Set by the user: kept.
-        let mut t = config::parse_table("[learner]\nbeta_is_anneal_s = 42.0\n").unwrap();
+        let mut t =
+            hippo_proto::config::parse_table("[learner]\nbeta_is_anneal_s = 42.0\n").unwrap();
         anneal_over_the_run(&mut t, &launch(900.0));
         assert_eq!(t["learner"]["beta_is_anneal_s"].as_float(), Some(42.0));
         // A run without a planned end: nothing to anneal over (the update count form is used).
-        let mut t = config::parse_table("[learner]\nbeta_is_anneal_s = 0.0\n").unwrap();
+        let mut t =
+            hippo_proto::config::parse_table("[learner]\nbeta_is_anneal_s = 0.0\n").unwrap();
         anneal_over_the_run(&mut t, &launch(0.0));
         assert_eq!(t["learner"]["beta_is_anneal_s"].as_float(), Some(0.0));
     }

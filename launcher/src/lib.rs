@@ -22,3 +22,10 @@ pub mod signals;
 pub mod supervise;
 
 pub use config::LaunchConfig;
+
+/// The paper's variants (Table 3: PPO, each component alone, each pair, HI-PPO), each a preset
+/// `deploy/configs/variants/<name>.toml` that sets `[algo]`'s switches, which every process of
+/// the run reads.
+pub const VARIANTS: &[&str] = &[
+    "ppo", "eem", "rpa", "bcs", "eem-rpa", "eem-bcs", "rpa-bcs", "hi-ppo",
+];

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Parser;
 
+use hippo_launch::VARIANTS;
 use hippo_launch::launch::{self, LaunchRequest};
 use hippo_launch::signals;
 
@@ -12,12 +13,17 @@ use hippo_launch::signals;
 #[derive(Debug, Parser)]
 #[command(version, about)]
 struct Cli {
-    /// The run's TOML config.
-    #[arg(long, default_value = "deploy/configs/default.toml")]
-    config: PathBuf,
-    /// Reduced mode for 2 cores and a few minutes (deploy/configs/ci.toml).
+    /// The run's TOML config. Repeatable: later files override earlier ones key by key.
+    /// Default: deploy/configs/default.toml (with --ci: deploy/configs/ci.toml).
+    #[arg(long = "config", value_name = "FILE")]
+    config: Vec<PathBuf>,
+    /// Reduced mode for 2 cores and a few minutes: deploy/configs/ci.toml under any --config.
     #[arg(long)]
     ci: bool,
+    /// One of the paper's variants (Table 3), as its preset deploy/configs/variants/NAME.toml
+    /// over the other files: ppo, eem, rpa, bcs, eem-rpa, eem-bcs, rpa-bcs, hi-ppo.
+    #[arg(long, value_name = "NAME")]
+    variant: Option<String>,
     /// Run for the configured time and print throughput figures as one JSON line at the end.
     #[arg(long)]
     bench: bool,
@@ -59,6 +65,28 @@ struct Cli {
     bin_dir: Option<PathBuf>,
 }
 
+/// The run files in layering order: the base (ci.toml with --ci, else default.toml unless files
+/// are given), the given files, then the variant's preset.
+fn config_files(ci: bool, given: Vec<PathBuf>, variant: Option<&str>) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    if ci {
+        files.push(PathBuf::from("deploy/configs/ci.toml"));
+    } else if given.is_empty() {
+        files.push(PathBuf::from("deploy/configs/default.toml"));
+    }
+    files.extend(given);
+    if let Some(v) = variant {
+        if !VARIANTS.contains(&v) {
+            anyhow::bail!(
+                "unknown --variant {v:?} (the variants are {})",
+                VARIANTS.join(", ")
+            );
+        }
+        files.push(PathBuf::from(format!("deploy/configs/variants/{v}.toml")));
+    }
+    Ok(files)
+}
+
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -67,11 +95,7 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     signals::install().context("installing signal handlers")?;
-    let config_path = if cli.ci {
-        PathBuf::from("deploy/configs/ci.toml")
-    } else {
-        cli.config
-    };
+    let config_paths = config_files(cli.ci, cli.config, cli.variant.as_deref())?;
     let mut overrides = cli.set;
     let run_id = cli.run_id.unwrap_or_else(default_run_id);
     overrides.push(format!("run.run_id=\"{run_id}\""));
@@ -99,7 +123,7 @@ fn main() -> Result<()> {
             .to_path_buf(),
     };
     let req = LaunchRequest {
-        config_path,
+        config_paths,
         overrides,
         bin_dir,
         resume: cli.resume,

@@ -1,7 +1,7 @@
 //! The learner process behind the `hippo-learner` binary: config resolution (file sections +
 //! command-line overrides) and the wiring of transport, metrics, learner and loop.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
 use thiserror::Error;
@@ -11,9 +11,9 @@ use crate::config::{LearnerConfig, LearnerConfigError};
 use crate::learner::Learner;
 use crate::link::{LinkError, TransportReplay, TransportWeights};
 use crate::metrics::LearnerMetrics;
-use crate::model::{DevicePref, set_threads};
+use crate::model::set_threads;
 use crate::trainer::{RunSummary, StopReason, TrainError, Trainer};
-use hippo_proto::config::{self, AlgoConfig, ConfigError, RunConfig};
+use hippo_proto::config::{AlgoConfig, ConfigError, RunConfig, RunFile};
 use hippo_proto::transport::{Transport, TransportMetrics, TransportOptions};
 
 #[derive(Debug, Error)]
@@ -34,26 +34,6 @@ pub enum AppError {
     Metrics(String),
 }
 
-/// Command-line overrides; `None` keeps the file's (or the default) value.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Overrides {
-    pub eem: Option<bool>,
-    pub rpa: Option<bool>,
-    pub bcs: Option<bool>,
-    pub per: Option<bool>,
-    pub kl: Option<bool>,
-    /// All five switches off (applied before the individual ones).
-    pub plain_ppo: bool,
-    pub run_id: Option<String>,
-    pub max_updates: Option<u64>,
-    pub threads: Option<usize>,
-    pub seed: Option<u64>,
-    pub device: Option<DevicePref>,
-    pub checkpoint_path: Option<PathBuf>,
-    pub log_path: Option<PathBuf>,
-    pub metrics_port: Option<u16>,
-}
-
 /// Every section the learner reads, after overrides and validation.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Resolved {
@@ -63,57 +43,16 @@ pub struct Resolved {
     pub transport: TransportOptions,
 }
 
-/// Reads `[run]`, `[algo]`, `[learner]`, `[transport]` from `table` and applies `o`.
-pub fn resolve(table: &toml::Table, o: &Overrides) -> Result<Resolved, AppError> {
-    let mut run: RunConfig = config::section(table, "run")?;
-    let mut algo: AlgoConfig = config::section(table, "algo")?;
-    let mut learner: LearnerConfig = config::section(table, "learner")?;
-    let transport: TransportOptions = config::section(table, "transport")?;
-    if o.plain_ppo {
-        algo.eem = false;
-        algo.rpa = false;
-        algo.bcs = false;
-        algo.per = false;
-        algo.kl = false;
-    }
-    for (slot, v) in [
-        (&mut algo.eem, o.eem),
-        (&mut algo.rpa, o.rpa),
-        (&mut algo.bcs, o.bcs),
-        (&mut algo.per, o.per),
-        (&mut algo.kl, o.kl),
-    ] {
-        if let Some(v) = v {
-            *slot = v;
-        }
-    }
-    if let Some(v) = &o.run_id {
-        run.run_id = v.clone();
-    }
-    if let Some(v) = o.max_updates {
-        learner.max_updates = v;
-    }
-    if let Some(v) = o.threads {
-        learner.threads = v;
-    }
-    if let Some(v) = o.seed {
-        learner.seed = v;
-    }
-    if let Some(v) = o.device {
-        learner.device = v;
-    }
-    if let Some(v) = &o.checkpoint_path {
-        learner.checkpoint_path = v.clone();
-    }
-    if let Some(v) = &o.log_path {
-        learner.log_path = v.clone();
-    }
-    if let Some(v) = o.metrics_port {
-        learner.metrics_port = v;
-    }
+/// Reads `[run]`, `[algo]`, `[learner]`, `[transport]` from the run file and checks them.
+pub fn resolve(file: &RunFile) -> Result<Resolved, AppError> {
+    let run: RunConfig = file.section("run")?;
+    let algo: AlgoConfig = file.section("algo")?;
+    let learner: LearnerConfig = file.section("learner")?;
+    let transport: TransportOptions = file.section("transport")?;
     run.validate()?;
     algo.validate()?;
     learner.validate()?;
+    transport.validate()?;
     Ok(Resolved {
         run,
         algo,
@@ -224,67 +163,40 @@ pub fn run(
 mod tests {
     use super::*;
 
-    fn table(text: &str) -> toml::Table {
-        config::parse_table(text).unwrap()
+    fn file(text: &str) -> RunFile {
+        RunFile::from_text(text).unwrap()
     }
 
     #[test]
     fn defaults_without_a_file() {
-        let r = resolve(&toml::Table::new(), &Overrides::default()).unwrap();
+        let r = resolve(&RunFile::new()).unwrap();
         assert_eq!(r.algo, AlgoConfig::default());
         assert_eq!(r.learner, LearnerConfig::default());
         assert_eq!(r.learner.model.obs_side, hippo_proto::OBS_SIDE);
     }
 
     #[test]
-    fn plain_ppo_then_individual_switches() {
-        let o = Overrides {
-            plain_ppo: true,
-            bcs: Some(true),
-            ..Default::default()
-        };
-        let r = resolve(&toml::Table::new(), &o).unwrap();
-        let a = &r.algo;
-        assert_eq!(
-            (a.eem, a.rpa, a.bcs, a.per, a.kl),
-            (false, false, true, false, false)
-        );
-        // The file's value stands unless a flag says otherwise.
-        let t = table("[algo]\nkl = false\n[learner]\nlr = 0.001\n");
-        let r = resolve(
-            &t,
-            &Overrides {
-                eem: Some(false),
-                ..Default::default()
-            },
-        )
-        .unwrap();
+    fn the_file_then_the_overrides_decide_the_switches() {
+        let mut f = file("[algo]\nkl = false\n[learner]\nlr = 0.001\n");
+        f.set_spec("algo.eem=false").unwrap();
+        let r = resolve(&f).unwrap();
         assert_eq!((r.algo.eem, r.algo.kl, r.algo.bcs), (false, false, true));
         assert_eq!(r.learner.lr, 0.001);
     }
 
     #[test]
     fn unknown_keys_and_bad_values_are_errors() {
-        let e = resolve(
-            &table("[learner]\nlearning_rate = 0.1\n"),
-            &Overrides::default(),
-        );
-        assert!(e.unwrap_err().to_string().contains("learning_rate"));
-        let e = resolve(
-            &table("[learner]\nbatch_size = 300\n"),
-            &Overrides::default(),
-        );
-        assert!(e.unwrap_err().to_string().contains("batch_size"));
-        let e = resolve(
-            &table("[learner.model]\nobs_side = 20\n"),
-            &Overrides::default(),
-        );
-        assert!(e.unwrap_err().to_string().contains("model"));
-        let e = resolve(
-            &table("[learner]\nratio_cap = 1.1\n"),
-            &Overrides::default(),
-        );
-        assert!(e.unwrap_err().to_string().contains("ratio_cap"));
+        for (text, named) in [
+            ("[learner]\nlearning_rate = 0.1\n", "learning_rate"),
+            ("[learner]\nbatch_size = 300\n", "batch_size"),
+            ("[learner.model]\nobs_side = 20\n", "model"),
+            ("[learner]\nratio_cap = 1.1\n", "ratio_cap"),
+            ("[transport]\nsend_deadline_ms = 0\n", "send_deadline_ms"),
+            ("[run]\nmetrics_host = \"0.0.0.0\"\n", "metrics_host"),
+        ] {
+            let e = resolve(&file(text)).unwrap_err().to_string();
+            assert!(e.contains(named), "{text}: {e}");
+        }
     }
 
     #[test]

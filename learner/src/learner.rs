@@ -55,6 +55,9 @@ pub struct UpdateReport {
     pub lag_mean: f64,
     pub lag_max: u64,
     pub human_fraction: f64,
+    /// Smallest prioritized-replay importance weight in the batch: exactly 1 with `algo.per` off
+    /// (uniform sampling), below 1 with it on (where the priorities differ).
+    pub is_weight_min: f64,
     pub batch: usize,
     /// The loss or the gradient norm was NaN / infinite: the parameters were left unchanged, the
     /// version did not move, and `priorities` is empty.
@@ -221,6 +224,7 @@ impl Learner {
             })
             .collect();
         let lag_max = info.lags.iter().copied().max().unwrap_or(0);
+        let is_weight_min = batch.is_weight.min().f_double_value(&[])?;
         // Over the sampled rows: demonstration rows have no lag or key (`BatchInfo::demo`).
         let sampled = info.keys.len();
         let lag_mean = if sampled > 0 {
@@ -245,6 +249,7 @@ impl Learner {
             } else {
                 0.0
             },
+            is_weight_min,
             batch: b,
             skipped: false,
             phases: UpdatePhases {

@@ -1,6 +1,6 @@
 //! hippo-learner: the HI-PPO learner process (a thin shell over `hippo_learner::app`).
 //!
-//! Reads `[run]`, `[algo]`, `[learner]` and `[transport]` from `--config`, applies the flags,
+//! Reads `[run]`, `[algo]`, `[learner]` and `[transport]` from the run file, applies the flags,
 //! then loops: request a batch from the replay server -> update -> send priorities -> broadcast
 //! weights -> checkpoint. SIGTERM / SIGINT: final checkpoint and exit 0.
 
@@ -9,66 +9,35 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Parser;
 
-use hippo_learner::app::{self, Overrides};
-use hippo_learner::model::DevicePref;
-
-/// A pair of `--x` / `--no-x` flags resolves to Some(true) / Some(false) / None.
-fn pair(on: bool, off: bool) -> Option<bool> {
-    match (on, off) {
-        (true, _) => Some(true),
-        (_, true) => Some(false),
-        _ => None,
-    }
-}
+use hippo_learner::app;
+use hippo_proto::config::RunFileArgs;
 
 #[derive(Debug, Parser)]
 #[command(name = "hippo-learner", about = "HI-PPO learner (libtorch)")]
 struct Cli {
-    /// Run config (TOML with [run], [algo], [learner], [transport]); defaults when absent.
-    #[arg(long)]
-    config: Option<PathBuf>,
+    /// The run file ([run], [algo], [learner], [transport] are read; HI-PPO's switches are in
+    /// [algo], shared with the actors and the replay server).
+    #[command(flatten)]
+    file: RunFileArgs,
     /// Continue from this checkpoint.
     #[arg(long)]
     resume: Option<PathBuf>,
     /// Accept a checkpoint written with other (non-architecture) settings, with a warning.
     #[arg(long)]
     allow_config_change: bool,
-    /// Every HI-PPO component off (EEM, RPA, BCS, PER, KL); individual flags apply after.
-    #[arg(long)]
-    plain_ppo: bool,
-    #[arg(long, overrides_with = "no_eem")]
-    eem: bool,
-    #[arg(long, overrides_with = "eem")]
-    no_eem: bool,
-    #[arg(long, overrides_with = "no_rpa")]
-    rpa: bool,
-    #[arg(long, overrides_with = "rpa")]
-    no_rpa: bool,
-    #[arg(long, overrides_with = "no_bcs")]
-    bcs: bool,
-    #[arg(long, overrides_with = "bcs")]
-    no_bcs: bool,
-    #[arg(long, overrides_with = "no_per")]
-    per: bool,
-    #[arg(long, overrides_with = "per")]
-    no_per: bool,
-    #[arg(long, overrides_with = "no_kl")]
-    kl: bool,
-    #[arg(long, overrides_with = "kl")]
-    no_kl: bool,
-    /// Overrides run.run_id.
+    /// Sets run.run_id.
     #[arg(long)]
     run_id: Option<String>,
-    /// Overrides learner.max_updates (total, including updates before a resume).
+    /// Sets learner.max_updates (total, including updates before a resume).
     #[arg(long)]
     max_updates: Option<u64>,
     #[arg(long)]
     threads: Option<usize>,
     #[arg(long)]
     seed: Option<u64>,
-    /// auto, cpu or cuda.
-    #[arg(long, value_parser = parse_device)]
-    device: Option<DevicePref>,
+    /// Sets learner.device: auto, cpu or cuda.
+    #[arg(long)]
+    device: Option<String>,
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Training log (JSON lines).
@@ -82,15 +51,6 @@ struct Cli {
     check: bool,
 }
 
-fn parse_device(s: &str) -> Result<DevicePref, String> {
-    match s {
-        "auto" => Ok(DevicePref::Auto),
-        "cpu" => Ok(DevicePref::Cpu),
-        "cuda" => Ok(DevicePref::Cuda),
-        _ => Err(format!("unknown device {s:?} (auto, cpu, cuda)")),
-    }
-}
-
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -101,27 +61,31 @@ fn main() -> Result<()> {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let cli = Cli::parse();
-    let table = match &cli.config {
-        Some(p) => hippo_proto::config::load_table(p)?,
-        None => toml::Table::new(),
+    let mut file = cli.file.load()?;
+    let path = |p: &Option<PathBuf>| {
+        p.as_ref()
+            .map(|p| toml::Value::String(p.display().to_string()))
     };
-    let o = Overrides {
-        eem: pair(cli.eem, cli.no_eem),
-        rpa: pair(cli.rpa, cli.no_rpa),
-        bcs: pair(cli.bcs, cli.no_bcs),
-        per: pair(cli.per, cli.no_per),
-        kl: pair(cli.kl, cli.no_kl),
-        plain_ppo: cli.plain_ppo,
-        run_id: cli.run_id,
-        max_updates: cli.max_updates,
-        threads: cli.threads,
-        seed: cli.seed,
-        device: cli.device,
-        checkpoint_path: cli.checkpoint,
-        log_path: cli.log,
-        metrics_port: cli.metrics_port,
-    };
-    let resolved = app::resolve(&table, &o)?;
+    let int = |v: Option<u64>| v.map(|v| toml::Value::Integer(v as i64));
+    for (key, v) in [
+        ("run.run_id", cli.run_id.clone().map(toml::Value::String)),
+        ("learner.max_updates", int(cli.max_updates)),
+        ("learner.threads", int(cli.threads.map(|t| t as u64))),
+        ("learner.seed", int(cli.seed)),
+        (
+            "learner.device",
+            cli.device.clone().map(toml::Value::String),
+        ),
+        ("learner.checkpoint_path", path(&cli.checkpoint)),
+        ("learner.log_path", path(&cli.log)),
+        ("learner.metrics_port", int(cli.metrics_port.map(u64::from))),
+    ] {
+        if let Some(v) = v {
+            file.set_path(key, v)?;
+        }
+    }
+    file.check()?;
+    let resolved = app::resolve(&file)?;
     if cli.check {
         if let Some(path) = cli.resume.as_deref() {
             app::build_learner(&resolved, Some(path), cli.allow_config_change)

@@ -136,7 +136,18 @@ fn without_a_replay_it_waits_counts_and_exits_cleanly_on_sigterm() {
     let run_id = format!("lrn-proc-{}", std::process::id());
     let port = free_port();
     let cfg = write_config(&d, &run_id, 32, port);
-    let (mut child, rx) = spawn(&["--config", cfg.to_str().unwrap(), "--plain-ppo", "--bcs"]);
+    let (mut child, rx) = spawn(&[
+        "--config",
+        cfg.to_str().unwrap(),
+        "--set",
+        "algo.eem=false",
+        "--set",
+        "algo.rpa=false",
+        "--set",
+        "algo.per=false",
+        "--set",
+        "algo.kl=false",
+    ]);
     let seen = wait_for(&rx, "learner starting", Duration::from_secs(60));
     let start = seen.last().unwrap();
     assert!(
@@ -175,9 +186,9 @@ fn resume_continues_and_a_mismatched_checkpoint_is_refused_by_name() {
     let cfg_path = write_config(&d, &run_id, 32, 0);
     // The checkpoint the binary will resume: same sections as the file, 0 updates, version 0,
     // but a distinctive counter.
-    let table = hippo_proto::config::load_table(&cfg_path).unwrap();
-    let learner: LearnerConfig = hippo_proto::config::section(&table, "learner").unwrap();
-    let algo: AlgoConfig = hippo_proto::config::section(&table, "algo").unwrap();
+    let file = hippo_proto::config::RunFile::load(&[&cfg_path], &[]).unwrap();
+    let learner: LearnerConfig = file.section("learner").unwrap();
+    let algo: AlgoConfig = file.section("algo").unwrap();
     let mut l = Learner::new(
         &learner.model,
         tch::Device::Cpu,

@@ -3,79 +3,14 @@
 //! A run has one config file (`deploy/configs/*.toml`) with a section per concern: `[run]` and
 //! `[algo]` are defined here because the replay server and the learner must agree on them; every
 //! binary's own section (`[replay]`, `[learner]`, `[actor]`, `[sim]`) is defined in its crate. Each
-//! binary reads the sections it needs with [`section`]; unknown keys inside a section are errors
-//! (a typo must not silently fall back to a default). Every default is documented on its field and
+//! binary reads the sections it needs from the run file ([`RunFile`], from `hippo-config`);
+//! unknown sections and unknown keys inside a section are errors (a typo must not silently fall
+//! back to a default). Every default is documented on its field and
 //! mirrored, with the same value, in `deploy/configs/default.toml` (a test checks they agree).
 
-use std::path::Path;
-
-use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
-/// Errors reading a run config.
-#[derive(Debug, Error)]
-pub enum ConfigError {
-    #[error("cannot read config {path}: {source}")]
-    Read {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("config {path} is not valid TOML: {source}")]
-    Parse {
-        path: String,
-        source: Box<toml::de::Error>,
-    },
-    #[error("config section [{section}]: {message}")]
-    Section { section: String, message: String },
-    #[error("config value {key} = {value}: {why}")]
-    Invalid {
-        key: &'static str,
-        value: String,
-        why: &'static str,
-    },
-}
-
-/// Reads a config file into a TOML table (sections are picked out with [`section`]).
-pub fn load_table(path: &Path) -> Result<toml::Table, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-        path: path.display().to_string(),
-        source,
-    })?;
-    parse_table(&text).map_err(|e| match e {
-        ConfigError::Parse { source, .. } => ConfigError::Parse {
-            path: path.display().to_string(),
-            source,
-        },
-        other => other,
-    })
-}
-
-/// Parses TOML text into a table.
-pub fn parse_table(text: &str) -> Result<toml::Table, ConfigError> {
-    text.parse::<toml::Table>()
-        .map_err(|source| ConfigError::Parse {
-            path: "<text>".into(),
-            source: Box::new(source),
-        })
-}
-
-/// Deserializes section `name` of `table`, or `T::default()` when the section is absent.
-pub fn section<T: DeserializeOwned + Default>(
-    table: &toml::Table,
-    name: &str,
-) -> Result<T, ConfigError> {
-    match table.get(name) {
-        None => Ok(T::default()),
-        Some(v) => v
-            .clone()
-            .try_into()
-            .map_err(|e: toml::de::Error| ConfigError::Section {
-                section: name.into(),
-                message: e.message().to_string(),
-            }),
-    }
-}
+pub use hippo_config::{ConfigError, RunFile, RunFileArgs, check, off, parse_table};
 
 /// `[run]`: identity and plumbing shared by every process of a run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -106,15 +41,14 @@ impl RunConfig {
                 .run_id
                 .chars()
                 .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
-        if ok {
-            Ok(())
-        } else {
-            Err(ConfigError::Invalid {
-                key: "run.run_id",
-                value: self.run_id.clone(),
-                why: "use 1-32 of [A-Za-z0-9_-]",
-            })
+        if !ok {
+            return Err(ConfigError::invalid(
+                "run.run_id",
+                &self.run_id,
+                "use 1-32 of [A-Za-z0-9_-]",
+            ));
         }
+        check::connectable_ip("run.metrics_host", &self.metrics_host)
     }
 }
 
@@ -226,13 +160,7 @@ impl AlgoConfig {
 
     /// Range checks that serde cannot express.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let bad = |key, value: f32, why| {
-            Err(ConfigError::Invalid {
-                key,
-                value: value.to_string(),
-                why,
-            })
-        };
+        let bad = |key, value: f32, why| Err(ConfigError::invalid(key, value, why));
         if !(0.0..=1.0).contains(&self.gamma) {
             return bad("algo.gamma", self.gamma, "must be in [0, 1]");
         }
@@ -254,11 +182,7 @@ impl AlgoConfig {
             );
         }
         if self.n_step == 0 {
-            return Err(ConfigError::Invalid {
-                key: "algo.n_step",
-                value: "0".into(),
-                why: "must be >= 1",
-            });
+            return Err(ConfigError::invalid("algo.n_step", 0, "must be >= 1"));
         }
         Ok(())
     }

@@ -3,54 +3,35 @@
 use std::path::PathBuf;
 
 use clap::Parser;
-use hippo_proto::config::{AlgoConfig, ConfigError, RunConfig, load_table, section};
+use hippo_proto::config::{AlgoConfig, ConfigError, RunConfig, RunFile, RunFileArgs};
 use hippo_proto::transport::TransportOptions;
 
 use crate::config::ReplayConfig;
 
-/// Flags override the config file, which overrides the defaults.
+/// The run file (`--config`, `--set`), then these shorthands, which set the same keys.
 #[derive(Parser, Debug, Clone, Default)]
 #[command(name = "hippo-replay", about = "hippo's prioritized replay server")]
 pub struct Args {
-    /// Run config (TOML with [run], [algo], [replay], [transport]); defaults when absent.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Override run.run_id.
+    #[command(flatten)]
+    pub file: RunFileArgs,
+    /// Sets run.run_id.
     #[arg(long)]
     pub run_id: Option<String>,
     /// Snapshot file: loaded at start when present, written on shutdown (replay.snapshot_path).
     #[arg(long)]
     pub snapshot: Option<PathBuf>,
-    /// Override replay.capacity_transitions.
+    /// Sets replay.capacity_transitions.
     #[arg(long)]
     pub capacity: Option<usize>,
-    /// Override replay.min_size_to_sample.
+    /// Sets replay.min_size_to_sample.
     #[arg(long)]
     pub min_size: Option<usize>,
-    /// Override replay.samples_per_insert (0 disables the ratio).
+    /// Sets replay.samples_per_insert (0 disables the ratio).
     #[arg(long)]
     pub samples_per_insert: Option<f64>,
-    /// Override replay.rate_tolerance_samples.
-    #[arg(long)]
-    pub rate_tolerance: Option<f64>,
-    /// Override replay.sample_timeout_s.
-    #[arg(long)]
-    pub sample_timeout_s: Option<f64>,
-    /// Override replay.insert_timeout_s.
-    #[arg(long)]
-    pub insert_timeout_s: Option<f64>,
-    /// Override replay.metrics_port (0 disables the endpoint).
+    /// Sets replay.metrics_port (0 disables the endpoint).
     #[arg(long)]
     pub metrics_port: Option<u16>,
-    /// Override replay.seed.
-    #[arg(long)]
-    pub seed: Option<u64>,
-    /// Override algo.max_policy_lag.
-    #[arg(long)]
-    pub max_policy_lag: Option<u64>,
-    /// Override algo.per (prioritized sampling on / off).
-    #[arg(long)]
-    pub per: Option<bool>,
     /// Check the config, the memory budget and the snapshot file, then exit (starts nothing).
     #[arg(long)]
     pub check: bool,
@@ -66,57 +47,49 @@ pub struct Resolved {
 }
 
 impl Args {
-    /// Reads the config file (if any) and applies the flags on top.
+    /// Reads the run file and applies the flags on top.
     pub fn resolve(&self) -> Result<Resolved, ConfigError> {
-        let table = match &self.config {
-            Some(p) => load_table(p)?,
-            None => toml::Table::new(),
-        };
-        self.resolve_table(&table)
+        self.resolve_file(self.file.load()?)
     }
 
-    /// [`resolve`](Self::resolve) from an already parsed table.
-    pub fn resolve_table(&self, table: &toml::Table) -> Result<Resolved, ConfigError> {
-        let mut run: RunConfig = section(table, "run")?;
-        let mut algo: AlgoConfig = section(table, "algo")?;
-        let mut replay: ReplayConfig = section(table, "replay")?;
-        let transport: TransportOptions = section(table, "transport")?;
-        if let Some(v) = &self.run_id {
-            run.run_id = v.clone();
-        }
-        if let Some(v) = &self.snapshot {
-            replay.snapshot_path = Some(v.clone());
-        }
-        let set = |slot: &mut usize, v: Option<usize>| {
+    /// [`resolve`](Self::resolve) from an already loaded run file.
+    pub fn resolve_file(&self, mut file: RunFile) -> Result<Resolved, ConfigError> {
+        let int = |v: usize| toml::Value::Integer(v as i64);
+        let sets = [
+            ("run.run_id", self.run_id.clone().map(toml::Value::String)),
+            (
+                "replay.snapshot_path",
+                self.snapshot
+                    .as_ref()
+                    .map(|p| toml::Value::String(p.display().to_string())),
+            ),
+            ("replay.capacity_transitions", self.capacity.map(int)),
+            ("replay.min_size_to_sample", self.min_size.map(int)),
+            (
+                "replay.samples_per_insert",
+                self.samples_per_insert.map(toml::Value::Float),
+            ),
+            (
+                "replay.metrics_port",
+                self.metrics_port.map(|p| toml::Value::Integer(p.into())),
+            ),
+        ];
+        for (key, v) in sets {
             if let Some(v) = v {
-                *slot = v;
+                file.set_path(key, v)?;
             }
-        };
-        set(&mut replay.capacity_transitions, self.capacity);
-        set(&mut replay.min_size_to_sample, self.min_size);
-        let setf = |slot: &mut f64, v: Option<f64>| {
-            if let Some(v) = v {
-                *slot = v;
-            }
-        };
-        setf(&mut replay.samples_per_insert, self.samples_per_insert);
-        setf(&mut replay.rate_tolerance_samples, self.rate_tolerance);
-        setf(&mut replay.sample_timeout_s, self.sample_timeout_s);
-        setf(&mut replay.insert_timeout_s, self.insert_timeout_s);
-        if let Some(v) = self.metrics_port {
-            replay.metrics_port = v;
         }
-        if let Some(v) = self.seed {
-            replay.seed = v;
-        }
-        if let Some(v) = self.max_policy_lag {
-            algo.max_policy_lag = v;
-        }
-        if let Some(v) = self.per {
-            algo.per = v;
-        }
+        file.check()?;
+        let run: RunConfig = file.section("run")?;
+        let algo: AlgoConfig = file.section("algo")?;
+        let replay: ReplayConfig = file.section("replay")?;
+        let transport: TransportOptions = file.section("transport")?;
         run.validate()?;
         algo.validate()?;
+        replay
+            .validate()
+            .map_err(|e| ConfigError::invalid(format!("replay.{}", e.key), e.value, e.why))?;
+        transport.validate()?;
         Ok(Resolved {
             run,
             algo,
@@ -132,7 +105,7 @@ mod tests {
 
     #[test]
     fn flags_override_file_which_overrides_defaults() {
-        let table = hippo_proto::config::parse_table(
+        let file = RunFile::from_text(
             "[run]\nrun_id = \"t1\"\n[replay]\ncapacity_transitions = 100\nseed = 5\n[algo]\nper = false\n",
         )
         .unwrap();
@@ -141,7 +114,7 @@ mod tests {
             snapshot: Some("/x/s.bin".into()),
             ..Args::default()
         };
-        let r = args.resolve_table(&table).unwrap();
+        let r = args.resolve_file(file).unwrap();
         assert_eq!(r.run.run_id, "t1");
         assert_eq!(r.replay.capacity_transitions, 200);
         assert_eq!(r.replay.seed, 5);
@@ -155,8 +128,8 @@ mod tests {
 
     #[test]
     fn a_typo_in_the_replay_section_is_an_error() {
-        let table = hippo_proto::config::parse_table("[replay]\ncapacity = 100\n").unwrap();
-        let e = Args::default().resolve_table(&table).unwrap_err();
+        let file = RunFile::from_text("[replay]\ncapacity = 100\n").unwrap();
+        let e = Args::default().resolve_file(file).unwrap_err();
         assert!(e.to_string().contains("replay"), "{e}");
     }
 }

@@ -1,7 +1,7 @@
 //! `[replay]`: the replay server's own section of the run config.
 //!
 //! The shared `[run]` and `[algo]` sections come from `hippo_proto::config`; the binary reads all
-//! three with `hippo_proto::config::section` and applies its flags on top.
+//! three from the run file (`hippo_proto::config::RunFile`) and applies its flags on top.
 
 use std::path::PathBuf;
 
@@ -57,7 +57,9 @@ pub struct ReplayConfig {
     /// TCP port of the Prometheus `/metrics` endpoint on `run.metrics_host`; 0 disables it.
     /// Default 9102.
     pub metrics_port: u16,
-    /// Snapshot file written on shutdown and loaded at start when present; none by default.
+    /// Snapshot file written on shutdown and loaded at start when present; `"off"`: none.
+    /// Default `"off"` (the launcher passes the run folder's `replay.snapshot`).
+    #[serde(with = "hippo_proto::config::off")]
     pub snapshot_path: Option<PathBuf>,
     /// Actor incarnations tracked for duplicate / gap counting; the least recently seen is
     /// forgotten beyond this (its later chunks count as a new incarnation). Default 4096.

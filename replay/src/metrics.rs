@@ -14,6 +14,7 @@ pub struct Metrics {
     pub received_chunks: IntCounter,
     pub inserted_chunks: IntCounter,
     pub inserted_transitions: IntCounter,
+    pub rpa_penalized_steps: IntCounter,
     pub sampled_transitions: IntCounter,
     /// Sample requests by outcome: ok, rate_limited, bad_request.
     pub batches: IntCounterVec,
@@ -76,6 +77,10 @@ impl Metrics {
             inserted_transitions: counter(
                 "hippo_replay_inserted_transitions_total",
                 "Transitions stored",
+            )?,
+            rpa_penalized_steps: counter(
+                "hippo_replay_rpa_penalized_steps_total",
+                "Stored steps whose reward carries the RPA penalty (intervention or shadow onsets)",
             )?,
             sampled_transitions: counter(
                 "hippo_replay_sampled_transitions_total",

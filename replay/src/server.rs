@@ -94,6 +94,8 @@ pub struct Counts {
     pub received_chunks: u64,
     pub stored_chunks: u64,
     pub stored_transitions: u64,
+    /// Stored steps whose reward carries the RPA penalty (0 with `algo.rpa` off).
+    pub rpa_penalized_steps: u64,
     /// Stored chunks of 16 steps (full length T) and of fewer (an episode's last chunk): with
     /// chunks spanning versions, short ones are at most one per episode.
     pub full_length_chunks: u64,
@@ -419,6 +421,13 @@ impl ReplayServer {
             inner.counts.multi_version_chunks += 1;
         }
         inner.counts.stored_transitions += n as u64;
+        // RPA acts here, in the replay server: the penalty goes into r' before the targets.
+        let penalized = steps
+            .iter()
+            .filter(|s| rpa_reward(s, &self.algo) != s.reward as f64)
+            .count() as u64;
+        inner.counts.rpa_penalized_steps += penalized;
+        self.metrics.rpa_penalized_steps.inc_by(penalized);
         inner.counts.evicted_fifo += report.fifo_evicted as u64;
         if report.fifo_evicted > 0 {
             self.limiter.forgive_evicted(&mut inner.limit);

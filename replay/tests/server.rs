@@ -494,3 +494,20 @@ fn a_store_larger_than_the_machine_is_refused() {
         Ok(_) => panic!("a 4.9 TB store was accepted"),
     }
 }
+
+#[test]
+fn rpa_penalties_are_counted_where_they_are_charged() {
+    // testkit's chunk marks steps 0, 3, 6, 9, 12 and 15 as intervention onsets: 6 of 16.
+    for (rpa, want) in [(true, 6), (false, 0)] {
+        let algo = AlgoConfig {
+            rpa,
+            ..AlgoConfig::default()
+        };
+        let s = ReplayServer::new(cfg(64), algo).unwrap();
+        s.insert(&chunk(id(0, 0), 16, 0)).unwrap();
+        assert_eq!(s.counts().rpa_penalized_steps, want, "rpa = {rpa}");
+        let text = s.metrics().render();
+        let line = format!("hippo_replay_rpa_penalized_steps_total {want}");
+        assert!(text.contains(&line), "rpa = {rpa}: no {line:?}");
+    }
+}

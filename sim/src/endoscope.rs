@@ -124,7 +124,7 @@ impl Action {
 
 /// Kinematic constants of the endoscope.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct EndoscopeConfig {
     /// Translation speed at |v| = 1, m/s. Default 0.010 (the paper's 10 mm/s).
     pub speed_m_per_s: f64,

@@ -37,7 +37,7 @@ use crate::wall_cue;
 
 /// Which colon an env drives through.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ColonSpec {
     /// Preset 1 (simple, training), 2 (complex, training) or 3 (complex, test only).
     Preset {
@@ -163,7 +163,7 @@ impl ColonSpec {
 
 /// Everything an env needs. Every default is documented on its field's type.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct EnvConfig {
     /// The colon. Default preset 1.
     pub colon: ColonSpec,
@@ -187,7 +187,7 @@ pub struct EnvConfig {
 
 /// Randomisation of the start pose by the reset seed.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct StartConfig {
     /// Largest lateral offset from the axis at reset, m. Default 0.002.
     pub max_offset_m: f64,

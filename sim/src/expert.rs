@@ -23,7 +23,7 @@ use crate::metrics::EpisodeMetrics;
 
 /// Expert gains.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct ExpertConfig {
     /// Look-ahead distance along the centreline, m. Default 0.02.
     pub lookahead_m: f64,

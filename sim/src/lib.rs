@@ -18,6 +18,7 @@ pub mod physics;
 pub mod reward;
 pub mod safety;
 pub mod supervisor;
+mod validate;
 pub mod vecenv;
 
 // The task API most callers need.

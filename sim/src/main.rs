@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
+use hippo_config::RunFileArgs;
 use hippo_sim::colon::{
     Colon, FamilyComplexity, Segment, TEXTURE_VARIANTS, colon_names, texture_variant,
 };
@@ -15,15 +16,17 @@ use hippo_sim::expert::{Expert, ExpertConfig, run_episode};
 use hippo_sim::metrics::EpisodeMetrics;
 use hippo_sim::physics::{Physics, Wall};
 use hippo_sim::render::{Frame, Renderer};
+use hippo_sim::supervisor::SupervisorConfig;
 use hippo_sim::vecenv::VecEnv;
 use nalgebra::{Isometry3, Point3};
 
 #[derive(Parser, Debug)]
 #[command(name = "hippo-sim", about = "HI-PPO colon simulator")]
 struct Cli {
-    /// TOML file with an `EnvConfig` (defaults otherwise; `--colon` overrides its colon).
-    #[arg(long, global = true)]
-    config: Option<PathBuf>,
+    /// The run file: `[sim]` and `[supervisor.expert]` are read (defaults otherwise; `--colon`
+    /// overrides `sim.colon`).
+    #[command(flatten)]
+    file: RunFileArgs,
     #[command(subcommand)]
     cmd: Cmd,
 }
@@ -94,19 +97,25 @@ fn colon_spec(name: &str) -> Result<ColonSpec> {
     ColonSpec::from_name(name).with_context(|| format!("--colon {name}"))
 }
 
-fn load_config(path: &Option<PathBuf>, colon: &Option<String>) -> Result<EnvConfig> {
-    let mut cfg = match path {
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?
-        }
-        None => EnvConfig::default(),
-    };
+/// What the subcommands read from the run file.
+struct Loaded {
+    env: EnvConfig,
+    expert: ExpertConfig,
+}
+
+fn load_config(file: &RunFileArgs, colon: &Option<String>) -> Result<Loaded> {
+    let file = file.load()?;
+    let mut env: EnvConfig = file.section("sim")?;
+    let supervisor: SupervisorConfig = file.section("supervisor")?;
     if let Some(c) = colon {
-        cfg.colon = colon_spec(c)?;
+        env.colon = colon_spec(c)?;
     }
-    Ok(cfg)
+    env.validate()?;
+    supervisor.validate()?;
+    Ok(Loaded {
+        env,
+        expert: supervisor.expert,
+    })
 }
 
 fn main() -> Result<()> {
@@ -122,15 +131,9 @@ fn main() -> Result<()> {
             frames,
             every,
             seed,
-        } => render(
-            load_config(&cli.config, colon)?,
-            out,
-            *frames,
-            *every,
-            *seed,
-        ),
-        Cmd::Expert { colon, seed, csv } => expert(load_config(&cli.config, colon)?, *seed, csv),
-        Cmd::Colons { report } => colons(*report, &load_config(&cli.config, &None)?),
+        } => render(&load_config(&cli.file, colon)?, out, *frames, *every, *seed),
+        Cmd::Expert { colon, seed, csv } => expert(&load_config(&cli.file, colon)?, *seed, csv),
+        Cmd::Colons { report } => colons(*report, &load_config(&cli.file, &None)?.env),
         Cmd::Bench {
             colon,
             steps,
@@ -138,17 +141,17 @@ fn main() -> Result<()> {
             envs,
             family_resets,
         } => {
-            let cfg = load_config(&cli.config, colon)?;
-            let family = family_bench(&cfg, *family_resets)?;
+            let cfg = load_config(&cli.file, colon)?;
+            let family = family_bench(&cfg.env, *family_resets)?;
             bench(cfg, *steps, *vec_steps, *envs, family)
         }
     }
 }
 
-fn render(cfg: EnvConfig, out: &PathBuf, frames: usize, every: usize, seed: u64) -> Result<()> {
+fn render(cfg: &Loaded, out: &PathBuf, frames: usize, every: usize, seed: u64) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let mut env = Env::new(cfg)?;
-    let expert = Expert::new(ExpertConfig::default());
+    let mut env = Env::new(cfg.env.clone())?;
+    let expert = Expert::new(cfg.expert.clone());
     env.reset(seed);
     let mut written = 0;
     let mut step = 0usize;
@@ -183,8 +186,8 @@ fn render(cfg: EnvConfig, out: &PathBuf, frames: usize, every: usize, seed: u64)
     Ok(())
 }
 
-fn expert(cfg: EnvConfig, seed: u64, csv: &Option<PathBuf>) -> Result<()> {
-    let mut env = Env::new(cfg)?;
+fn expert(cfg: &Loaded, seed: u64, csv: &Option<PathBuf>) -> Result<()> {
+    let mut env = Env::new(cfg.env.clone())?;
     let name = env.colon().name();
     let length = env.colon().length_m();
     let mut writer = match csv {
@@ -198,7 +201,7 @@ fn expert(cfg: EnvConfig, seed: u64, csv: &Option<PathBuf>) -> Result<()> {
         None => None,
     };
     let mut rows = Ok(());
-    let expert = Expert::new(ExpertConfig::default());
+    let expert = Expert::new(cfg.expert.clone());
     let t0 = Instant::now();
     let m = run_episode(&mut env, &expert, seed, |s| {
         if let Some(w) = writer.as_mut()
@@ -373,7 +376,7 @@ fn family_bench(cfg: &EnvConfig, resets: usize) -> Result<Option<serde_json::Val
 }
 
 fn bench(
-    cfg: EnvConfig,
+    Loaded { env: cfg, expert }: Loaded,
     steps: usize,
     vec_steps: usize,
     envs: Option<usize>,
@@ -382,7 +385,7 @@ fn bench(
     if steps == 0 {
         bail!("--steps must be positive");
     }
-    let expert = Expert::new(ExpertConfig::default());
+    let expert = Expert::new(expert);
     // Single thread: the expert drives, only `env.step` is timed.
     let mut env = Env::new(cfg.clone())?;
     let colon_name = env.colon().name();

@@ -30,7 +30,7 @@ pub const SEGMENTS: usize = 6;
 
 /// Constants of the metrics.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct MetricsConfig {
     /// Distance-violation threshold D on the tip clearance, m. Default 0.005 (paper: 5 mm).
     pub violation_distance_m: f64,

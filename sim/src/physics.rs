@@ -40,7 +40,7 @@ use crate::colon::Colon;
 
 /// Contact and tissue constants.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct PhysicsConfig {
     /// Radius of the tip ball, m. Default 0.006 (12 mm endoscope).
     pub tip_radius_m: f64,

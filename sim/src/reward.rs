@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 /// Reward and termination constants.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
     /// Normalisation of the pixel distance, px. Default 64 (half the image width, paper).
     pub d_max_px: f32,
@@ -41,8 +41,9 @@ pub struct RewardConfig {
     /// 1,440-1,560 steps on presets 1-3 and the real mesh).
     pub max_episode_steps: u32,
     /// Optional perforation limit: a contact force above this terminates the episode, N.
-    /// Default `None` (off). The tip is never pushed deeper than the physics' penetration bound,
+    /// Default `"off"`. The tip is never pushed deeper than the physics' penetration bound,
     /// so the force cannot exceed `stiffness × max_penetration` anyway.
+    #[serde(with = "hippo_config::off")]
     pub perforation_force_n: Option<f64>,
     /// Reward units paid for a full traversal from the start arc length to the centreline's end,
     /// paid per step for newly reached arc length (see [`progress_reward`]). Default 600.0: with
@@ -85,10 +86,11 @@ pub struct RewardConfig {
     /// false (see ARCHITECTURE.md, "Reward": the paper's reward gives no reason to advance).
     pub paper: bool,
     /// Cut the episode (truncation, as the time limit) after this many steps in which the
-    /// largest arc length reached did not grow by `stall_progress_m`; `None` = never. A tip
+    /// largest arc length reached did not grow by `stall_progress_m`; `"off"`: never. A tip
     /// stuck against the wall used to spend the rest of its 6,000 steps there: four expert
     /// traversals' worth of identical data and sim time. Default 600 (60 s; the expert never
     /// needs more than a few dozen steps without progress).
+    #[serde(with = "hippo_config::off")]
     pub stall_steps: Option<u32>,
     /// Progress that resets the stall clock, m. Default 0.005.
     pub stall_progress_m: f64,

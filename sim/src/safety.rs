@@ -59,7 +59,7 @@ impl FreezeMode {
 
 /// Constants of the override.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct SafetyConfig {
     /// Apply the override at all. Default true.
     pub enabled: bool,

@@ -79,17 +79,19 @@ impl Supervisor for NoSupervisor {
 
 /// Triggers, hand-back rule, budget and schedule of the scripted supervisor.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct SupervisorConfig {
     /// Stuck: the best arc length did not improve by `stuck_progress_m` for this many steps.
     /// Default 100 (10 s).
     pub stuck_steps: u32,
     /// Progress that counts as "not stuck", m. Default 0.005.
     pub stuck_progress_m: f64,
-    /// Take over when the clearance falls below this (D), m; `None` disables. Default 0.005.
+    /// Take over when the clearance falls below this (D), m; `"off"` disables. Default 0.005.
+    #[serde(with = "hippo_config::off")]
     pub violation_distance_m: Option<f64>,
-    /// Take over after this many consecutive lost-target steps; `None` disables. Default 10
+    /// Take over after this many consecutive lost-target steps; `"off"` disables. Default 10
     /// (1 s: before the safety override's 5 s retraction).
+    #[serde(with = "hippo_config::off")]
     pub lost_steps: Option<u32>,
     /// Take over on a collision (contact onset). Default true.
     pub on_collision: bool,
@@ -97,14 +99,17 @@ pub struct SupervisorConfig {
     pub min_takeover_steps: u32,
     /// ... and at most this many, safe or not. Default 200.
     pub max_takeover_steps: u32,
-    /// Total intervened steps over the supervisor's life; `None` = unlimited. Default 50,000.
+    /// Total intervened steps over the supervisor's life; `"off"`: unlimited. Default 50,000.
     /// (A caller that splits `run_budget_steps` over its envs sets this to each env's share.)
     /// Once spent the supervisor stops acting; its shadow keeps counting.
+    #[serde(with = "hippo_config::off")]
     pub budget_steps: Option<u64>,
-    /// Active only during the first this many env steps it sees; `None` = always. Default
-    /// `None` (the learner's schedule decides; the paper intervened only early in training).
+    /// Active only during the first this many env steps it sees; `"off"`: always. Default
+    /// `"off"` (the learner's schedule decides; the paper intervened only early in training).
+    #[serde(with = "hippo_config::off")]
     pub active_env_steps: Option<u64>,
-    /// Active only during the first this many episodes; `None` = always. Default `None`.
+    /// Active only during the first this many episodes; `"off"`: always. Default `"off"`.
+    #[serde(with = "hippo_config::off")]
     pub active_episodes: Option<u64>,
     /// The stand-in human's policy.
     pub expert: ExpertConfig,
@@ -125,8 +130,9 @@ pub struct SupervisorConfig {
     /// early in training).
     pub decay_end_fraction: f64,
     /// Run-wide cap of intervened steps, split evenly by the caller over all envs of the run (each
-    /// env's share becomes its supervisor's `budget_steps`); `None` = no run-wide cap. Default
-    /// `Some(200_000)`.
+    /// env's share becomes its supervisor's `budget_steps`); `"off"`: no run-wide cap. Default
+    /// 200,000.
+    #[serde(with = "hippo_config::off")]
     pub run_budget_steps: Option<u64>,
 }
 

@@ -31,7 +31,7 @@ pub const TARGET_DIM: usize = 4;
 
 /// Target detection settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct TargetConfig {
     /// Pixels deeper than this form the "far part" of the depth map, m. Default 0.025 m.
     pub far_depth_m: f32,

@@ -564,3 +564,86 @@ fn pacing_keeps_both_sides_busy_under_several_settings() {
         }
     }
 }
+
+/// The paper's switches act where they are implemented, across processes: one launch with
+/// `--variant ppo` (all off) and one with `--variant hi-ppo` (all on), 40 s each. EEM is the
+/// actors' (takeovers), RPA the replay server's (penalized rewards at insert), PER the replay
+/// server's sampling seen in the learner's importance weights, BCS and KL the learner's loss.
+/// Before, `hippo-learner --no-eem` changed a log line and nothing the actors did.
+#[test]
+fn each_paper_switch_acts_in_the_process_that_owns_it() {
+    let _one_at_a_time = serial();
+    for (variant, on) in [("ppo", false), ("hi-ppo", true)] {
+        let id = unique_run_id(variant);
+        let mut run = LaunchedRun::start(
+            &id,
+            &["--variant", variant, "--duration-s", "40", "--no-eval"],
+        );
+        let status = run.wait_exit(3 * MIN);
+        assert!(
+            status.success(),
+            "{variant}: launcher failed: {status}\n{}\n{}",
+            run.stdout().join("\n"),
+            run.stderr()
+        );
+        let effective = std::fs::read_to_string(run.dir().join("config.toml")).expect("config");
+        let algo: Value = toml::from_str::<toml::Table>(&effective)
+            .ok()
+            .and_then(|t| serde_json::to_value(&t["algo"]).ok())
+            .expect("[algo] in the effective config");
+        assert_eq!(algo["eem"], Value::Bool(on), "{variant}: {algo}");
+
+        // EEM, in the actors.
+        let progress = std::fs::read_to_string(run.dir().join("progress.jsonl")).expect("progress");
+        let interventions: f64 = progress
+            .lines()
+            .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+            .filter_map(|v| v["intervention_rate"].as_f64())
+            .sum();
+        assert_eq!(
+            interventions > 0.0,
+            on,
+            "{variant}: interventions {interventions}"
+        );
+
+        // RPA, in the replay server.
+        let replay = run.summary_of("replay");
+        let penalized = num(&replay["counts"], "rpa_penalized_steps");
+        assert_eq!(
+            penalized > 0.0,
+            on,
+            "{variant}: {penalized} penalized steps"
+        );
+
+        // PER, BCS and KL, in the learner's batches and loss.
+        let log = std::fs::read_to_string(run.dir().join("train.jsonl")).expect("train log");
+        let lines: Vec<Value> = log
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("train.jsonl line"))
+            .collect();
+        assert!(lines.len() >= 5, "{variant}: {} updates", lines.len());
+        let any = |key: &str, pred: &dyn Fn(f64) -> bool| lines.iter().any(|v| pred(num(v, key)));
+        let all = |key: &str, pred: &dyn Fn(f64) -> bool| lines.iter().all(|v| pred(num(v, key)));
+        if on {
+            assert!(
+                any("is_weight_min", &|w| w < 1.0),
+                "{variant}: PER weights all 1"
+            );
+            assert!(
+                any("bcs_similarity", &|x| x != 0.0),
+                "{variant}: no BCS term"
+            );
+            assert!(any("kl_imitation", &|x| x != 0.0), "{variant}: no KL term");
+        } else {
+            assert!(
+                all("is_weight_min", &|w| w == 1.0),
+                "{variant}: non-uniform weights"
+            );
+            assert!(
+                all("bcs_similarity", &|x| x == 0.0),
+                "{variant}: a BCS term"
+            );
+            assert!(all("kl_imitation", &|x| x == 0.0), "{variant}: a KL term");
+        }
+    }
+}

@@ -35,6 +35,26 @@ impl Default for TransportOptions {
 }
 
 impl TransportOptions {
+    /// Range checks: no zero deadline or interval (a send that never waits fails at once, a
+    /// maintenance interval of 0 runs it on every call), and spinning bounded by 10 ms.
+    pub fn validate(&self) -> Result<(), hippo_config::ConfigError> {
+        use hippo_config::check::at_least;
+        at_least("transport.send_deadline_ms", self.send_deadline_ms, 1)?;
+        at_least(
+            "transport.maintenance_interval_ms",
+            self.maintenance_interval_ms,
+            1,
+        )?;
+        if self.receive_spin_us > 10_000 {
+            return Err(hippo_config::ConfigError::invalid(
+                "transport.receive_spin_us",
+                self.receive_spin_us,
+                "must be <= 10000 (10 ms of spinning per idle wait)",
+            ));
+        }
+        Ok(())
+    }
+
     pub fn send_deadline(&self) -> Duration {
         Duration::from_millis(self.send_deadline_ms)
     }

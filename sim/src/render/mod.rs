@@ -34,7 +34,7 @@ pub const IMG_H: usize = 128;
 
 /// Camera settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct CameraConfig {
     /// Field of view across the image width (and height), rad. Default 110 degrees.
     pub fov_rad: f64,
