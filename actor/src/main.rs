@@ -146,11 +146,7 @@ fn load(cli: &Cli) -> Result<Sections> {
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .init();
+    hippo_config::init_logging("info");
     let cli = Cli::parse();
     let mut s = load(&cli)?;
     for (flag, v) in [

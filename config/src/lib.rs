@@ -9,7 +9,8 @@
 //! - [`RunFile`]: the merged table, which refuses an unknown section and any non-finite number
 //!   (NaN or infinity is never a meaningful setting), and hands out typed sections;
 //! - [`off`]: the explicit `"off"` of an optional setting, which TOML cannot write as `None`;
-//! - [`check`]: range checks that name the offending key.
+//! - [`check`]: range checks that name the offending key;
+//! - [`init_logging`]: the one logging set-up (stderr, plain text unless a terminal).
 //!
 //! It sits at the bottom of the crate graph with `hippo-proto`, and knows nothing of the
 //! transport, torch or the simulator, so `hippo-sim` can read the same file.
@@ -18,8 +19,10 @@ mod args;
 pub mod check;
 mod error;
 mod file;
+mod logging;
 pub mod off;
 
 pub use args::RunFileArgs;
 pub use error::ConfigError;
 pub use file::{RunFile, SECTIONS, parse_table};
+pub use logging::init_logging;

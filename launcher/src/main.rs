@@ -88,11 +88,7 @@ fn config_files(ci: bool, given: Vec<PathBuf>, variant: Option<&str>) -> Result<
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
-        )
-        .init();
+    hippo_config::init_logging("warn");
     let cli = Cli::parse();
     signals::install().context("installing signal handlers")?;
     let config_paths = config_files(cli.ci, cli.config, cli.variant.as_deref())?;

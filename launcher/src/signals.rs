@@ -1,43 +1,49 @@
-//! Ctrl-C and SIGTERM as a flag the supervision loop polls.
+//! Ctrl-C and SIGTERM as a flag the supervision loop polls (signal-hook's async-signal-safe
+//! registration: the handler only stores the signal's number).
 
-use std::sync::atomic::{AtomicBool, AtomicI32, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, OnceLock};
 
-static STOP: AtomicBool = AtomicBool::new(false);
-static SIGNAL: AtomicI32 = AtomicI32::new(0);
+use signal_hook::consts::{SIGINT, SIGTERM};
 
-extern "C" fn on_signal(sig: libc::c_int) {
-    // Only async-signal-safe work here: two atomic stores.
-    SIGNAL.store(sig, Ordering::SeqCst);
-    STOP.store(true, Ordering::SeqCst);
+/// The number of the signal that asked for the stop; 0 while none has.
+static SIGNAL: OnceLock<Arc<AtomicUsize>> = OnceLock::new();
+
+fn cell() -> &'static Arc<AtomicUsize> {
+    SIGNAL.get_or_init(|| Arc::new(AtomicUsize::new(0)))
 }
 
 /// Installs the handler for SIGINT and SIGTERM.
 pub fn install() -> std::io::Result<()> {
-    for sig in [libc::SIGINT, libc::SIGTERM] {
-        // SAFETY: `on_signal` only performs atomic stores, which are async-signal-safe, and the
-        // sigaction struct is fully initialised before the call.
-        let rc = unsafe {
-            let mut action: libc::sigaction = std::mem::zeroed();
-            action.sa_sigaction = on_signal as *const () as usize;
-            libc::sigemptyset(&mut action.sa_mask);
-            libc::sigaction(sig, &action, std::ptr::null_mut())
-        };
-        if rc != 0 {
-            return Err(std::io::Error::last_os_error());
-        }
+    for sig in [SIGINT, SIGTERM] {
+        signal_hook::flag::register_usize(sig, cell().clone(), sig as usize)?;
     }
     Ok(())
 }
 
 /// True once Ctrl-C or SIGTERM arrived.
 pub fn stop_requested() -> bool {
-    STOP.load(Ordering::SeqCst)
+    stop_signal().is_some()
 }
 
 /// The signal that asked for the stop, if any.
 pub fn stop_signal() -> Option<i32> {
-    match SIGNAL.load(Ordering::SeqCst) {
+    match cell().load(Ordering::SeqCst) {
         0 => None,
-        s => Some(s),
+        s => i32::try_from(s).ok(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_sigterm_is_seen_as_a_stop_with_its_number() {
+        install().unwrap();
+        assert_eq!(stop_signal(), None);
+        signal_hook::low_level::raise(SIGTERM).unwrap();
+        assert!(stop_requested());
+        assert_eq!(stop_signal(), Some(SIGTERM));
     }
 }

@@ -13,12 +13,7 @@ use hippo_replay::cli::Args;
 use hippo_replay::service::Service;
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    hippo_config::init_logging("info");
     let args = Args::parse();
     let cfg = args.resolve()?;
     let snapshot = cfg.replay.snapshot_path.clone();

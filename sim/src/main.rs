@@ -119,10 +119,7 @@ fn load_config(file: &RunFileArgs, colon: &Option<String>) -> Result<Loaded> {
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
-        .with_writer(std::io::stderr)
-        .init();
+    hippo_config::init_logging("warn");
     let cli = Cli::parse();
     match &cli.cmd {
         Cmd::Render {

@@ -96,10 +96,7 @@ impl Tally {
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
-        .init();
+    hippo_config::init_logging("warn");
     let args = Args::parse();
     let run = RunConfig {
         run_id: args.run_id.clone(),

@@ -48,10 +48,7 @@ pub const WEIGHTS_BYTES: usize = 4 << 20;
 pub const CHUNK_BYTES: usize = std::mem::size_of::<Chunk>();
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
-        .init();
+    hippo_config::init_logging("warn");
     let args: Vec<String> = std::env::args().skip(1).collect();
     if let Some(role) = args.first() {
         return roles::run(role, &args[1..]);
