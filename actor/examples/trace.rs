@@ -8,8 +8,8 @@
 //! violation distance D, no driver could avoid a violation).
 
 use anyhow::{Context, Result};
-use hippo_learner::model::drive::DriveState;
-use hippo_learner::model::policy::{ObsBatch, Policy};
+use hippo_model::DriveState;
+use hippo_model::{ObsBatch, Policy};
 use hippo_sim::endoscope::Action;
 use hippo_sim::env::{ColonSpec, Env, EnvConfig};
 use hippo_sim::supervisor::{ScriptedSupervisor, Supervisor, SupervisorConfig, SupervisorView};
@@ -22,7 +22,7 @@ fn main() -> Result<()> {
     // trained the checkpoint had it).
     let sampled = args.iter().skip(3).any(|s| s == "sampled");
     let cue = args.iter().skip(3).any(|s| s == "cue");
-    let bytes = hippo_actor::files::checkpoint_weights(std::path::Path::new(ckpt))?;
+    let bytes = hippo_model::checkpoint_policy_weights(std::path::Path::new(ckpt))?;
     let mut policy = Policy::from_weights(&bytes, tch::Device::Cpu, 7)?;
     let mut cfg = EnvConfig {
         colon: ColonSpec::Preset { id: colon },

@@ -5,7 +5,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use hippo_learner::model::policy::{ObsBatch, Policy};
+use hippo_model::{ObsBatch, Policy};
 use hippo_proto::config::{AlgoConfig, RunConfig};
 use hippo_proto::transport::{
     PortOptions, Publisher, Transport, TransportError, TransportOptions, spec,

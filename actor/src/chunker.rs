@@ -50,16 +50,12 @@ impl Chunker {
         }
     }
 
-    /// Steps held.
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
 
     /// The episode the next step belongs to.
+    #[cfg(test)]
     pub fn episode_id(&self) -> u64 {
         self.episode_id
     }

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use hippo_learner::model::PrecisionPref;
+use hippo_model::PrecisionPref;
 use hippo_proto::config::ConfigError;
 
 /// The `[actor]` section. Every default is mirrored in `deploy/configs/default.toml`.
@@ -55,7 +55,7 @@ impl Default for ActorConfig {
 
 impl ActorConfig {
     /// The arithmetic of inference on the actors' device (the CPU): `precision` resolved.
-    pub fn inference_precision(&self) -> hippo_learner::model::Precision {
+    pub fn inference_precision(&self) -> hippo_model::Precision {
         self.precision.resolve(tch::Device::Cpu)
     }
 

@@ -13,11 +13,11 @@ pub enum ActorError {
     #[error("simulator: {0}")]
     SingleEnv(#[from] hippo_sim::env::EnvError),
     #[error("policy: {0}")]
-    Model(#[from] hippo_learner::error::ModelError),
+    Model(#[from] hippo_model::ModelError),
     #[error("weights: {0}")]
-    Weights(#[from] hippo_learner::tensor_io::DecodeError),
+    Weights(#[from] hippo_model::DecodeError),
     #[error("checkpoint: {0}")]
-    Checkpoint(#[from] hippo_learner::checkpoint::CheckpointError),
+    Checkpoint(#[from] hippo_model::CheckpointReadError),
     #[error("weights encoding: {0}")]
     Torch(#[from] tch::TchError),
     #[error("no weights from the learner within {0:.0} s")]

@@ -3,7 +3,7 @@
 //!
 //! Three ways to turn the policy into actions ([`EvalMode`]):
 //! - `deterministic` (the default): tanh(mean) and the bend by error diffusion over the bend
-//!   probabilities ([`hippo_learner::model::drive`]). No noise, and the tip translates as often as
+//!   probabilities (`hippo_model::DriveState`). No noise, and the tip translates as often as
 //!   under the sampled policy, so it measures the policy that was trained.
 //! - `sampled`: [`Policy::act`], the training actors' stochastic policy, with the policy's own
 //!   seeded RNG (reproducible for a seed).
@@ -17,8 +17,8 @@
 use std::fmt;
 use std::str::FromStr;
 
-use hippo_learner::model::drive::DriveState;
-use hippo_learner::model::policy::{ObsBatch, Policy};
+use hippo_model::DriveState;
+use hippo_model::{ObsBatch, Policy};
 use hippo_sim::colon::Segment;
 use hippo_sim::endoscope::Action;
 use hippo_sim::env::{Env, EnvConfig};

@@ -16,7 +16,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use hippo_learner::model::policy::Policy;
+use hippo_model::Policy;
 use hippo_proto::transport::{Transport, TransportError};
 use hippo_sim::env::{ColonSpec, Env, EnvConfig, EnvError};
 use prometheus::{GaugeVec, IntCounter, Opts, Registry};
@@ -51,7 +51,7 @@ pub struct EvaluatorSetup {
     /// When the run started (Unix time, s); `None`: this process's start.
     pub run_started_unix_s: Option<f64>,
     /// Arithmetic of inference (the actors' `actor.precision`, resolved).
-    pub precision: hippo_learner::model::Precision,
+    pub precision: hippo_model::Precision,
 }
 
 /// The evaluator's Prometheus series (labels: colon = colon name, mode = evaluation mode).

@@ -1,5 +1,4 @@
-//! The small pieces the actor and the evaluator share: the run clock, append-only logs, and the
-//! weights inside a learner checkpoint.
+//! The small pieces the actor and the evaluator share: the run clock and append-only logs.
 
 use std::fs::File;
 use std::path::Path;
@@ -25,16 +24,4 @@ pub fn open_append(path: &Path) -> Result<File, ActorError> {
             path: path.display().to_string(),
             source,
         })
-}
-
-/// The policy weights (broadcast payload format) inside a learner checkpoint.
-pub fn checkpoint_weights(path: &Path) -> Result<Vec<u8>, ActorError> {
-    let ck = hippo_learner::checkpoint::load(path)?;
-    let learner = ck.restore(
-        tch::Device::Cpu,
-        hippo_learner::adam::AdamConfig::default(),
-        hippo_learner::loss::LossConfig::default(),
-        1.0,
-    )?;
-    Ok(hippo_learner::model::weights::encode(learner.net())?)
 }

@@ -1,23 +1,31 @@
 //! hippo-actor: steps envs with the current policy, lets the supervisor (or a person) take over,
 //! and sends the transitions to the replay server.
 //!
-//! One actor process runs E envs in lock-step: one batched forward pass of the policy (the
-//! learner's model module, CPU, no gradients) per step, then each env's supervisor decides who
-//! acts (M_t). Steps are cut into chunks ([`chunker`]) and queued in a bounded [`outbox`];
-//! weights are picked up between steps without blocking.
+//! One actor process runs E envs in lock-step: one batched forward pass of the policy
+//! (hippo-model's, CPU, no gradients) per step, then each env's supervisor decides who acts
+//! (M_t). Steps are cut into chunks (`chunker`) and queued in a bounded `outbox`; weights are
+//! picked up between steps without blocking. [`run_actor`] is the actor process,
+//! [`run_evaluator`] the periodic evaluator, [`evaluate`] a one-off evaluation.
 
-pub mod actor;
-pub mod chunker;
-pub mod config;
-pub mod error;
-pub mod eval;
-pub mod evaluator;
-pub mod files;
-pub mod intervention;
-pub mod metrics;
-pub mod outbox;
-pub mod record;
-pub mod seeds;
+mod actor;
+mod chunker;
+mod config;
+mod error;
+mod eval;
+mod evaluator;
+mod files;
+mod intervention;
+mod metrics;
+mod outbox;
+mod record;
+mod seeds;
 
+pub use actor::{ActorSetup, ActorSummary, run as run_actor};
 pub use config::ActorConfig;
 pub use error::ActorError;
+pub use eval::{EvalFile, EvalMode, EvalReport, evaluate, table as eval_table};
+pub use evaluator::{
+    DURING_COLONS, EvaluatorMetrics, EvaluatorSetup, EvaluatorSummary, run as run_evaluator,
+};
+pub use metrics::ActorMetrics;
+pub use seeds::episode_seed;

@@ -6,11 +6,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 
-use hippo_actor::actor::{self, ActorSetup};
-use hippo_actor::eval::{EvalFile, EvalMode};
-use hippo_actor::evaluator::{self, EvaluatorMetrics, EvaluatorSetup};
-use hippo_actor::metrics::ActorMetrics;
-use hippo_actor::{ActorConfig, eval};
+use hippo_actor::{
+    ActorConfig, ActorMetrics, ActorSetup, EvalFile, EvalMode, EvaluatorMetrics, EvaluatorSetup,
+};
 use hippo_proto::config::{self, AlgoConfig, RunConfig};
 use hippo_proto::metrics::MetricsServer;
 use hippo_proto::transport::{Transport, TransportMetrics, TransportOptions};
@@ -184,7 +182,7 @@ fn main() -> Result<()> {
         println!("config ok");
         return Ok(());
     }
-    hippo_learner::model::set_threads(s.actor.torch_threads as usize);
+    hippo_model::set_threads(s.actor.torch_threads as usize);
     rayon::ThreadPoolBuilder::new()
         .num_threads(s.actor.sim_threads as usize)
         .build_global()
@@ -214,7 +212,7 @@ fn main() -> Result<()> {
         run_duration_s: cli.run_duration_s,
         run_actors: cli.run_actors,
     };
-    let summary = match actor::run(&setup, &transport, &metrics) {
+    let summary = match hippo_actor::run_actor(&setup, &transport, &metrics) {
         Ok(s) => s,
         // Stopped before the first weights came: a clean stop, nothing to report.
         Err(hippo_actor::ActorError::Transport(
@@ -248,27 +246,26 @@ fn run_eval(cli: &Cli, s: &mut Sections) -> Result<()> {
     let insufflation = s.sim.colon.insufflation().cloned().unwrap_or_default();
     s.sim.colon = ColonSpec::from_name_with(&cli.colon, &insufflation)
         .with_context(|| format!("--colon {}", cli.colon))?;
-    let weights = hippo_actor::files::checkpoint_weights(ckpt)?;
+    let weights = hippo_model::checkpoint_policy_weights(ckpt)?;
     if cli.check {
         s.sim.colon.build()?;
         println!("config ok");
         return Ok(());
     }
-    hippo_learner::model::set_threads(s.actor.torch_threads as usize);
+    hippo_model::set_threads(s.actor.torch_threads as usize);
     // The sampled mode's RNG is seeded from the run's seed: the same checkpoint and config give
     // the same report.
-    let rng_seed = hippo_actor::seeds::episode_seed(s.actor.seed, u32::MAX, u32::MAX, 0);
-    let mut policy =
-        hippo_learner::model::policy::Policy::from_weights(&weights, tch::Device::Cpu, rng_seed)?;
+    let rng_seed = hippo_actor::episode_seed(s.actor.seed, u32::MAX, u32::MAX, 0);
+    let mut policy = hippo_model::Policy::from_weights(&weights, tch::Device::Cpu, rng_seed)?;
     policy.set_precision(s.actor.inference_precision());
     let mut reports = Vec::new();
     for mode in cli.eval_mode.modes() {
-        let report = eval::evaluate(&mut policy, &s.sim, cli.episodes, s.actor.seed, mode)?;
+        let report = hippo_actor::evaluate(&mut policy, &s.sim, cli.episodes, s.actor.seed, mode)?;
         print!(
             "evaluation on colon {} ({} episodes, {mode} policy alone):\n{}",
             cli.colon,
             cli.episodes,
-            eval::table(&report)
+            hippo_actor::eval_table(&report)
         );
         reports.push(report);
     }
@@ -292,7 +289,7 @@ fn run_evaluator(cli: &Cli, s: Sections) -> Result<()> {
         );
     }
     if cli.check {
-        for name in evaluator::DURING_COLONS {
+        for name in hippo_actor::DURING_COLONS {
             ColonSpec::from_name(name)?
                 .build()
                 .with_context(|| format!("colon {name}"))?;
@@ -302,7 +299,7 @@ fn run_evaluator(cli: &Cli, s: Sections) -> Result<()> {
     }
     // One thread each: the evaluator shares the machine with the training it measures (the
     // launcher also starts it niced).
-    hippo_learner::model::set_threads(1);
+    hippo_model::set_threads(1);
     rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build_global()
@@ -321,14 +318,14 @@ fn run_evaluator(cli: &Cli, s: Sections) -> Result<()> {
         env: s.sim,
         interval_s: cli.eval_interval_s,
         episodes: cli.episodes,
-        colons: evaluator::DURING_COLONS.map(String::from).to_vec(),
+        colons: hippo_actor::DURING_COLONS.map(String::from).to_vec(),
         seed: s.actor.seed,
         first_weights_timeout_s: s.actor.first_weights_timeout_s,
         log: cli.eval_log.clone(),
         run_started_unix_s: cli.run_started_unix_s,
         precision: s.actor.inference_precision(),
     };
-    let summary = evaluator::run(&setup, &transport, &metrics)?;
+    let summary = hippo_actor::run_evaluator(&setup, &transport, &metrics)?;
     println!(
         "{}",
         serde_json::json!({

@@ -11,8 +11,8 @@ use crate::config::{LearnerConfig, LearnerConfigError};
 use crate::learner::Learner;
 use crate::link::{LinkError, TransportReplay, TransportWeights};
 use crate::metrics::LearnerMetrics;
-use crate::model::{DevicePref, set_threads};
 use crate::trainer::{RunSummary, StopReason, TrainError, Trainer};
+use hippo_model::{DevicePref, set_threads};
 use hippo_proto::config::{self, AlgoConfig, ConfigError, RunConfig};
 use hippo_proto::transport::{Transport, TransportMetrics, TransportOptions};
 
@@ -29,7 +29,7 @@ pub enum AppError {
     #[error(transparent)]
     Link(#[from] LinkError),
     #[error("model: {0}")]
-    Model(#[from] crate::error::ModelError),
+    Model(#[from] hippo_model::ModelError),
     #[error("metrics: {0}")]
     Metrics(String),
 }
@@ -337,7 +337,7 @@ mod tests {
         assert_eq!(none.log_std_cap(10, 10.0), None);
         // The projection lowers the parameter and leaves a smaller one alone.
         let net =
-            crate::model::PolicyNet::new(&crate::model::ModelConfig::tiny(), tch::Device::Cpu, 0)
+            hippo_model::PolicyNet::new(&hippo_model::ModelConfig::tiny(), tch::Device::Cpu, 0)
                 .unwrap();
         net.cap_log_std(-1.0);
         let x = tch::Tensor::zeros([1, 36, 36, 3], (tch::Kind::Uint8, tch::Device::Cpu));

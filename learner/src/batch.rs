@@ -11,7 +11,7 @@
 
 use tch::{Device, Kind, Tensor};
 
-use crate::error::ModelError;
+use hippo_model::ModelError;
 use hippo_proto::{
     AXIS_OFFSET_DIM, BEND_NONE, NUM_BENDS, SampledTransition, TARGET_DIM, TRANSLATION_DIM,
     TransitionKey, flags,
@@ -22,7 +22,7 @@ use hippo_proto::{
 /// A^H = G_t - V^A(s_t) already compares the human's actual return with what the agent alone is
 /// expected to get from s_t; the paper's second term, the agent's advantage of its own,
 /// unexecuted action at s_t, has expectation zero under its own policy and drops out.
-pub use hippo_replay::targets::human_gap;
+pub use hippo_replay_client::human_gap;
 
 /// The learner's view of B sampled transitions. Every tensor has B rows.
 #[derive(Debug)]

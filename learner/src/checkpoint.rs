@@ -1,11 +1,13 @@
 //! Checkpoints: everything needed to continue a run exactly.
 //!
+//! The file's framing is hippo-model's (`hippo_model::encode_checkpoint`, the one definition the
+//! actors' policy-weights reader `hippo_model::checkpoint_policy_weights` reads too); this module
+//! owns its content:
+//!
 //! ```text
-//! magic "HIPPOCKP" | format: u32 = 1
-//! header: u32 length + JSON { config: {algo, learner}, counters, adam_step, rng }
-//! tensor section (see `tensor_io`): every parameter (name-sorted), then `adam_m/<name>` and
-//! `adam_v/<name>` for each parameter
-//! CRC-32 (IEEE) of everything before it: u32
+//! header: JSON { config: {algo, learner}, counters, adam_step, rng }
+//! tensors: every parameter (name-sorted), then `adam_m/<name>` and `adam_v/<name>` for each
+//! parameter
 //! ```
 //!
 //! Written atomically: `<path>.tmp`, fsync, rename over `<path>`, fsync of the folder, so a crash
@@ -26,12 +28,11 @@ use thiserror::Error;
 use crate::config::LearnerConfig;
 use crate::learner::{Counters, Learner};
 use crate::loss::LossConfig;
-use crate::model::{PolicyNet, RngState};
-use crate::tensor_io::{self, DecodeError, NamedArray, Reader};
+use hippo_model::{
+    DecodeError, NamedArray, PolicyNet, RngState, assign_tensors, decode_checkpoint,
+    encode_checkpoint, json_diff, read_checkpoint_file, to_json_value, to_vec,
+};
 use hippo_proto::config::AlgoConfig;
-
-pub const CHECKPOINT_MAGIC: &[u8; 8] = b"HIPPOCKP";
-pub const CHECKPOINT_FORMAT: u32 = 1;
 
 /// Config keys that may differ between a checkpoint and the resumed run.
 pub const OPERATIONAL_KEYS: &[&str] = &[
@@ -111,16 +112,7 @@ pub fn encode(learner: &Learner, config: &CheckpointConfig) -> Result<Vec<u8>, C
         .map_err(|e| CheckpointError::Torch(tch::TchError::Convert(e.to_string())))?;
     let mut tensors = learner.net().sorted_variables();
     tensors.extend(learner.adam().state_tensors());
-    let numel: usize = tensors.iter().map(|(_, t)| t.numel()).sum();
-    let mut out = Vec::with_capacity(numel * 4 + json.len() + 4096);
-    out.extend_from_slice(CHECKPOINT_MAGIC);
-    tensor_io::put_u32(&mut out, CHECKPOINT_FORMAT);
-    tensor_io::put_u32(&mut out, json.len() as u32);
-    out.extend_from_slice(&json);
-    tensor_io::encode_tensors(&mut out, &tensors)?;
-    let crc = crc32fast::hash(&out);
-    tensor_io::put_u32(&mut out, crc);
-    Ok(out)
+    Ok(encode_checkpoint(&json, &tensors)?)
 }
 
 /// Writes `bytes` to `path` atomically (owner-only tmp file, fsync, rename, fsync of the
@@ -164,7 +156,8 @@ pub fn save(
 
 /// Reads and checks a checkpoint file (magic, format, checksum, header).
 pub fn load(path: &Path) -> Result<Checkpoint, CheckpointError> {
-    let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
+    // Bounded: a wrong path is refused before it is read whole (hippo-model's limit).
+    let bytes = read_checkpoint_file(path).map_err(|source| CheckpointError::Io {
         path: path.into(),
         source,
     })?;
@@ -177,29 +170,11 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Checkpoint, CheckpointError> 
         path: path.into(),
         source,
     };
-    if bytes.len() < 4 {
-        return Err(dec(DecodeError::Truncated {
-            offset: 0,
-            needed: 4,
-            available: bytes.len(),
-        }));
-    }
-    let (body, tail) = bytes.split_at(bytes.len() - 4);
-    let mut r = Reader::new(body);
-    r.header(CHECKPOINT_MAGIC, CHECKPOINT_FORMAT).map_err(dec)?;
-    let stored = u32::from_le_bytes([tail[0], tail[1], tail[2], tail[3]]);
-    let computed = crc32fast::hash(body);
-    if stored != computed {
-        return Err(dec(DecodeError::Checksum { stored, computed }));
-    }
-    let header_json = r.json().map_err(dec)?;
-    let header: Header = serde_json::from_value(header_json.clone())
+    let contents = decode_checkpoint(bytes).map_err(dec)?;
+    let header: Header = serde_json::from_value(contents.header.clone())
         .map_err(|e| dec(DecodeError::Json(e.to_string())))?;
-    let tensors = r.tensors().map_err(dec)?;
-    if r.remaining() != 0 {
-        return Err(dec(DecodeError::Trailing(r.remaining())));
-    }
-    let config_json = header_json
+    let config_json = contents
+        .header
         .get("config")
         .cloned()
         .unwrap_or(serde_json::Value::Null);
@@ -210,7 +185,7 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Checkpoint, CheckpointError> 
         counters: header.counters,
         adam_step: header.adam_step,
         rng: header.rng,
-        tensors,
+        tensors: contents.tensors,
     })
 }
 
@@ -223,11 +198,11 @@ impl Checkpoint {
         current: &CheckpointConfig,
         allow_change: bool,
     ) -> Result<Vec<String>, CheckpointError> {
-        let here = tensor_io::to_json_value(current).map_err(|e| CheckpointError::Content {
+        let here = to_json_value(current).map_err(|e| CheckpointError::Content {
             path: self.path.clone(),
             what: e.to_string(),
         })?;
-        let diffs: Vec<String> = tensor_io::json_diff(&here, &self.config_json)
+        let diffs: Vec<String> = json_diff(&here, &self.config_json)
             .into_iter()
             .filter(|d| {
                 !OPERATIONAL_KEYS
@@ -272,7 +247,7 @@ impl Checkpoint {
             .map_err(|e| content(e.to_string()))?;
         let mut want: Vec<(String, tch::Tensor)> = learner.net().sorted_variables();
         want.extend(learner.adam().state_tensors());
-        tensor_io::assign(&want, &self.tensors).map_err(|e| match e {
+        assign_tensors(&want, &self.tensors).map_err(|e| match e {
             DecodeError::Architecture(diffs) => CheckpointError::Architecture {
                 path: self.path.clone(),
                 diffs,
@@ -305,10 +280,7 @@ pub fn bit_equal(a: &tch::Tensor, b: &tch::Tensor) -> bool {
     if a.size() != b.size() {
         return false;
     }
-    match (
-        crate::model::policy::to_vec(a),
-        crate::model::policy::to_vec(b),
-    ) {
+    match (to_vec(a), to_vec(b)) {
         (Ok(x), Ok(y)) => x.iter().zip(&y).all(|(p, q)| p.to_bits() == q.to_bits()),
         _ => false,
     }

@@ -8,7 +8,7 @@ use thiserror::Error;
 
 use crate::adam::AdamConfig;
 use crate::loss::LossConfig;
-use crate::model::{DevicePref, ModelConfig, PrecisionPref};
+use hippo_model::{DevicePref, ModelConfig, PrecisionPref};
 use hippo_proto::config::AlgoConfig;
 
 #[derive(Debug, Error)]

@@ -10,10 +10,10 @@ use tch::Device;
 
 use crate::adam::{Adam, AdamConfig};
 use crate::batch::{BatchInfo, TrainBatch};
-use crate::error::ModelError;
 use crate::loss::{LossConfig, LossStats, hi_ppo_loss};
-use crate::model::policy::to_vec;
-use crate::model::{ModelConfig, PolicyNet, weights};
+use hippo_model::ModelError;
+use hippo_model::to_vec;
+use hippo_model::{ModelConfig, PolicyNet, encode_weights};
 
 /// Counters that survive a resume.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -131,8 +131,8 @@ impl Learner {
     }
 
     /// Computes forward and backward passes in `p` from now on; the parameters and the
-    /// optimiser state stay f32 (see [`crate::model::precision`]).
-    pub fn set_precision(&mut self, p: crate::model::Precision) {
+    /// optimiser state stay f32 (see hippo-model's `precision` module).
+    pub fn set_precision(&mut self, p: hippo_model::Precision) {
         self.net.set_precision(p);
     }
 
@@ -151,7 +151,7 @@ impl Learner {
 
     /// The current weights as a broadcast payload.
     pub fn weights_bytes(&self) -> Result<Vec<u8>, tch::TchError> {
-        weights::encode(&self.net)
+        encode_weights(&self.net)
     }
 
     /// The loss terms of `batch` under the current parameters, without a gradient or a step
@@ -209,7 +209,7 @@ impl Learner {
             .iter()
             .zip(&values)
             .map(|(p, v)| {
-                hippo_replay::priority(
+                hippo_replay_client::priority(
                     *v,
                     p.v_target,
                     p.adv_h,

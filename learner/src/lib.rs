@@ -1,31 +1,41 @@
-//! hippo-learner: the policy network (also run by the actors, without gradients) and the HI-PPO
-//! update around which the learner process is built.
+//! hippo-learner: the HI-PPO update around which the learner process is built, on the policy
+//! network of hippo-model (which the actors run too, without gradients).
 //!
-//! - [`model`]: the network, its distributions, the actors' inference API ([`model::Policy`])
-//!   and the weights broadcast format.
-//! - [`batch`]: a sampled minibatch as tensors; [`loss`]: the HI-PPO loss (which samples feed
-//!   which term, lag handling, the KL sign); [`adam`]: Adam on plain tensors (its state is
-//!   checkpointed); [`learner`]: one update and the new priorities.
-//! - [`checkpoint`]: atomic, checksummed checkpoints and resume; [`metrics`]: Prometheus and the
-//!   JSON-lines training log; [`link`]: the replay and weights connections; [`trainer`]: the loop.
-//! - [`config`]: the `[learner]` config section; [`app`]: the process behind the binary (config
+//! - `batch`: a sampled minibatch as tensors; `loss`: the HI-PPO loss (which samples feed
+//!   which term, lag handling, the KL sign); `adam`: Adam on plain tensors (its state is
+//!   checkpointed); `learner`: one update and the new priorities; `demo`: the demonstration
+//!   memory.
+//! - `checkpoint`: atomic, checksummed checkpoints and resume (the file's framing is
+//!   hippo-model's); `metrics`: Prometheus and the JSON-lines training log; `link`: the replay
+//!   and weights connections (the replay through hippo-replay-client); `trainer`: the loop.
+//! - `config`: the `[learner]` config section; `app`: the process behind the binary (config
 //!   resolution with flag overrides, wiring of transport, metrics, learner and loop).
 
-pub mod adam;
-pub mod app;
-pub mod batch;
-pub mod checkpoint;
-pub mod config;
-pub mod demo;
-pub mod error;
-pub mod learner;
-pub mod link;
-pub mod loss;
-pub mod metrics;
-pub mod model;
-pub mod tensor_io;
-pub mod trainer;
+mod adam;
+mod app;
+mod batch;
+mod checkpoint;
+mod config;
+mod demo;
+mod learner;
+mod link;
+mod loss;
+mod metrics;
+mod trainer;
 
-pub use config::LearnerConfig;
-pub use learner::Learner;
-pub use model::{ModelConfig, Policy};
+pub use adam::{Adam, AdamConfig};
+pub use app::{AppError, Overrides, Resolved, build_learner, resolve as resolve_config, run};
+pub use batch::{BatchInfo, Columns, PriorityInputs, Row, TrainBatch};
+pub use checkpoint::{
+    Checkpoint, CheckpointConfig, CheckpointError, OPERATIONAL_KEYS, bit_equal,
+    decode as decode_checkpoint, encode as encode_checkpoint, load as load_checkpoint,
+    same_parameters, save as save_checkpoint,
+};
+pub use config::{LearnerConfig, LearnerConfigError};
+pub use learner::{Counters, Learner, PriorityParams, UpdatePhases, UpdateReport};
+pub use link::{
+    Answer, LinkError, RecordingWeights, ReplayLink, TransportReplay, TransportWeights, WeightsSink,
+};
+pub use loss::{LossConfig, LossOutput, LossStats, Terms, explained_variance, hi_ppo_loss, omega};
+pub use metrics::{LearnerMetrics, LogLine, TrainLog};
+pub use trainer::{RunSummary, StepTimes, StopReason, TrainError, Trainer};

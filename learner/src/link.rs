@@ -1,17 +1,13 @@
 //! The learner's two connections: to the replay server (sample requests, batches, priorities) and
 //! to the actors (weights broadcast). The training loop is written against the traits, so it runs
 //! over proto's shared-memory transport in the binary and over an in-process replay server or a
-//! fake in tests.
+//! fake in tests (those live in the tests: the library does not link the server).
 
-use std::sync::Arc;
 use std::time::Duration;
 
 use hippo_proto::transport::{Received, Transport, TransportError, WeightsPublisher};
-use hippo_proto::{
-    BatchStatus, MAX_BATCH, PriorityItem, PriorityUpdate, SampleRequest, SampledBatch,
-    SampledTransition,
-};
-use hippo_replay::client::{ClientError, Draw, ReplayClient};
+use hippo_proto::{PriorityItem, SampleRequest, SampledBatch, SampledTransition};
+use hippo_replay_client::{ClientError, Draw, ReplayClient};
 use thiserror::Error;
 
 /// A link failure. `fatal` ones end the training loop; the others are counted and retried.
@@ -88,63 +84,8 @@ pub trait WeightsSink {
     fn publish(&mut self, version: u64, payload: &[u8]) -> Result<(), LinkError>;
 }
 
-/// Fills `msg` with `items` (<= MAX_BATCH).
-fn fill_update(msg: &mut PriorityUpdate, items: &[PriorityItem]) {
-    msg.protocol = hippo_proto::PROTOCOL_VERSION;
-    msg.len = items.len() as u32;
-    msg.items[..items.len()].copy_from_slice(items);
-}
-
-/// The replay server in the same process (tests, single-process runs).
-pub struct InProcessReplay {
-    server: Arc<hippo_replay::ReplayServer>,
-    batch: Box<SampledBatch>,
-    update: Box<PriorityUpdate>,
-}
-
-impl InProcessReplay {
-    pub fn new(server: Arc<hippo_replay::ReplayServer>) -> Self {
-        InProcessReplay {
-            server,
-            batch: boxed_zeroed(),
-            update: boxed_zeroed(),
-        }
-    }
-
-    pub fn server(&self) -> &Arc<hippo_replay::ReplayServer> {
-        &self.server
-    }
-}
-
-/// A heap-allocated all-zero wire message (these are megabytes: never on the stack).
-pub use hippo_replay::pod::boxed_zeroed;
-
-impl ReplayLink for InProcessReplay {
-    fn sample(&mut self, req: &SampleRequest, _timeout: Duration) -> Result<Answer<'_>, LinkError> {
-        // The server's own wait (its `sample_timeout_s`) bounds this call.
-        match self.server.sample(req, &mut self.batch) {
-            BatchStatus::Ok => Ok(Answer::Batch {
-                items: self.batch.valid_items(),
-                replay_size: self.batch.header.replay_size,
-            }),
-            BatchStatus::RateLimited => Ok(Answer::RateLimited),
-            BatchStatus::BadRequest => Ok(Answer::BadRequest),
-        }
-    }
-
-    fn send_priorities(&mut self, items: &[PriorityItem]) -> Result<(), LinkError> {
-        for chunk in items.chunks(MAX_BATCH) {
-            fill_update(&mut self.update, chunk);
-            self.server
-                .update_priorities(&self.update)
-                .map_err(|e| LinkError::Other(format!("priority update refused: {e}")))?;
-        }
-        Ok(())
-    }
-}
-
 /// The replay server over proto's shared-memory transport, through replay's own client
-/// (`hippo_replay::client::ReplayClient`: request / answer matched by its own request ids, late
+/// (`hippo_replay_client::ReplayClient`: request / answer matched by its own request ids, late
 /// answers to abandoned requests skipped). The request id in the trainer's `SampleRequest` is
 /// not used; batch size, learner version and beta_IS are.
 ///

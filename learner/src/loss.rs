@@ -78,8 +78,8 @@
 use tch::{Kind, Tensor};
 
 use crate::batch::TrainBatch;
-use crate::model::PolicyOutput;
-use crate::model::dist;
+use hippo_model::PolicyOutput;
+use hippo_model::dist;
 use hippo_proto::NUM_BENDS;
 
 /// Floor of the norms in the BC translation cosine (a zero human translation gives cosine 0).

@@ -1,4 +1,4 @@
-//! hippo-learner: the HI-PPO learner process (a thin shell over `hippo_learner::app`).
+//! hippo-learner: the HI-PPO learner process (a thin shell over `hippo_learner::run`).
 //!
 //! Reads `[run]`, `[algo]`, `[learner]` and `[transport]` from `--config`, applies the flags,
 //! then loops: request a batch from the replay server -> update -> send priorities -> broadcast
@@ -9,8 +9,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Parser;
 
-use hippo_learner::app::{self, Overrides};
-use hippo_learner::model::DevicePref;
+use hippo_learner::Overrides;
+use hippo_model::DevicePref;
 
 /// A pair of `--x` / `--no-x` flags resolves to Some(true) / Some(false) / None.
 fn pair(on: bool, off: bool) -> Option<bool> {
@@ -121,17 +121,18 @@ fn main() -> Result<()> {
         log_path: cli.log,
         metrics_port: cli.metrics_port,
     };
-    let resolved = app::resolve(&table, &o)?;
+    let resolved = hippo_learner::resolve_config(&table, &o)?;
     if cli.check {
         if let Some(path) = cli.resume.as_deref() {
-            app::build_learner(&resolved, Some(path), cli.allow_config_change)
+            hippo_learner::build_learner(&resolved, Some(path), cli.allow_config_change)
                 .with_context(|| format!("checkpoint {}", path.display()))?;
         }
         println!("config ok");
         return Ok(());
     }
-    let (reason, summary) = app::run(&resolved, cli.resume.as_deref(), cli.allow_config_change)
-        .context("learner failed")?;
+    let (reason, summary) =
+        hippo_learner::run(&resolved, cli.resume.as_deref(), cli.allow_config_change)
+            .context("learner failed")?;
     tracing::info!(?reason, ?summary, "exit");
     // The last stdout line: exact counts of this run, for the launcher and the system tests.
     println!("{}", serde_json::to_string(&summary)?);

@@ -18,10 +18,10 @@ use crate::batch::TrainBatch;
 use crate::checkpoint::{self, CheckpointConfig, CheckpointError};
 use crate::config::LearnerConfig;
 use crate::demo::DemoMemory;
-use crate::error::ModelError;
 use crate::learner::{Learner, PriorityParams, ms};
 use crate::link::{Answer, LinkError, ReplayLink, WeightsSink};
 use crate::metrics::{LearnerMetrics, LogLine, TrainLog};
+use hippo_model::ModelError;
 use hippo_proto::{PROTOCOL_VERSION, PriorityItem, SampleRequest};
 
 #[derive(Debug, Error)]

@@ -3,13 +3,12 @@
 
 use std::path::PathBuf;
 
-use hippo_learner::batch::{BatchInfo, Columns, Row, TrainBatch};
-use hippo_learner::checkpoint::{
-    self, CheckpointConfig, CheckpointError, bit_equal, same_parameters,
-};
-use hippo_learner::learner::{Learner, PriorityParams};
-use hippo_learner::model::{ModelConfig, set_threads};
-use hippo_learner::{LearnerConfig, tensor_io::DecodeError};
+use hippo_learner::LearnerConfig;
+use hippo_learner::{BatchInfo, Columns, Row, TrainBatch};
+use hippo_learner::{CheckpointConfig, CheckpointError, bit_equal, same_parameters};
+use hippo_learner::{Learner, PriorityParams};
+use hippo_model::DecodeError;
+use hippo_model::{ModelConfig, set_threads};
 use hippo_proto::config::AlgoConfig;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -114,7 +113,7 @@ fn round_trip_is_bit_identical() {
     let mut l = new_learner(&c);
     train(&mut l, 0..3);
     let path = tmp("roundtrip");
-    checkpoint::save(&path, &l, &c).unwrap();
+    hippo_learner::save_checkpoint(&path, &l, &c).unwrap();
     // The temporary was renamed into place: no other file beside it, owner-only.
     let dir = path.parent().unwrap();
     let tmps: Vec<_> = std::fs::read_dir(dir)
@@ -125,7 +124,7 @@ fn round_trip_is_bit_identical() {
     assert!(tmps.is_empty(), "{tmps:?}");
     use std::os::unix::fs::MetadataExt;
     assert_eq!(std::fs::metadata(&path).unwrap().mode() & 0o777, 0o600);
-    let ck = checkpoint::load(&path).unwrap();
+    let ck = hippo_learner::load_checkpoint(&path).unwrap();
     assert!(ck.check_config(&c, false).unwrap().is_empty());
     let r = ck
         .restore(
@@ -148,13 +147,13 @@ fn round_trip_is_bit_identical() {
     assert_eq!(r.counters.updates, 3);
     assert_eq!(r.version(), 3);
     assert_eq!(
-        hippo_learner::model::RngState::capture(&r.rng),
-        hippo_learner::model::RngState::capture(&l.rng)
+        hippo_model::RngState::capture(&r.rng),
+        hippo_model::RngState::capture(&l.rng)
     );
     // Re-encoding the restored learner gives the same bytes.
     assert_eq!(
-        checkpoint::encode(&r, &c).unwrap(),
-        checkpoint::encode(&l, &c).unwrap()
+        hippo_learner::encode_checkpoint(&r, &c).unwrap(),
+        hippo_learner::encode_checkpoint(&l, &c).unwrap()
     );
 }
 
@@ -168,9 +167,9 @@ fn resume_continues_identically() {
     let mut first = new_learner(&c);
     train(&mut first, 0..3);
     let path = tmp("resume");
-    checkpoint::save(&path, &first, &c).unwrap();
+    hippo_learner::save_checkpoint(&path, &first, &c).unwrap();
     drop(first);
-    let ck = checkpoint::load(&path).unwrap();
+    let ck = hippo_learner::load_checkpoint(&path).unwrap();
     let mut resumed = ck
         .restore(
             Device::Cpu,
@@ -195,11 +194,11 @@ fn resume_continues_identically() {
 fn corrupt_files_are_refused_with_the_reason() {
     let c = config();
     let l = new_learner(&c);
-    let bytes = checkpoint::encode(&l, &c).unwrap();
+    let bytes = hippo_learner::encode_checkpoint(&l, &c).unwrap();
     let p = PathBuf::from("x.hck");
     let mut flipped = bytes.clone();
     flipped[bytes.len() / 3] ^= 1;
-    let e = checkpoint::decode(&p, &flipped).unwrap_err();
+    let e = hippo_learner::decode_checkpoint(&p, &flipped).unwrap_err();
     assert!(
         matches!(
             e,
@@ -211,12 +210,32 @@ fn corrupt_files_are_refused_with_the_reason() {
         "{e}"
     );
     assert!(e.to_string().contains("checksum"), "{e}");
-    let e = checkpoint::decode(&p, &bytes[..bytes.len() - 10]).unwrap_err();
+    let e = hippo_learner::decode_checkpoint(&p, &bytes[..bytes.len() - 10]).unwrap_err();
     assert!(matches!(e, CheckpointError::Decode { .. }), "{e}");
-    let e = checkpoint::decode(&p, b"HIPPOWTS\x01\x00\x00\x00garbage").unwrap_err();
+    let e = hippo_learner::decode_checkpoint(&p, b"HIPPOWTS\x01\x00\x00\x00garbage").unwrap_err();
     assert!(e.to_string().contains("bad magic"), "{e}");
-    let e = checkpoint::load(&tmp("missing").with_file_name("nope.hck")).unwrap_err();
+    let e = hippo_learner::load_checkpoint(&tmp("missing").with_file_name("nope.hck")).unwrap_err();
     assert!(matches!(e, CheckpointError::Io { .. }), "{e}");
+}
+
+#[test]
+fn the_policy_weights_of_a_checkpoint_are_the_learners_broadcast() {
+    // What an actor or evaluator reads from a checkpoint (hippo-model, no learner built) is
+    // byte for byte what the learner broadcast for the same network.
+    let c = config();
+    let l = new_learner(&c);
+    let path = tmp("weights");
+    hippo_learner::save_checkpoint(&path, &l, &c).unwrap();
+    assert_eq!(
+        hippo_model::checkpoint_policy_weights(&path).unwrap(),
+        l.weights_bytes().unwrap()
+    );
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+    assert!(matches!(
+        hippo_model::checkpoint_policy_weights(&path),
+        Err(hippo_model::CheckpointReadError::Decode { .. })
+    ));
 }
 
 #[test]
@@ -224,8 +243,8 @@ fn mismatched_configs_name_the_differing_keys() {
     let c = config();
     let l = new_learner(&c);
     let path = tmp("mismatch");
-    checkpoint::save(&path, &l, &c).unwrap();
-    let ck = checkpoint::load(&path).unwrap();
+    hippo_learner::save_checkpoint(&path, &l, &c).unwrap();
+    let ck = hippo_learner::load_checkpoint(&path).unwrap();
 
     // Architecture: always refused, with the key.
     let mut arch = c.clone();
@@ -292,7 +311,7 @@ fn a_non_finite_batch_leaves_the_weights_and_version_alone() {
     let c = config();
     let mut l = new_learner(&c);
     train(&mut l, 0..1);
-    let before = checkpoint::encode(&l, &c).unwrap();
+    let before = hippo_learner::encode_checkpoint(&l, &c).unwrap();
     // A NaN return makes the value loss and every gradient NaN.
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut cols = Columns::with_capacity(4);
@@ -316,7 +335,7 @@ fn a_non_finite_batch_leaves_the_weights_and_version_alone() {
     let mut after_l = l;
     after_l.counters.skipped_nonfinite = 0;
     assert_eq!(
-        checkpoint::encode(&after_l, &c).unwrap(),
+        hippo_learner::encode_checkpoint(&after_l, &c).unwrap(),
         before,
         "parameters or Adam state moved"
     );

@@ -12,16 +12,16 @@
 //! exists only through the return; with one-step TD (lambda = 0, n = 1) it must first travel
 //! back through the value function one state per round of updates.
 
-use hippo_learner::adam::AdamConfig;
-use hippo_learner::batch::{Columns, Row};
-use hippo_learner::learner::{Learner, PriorityParams};
-use hippo_learner::link::boxed_zeroed;
-use hippo_learner::loss::LossConfig;
-use hippo_learner::model::{ModelConfig, ObsBatch, Policy, set_threads};
+use hippo_learner::AdamConfig;
+use hippo_learner::LossConfig;
+use hippo_learner::{Columns, Row};
+use hippo_learner::{Learner, PriorityParams};
+use hippo_model::{ModelConfig, ObsBatch, Policy, set_threads};
 use hippo_proto::TARGET_DIM;
 use hippo_proto::config::AlgoConfig;
+use hippo_proto::transport::boxed_zeroed;
 use hippo_proto::{BEND_NONE, CHUNK_LEN, Chunk, ChunkHeader, PROTOCOL_VERSION, StepRecord, flags};
-use hippo_replay::targets::{StepTargets, chunk_targets};
+use hippo_replay::{StepTargets, chunk_targets};
 use tch::{Device, Kind, Tensor};
 
 const GOAL: usize = 6;

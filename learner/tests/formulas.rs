@@ -4,9 +4,10 @@
 mod common;
 
 use common::*;
-use hippo_learner::batch::{Columns, Row, human_gap};
-use hippo_learner::loss::{LossConfig, explained_variance, hi_ppo_loss, omega};
-use hippo_learner::model::dist;
+use hippo_learner::{Columns, Row};
+use hippo_learner::{LossConfig, explained_variance, hi_ppo_loss, omega};
+use hippo_model::dist;
+use hippo_replay_client::human_gap;
 use tch::{Kind, Tensor};
 
 fn close(a: f64, b: f64, tol: f64) -> bool {
@@ -246,7 +247,7 @@ fn cfg() -> LossConfig {
     }
 }
 
-fn out() -> hippo_learner::model::PolicyOutput {
+fn out() -> hippo_model::PolicyOutput {
     outputs_with_agent(&MEAN, LOG_STD, &LOGITS, &VALUE, &VALUE_AGENT)
 }
 

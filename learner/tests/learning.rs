@@ -5,11 +5,11 @@
 //! "none" and zero otherwise. Reward: 1 for the expert's bend plus 1 - ||a_exec - a*||^2.
 //! Translation quality is measured where the expert translates (bend "none").
 
-use hippo_learner::adam::AdamConfig;
-use hippo_learner::batch::{Columns, Row};
-use hippo_learner::learner::{Learner, PriorityParams};
-use hippo_learner::loss::LossConfig;
-use hippo_learner::model::{ModelConfig, ObsBatch, Policy, set_threads};
+use hippo_learner::AdamConfig;
+use hippo_learner::LossConfig;
+use hippo_learner::{Columns, Row};
+use hippo_learner::{Learner, PriorityParams};
+use hippo_model::{ModelConfig, ObsBatch, Policy, set_threads};
 use hippo_proto::BEND_NONE;
 use hippo_proto::TARGET_DIM;
 use rand::{Rng, SeedableRng};
@@ -182,10 +182,7 @@ fn ppo_raises_the_return_of_a_continuous_and_discrete_task() {
 fn expert_batch(
     rng: &mut ChaCha8Rng,
     n: usize,
-) -> (
-    hippo_learner::batch::TrainBatch,
-    hippo_learner::batch::BatchInfo,
-) {
+) -> (hippo_learner::TrainBatch, hippo_learner::BatchInfo) {
     let xs = contexts(rng, n);
     let mut cols = Columns::with_capacity(n);
     for x in &xs {

@@ -2,11 +2,11 @@
 //! same parameters and batch. The loss terms and the gradient direction must agree within stated
 //! tolerances, and the parameters stay f32 whatever the arithmetic.
 
+use hippo_learner::AdamConfig;
 use hippo_learner::LearnerConfig;
-use hippo_learner::adam::AdamConfig;
-use hippo_learner::batch::{Columns, Row, TrainBatch};
-use hippo_learner::learner::{Learner, PriorityParams};
-use hippo_learner::model::{ModelConfig, ObsBatch, Policy, Precision};
+use hippo_learner::{Columns, Row, TrainBatch};
+use hippo_learner::{Learner, PriorityParams};
+use hippo_model::{ModelConfig, ObsBatch, Policy, Precision};
 use hippo_proto::TARGET_DIM;
 use hippo_proto::config::AlgoConfig;
 use rand::{Rng, SeedableRng};
@@ -14,7 +14,7 @@ use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor};
 
 /// 64 plausible rows (a quarter human) with smooth random images, as the camera gives.
-fn batch(cfg: &ModelConfig, seed: u64) -> (TrainBatch, hippo_learner::batch::BatchInfo) {
+fn batch(cfg: &ModelConfig, seed: u64) -> (TrainBatch, hippo_learner::BatchInfo) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let n = 64usize;
     let mut c = Columns::with_capacity(n);
@@ -80,7 +80,7 @@ fn learner(cfg: &ModelConfig) -> Learner {
 /// The flattened gradient of every parameter after one backward pass of the loss.
 fn gradient(l: &Learner, b: &TrainBatch) -> Tensor {
     let out = l.net().forward(&b.obs, &b.target);
-    let loss = hippo_learner::loss::hi_ppo_loss(&out, b, &l.loss_cfg);
+    let loss = hippo_learner::hi_ppo_loss(&out, b, &l.loss_cfg);
     for (_, v) in l.net().sorted_variables() {
         let mut g = v.grad();
         if g.defined() {

@@ -8,9 +8,9 @@ use std::process::{Child, Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+use hippo_learner::CheckpointConfig;
+use hippo_learner::Learner;
 use hippo_learner::LearnerConfig;
-use hippo_learner::checkpoint::{self, CheckpointConfig};
-use hippo_learner::learner::Learner;
 use hippo_proto::config::AlgoConfig;
 
 fn dir(name: &str) -> PathBuf {
@@ -161,7 +161,7 @@ fn without_a_replay_it_waits_counts_and_exits_cleanly_on_sigterm() {
     );
     let st = sigterm_and_wait(&mut child, Duration::from_secs(10));
     assert!(st.success(), "exit status {st:?}");
-    let ck = checkpoint::load(&d.join("ck.hck")).unwrap();
+    let ck = hippo_learner::load_checkpoint(&d.join("ck.hck")).unwrap();
     assert_eq!(ck.counters.updates, 0);
     assert!(!ck.config.algo.eem && ck.config.algo.bcs && !ck.config.algo.per);
     let left = hippo_proto::transport::leftovers(&run_id);
@@ -190,7 +190,7 @@ fn resume_continues_and_a_mismatched_checkpoint_is_refused_by_name() {
     l.counters.updates = 7;
     l.counters.samples = 7 * 16;
     let ck_path = d.join("start.hck");
-    checkpoint::save(&ck_path, &l, &CheckpointConfig { algo, learner }).unwrap();
+    hippo_learner::save_checkpoint(&ck_path, &l, &CheckpointConfig { algo, learner }).unwrap();
 
     let (mut child, rx) = spawn(&[
         "--config",
@@ -212,7 +212,7 @@ fn resume_continues_and_a_mismatched_checkpoint_is_refused_by_name() {
         rest.join("\n")
     );
     assert_eq!(
-        checkpoint::load(&d.join("ck.hck"))
+        hippo_learner::load_checkpoint(&d.join("ck.hck"))
             .unwrap()
             .counters
             .updates,

@@ -8,23 +8,25 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use hippo_learner::CheckpointConfig;
+use hippo_learner::Learner;
 use hippo_learner::LearnerConfig;
-use hippo_learner::checkpoint::{self, CheckpointConfig};
-use hippo_learner::learner::Learner;
-use hippo_learner::link::{
-    Answer, InProcessReplay, LinkError, RecordingWeights, ReplayLink, boxed_zeroed,
-};
-use hippo_learner::metrics::LearnerMetrics;
-use hippo_learner::model::{ModelConfig, ObsBatch, Policy, set_threads};
-use hippo_learner::trainer::{StopReason, TrainError, Trainer};
+use hippo_learner::LearnerMetrics;
+use hippo_learner::{Answer, LinkError, RecordingWeights, ReplayLink};
+use hippo_learner::{StopReason, TrainError, Trainer};
+use hippo_model::{ModelConfig, ObsBatch, Policy, set_threads};
 use hippo_proto::TARGET_DIM;
 use hippo_proto::config::AlgoConfig;
+use hippo_proto::transport::boxed_zeroed;
 use hippo_proto::{
     CHUNK_LEN, Chunk, OBS_BYTES, PROTOCOL_VERSION, PriorityItem, SampleRequest, SampledTransition,
     TransitionKey, flags,
 };
+use in_process::InProcessReplay;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+mod in_process;
 
 /// 128x128 inputs (the wire size) with a small network.
 fn small_model() -> ModelConfig {
@@ -209,7 +211,7 @@ fn the_loop_counts_waits_and_sends_priorities_weights_checkpoints_and_log_lines(
         for (it, src) in p.iter().zip(&t.replay.items) {
             assert!(it.priority >= c.algo.per_epsilon);
             if src.step.intervened() {
-                let gap = hippo_learner::batch::human_gap(src.adv_h, true);
+                let gap = hippo_replay_client::human_gap(src.adv_h, true);
                 assert_eq!(gap, 1.5);
                 assert!(it.priority >= c.algo.per_gap_beta * gap + c.algo.per_epsilon - 1e-6);
             }
@@ -217,7 +219,7 @@ fn the_loop_counts_waits_and_sends_priorities_weights_checkpoints_and_log_lines(
     }
     // Checkpoints at update 2 and at exit; the file resumes to version 3.
     assert_eq!(s.checkpoints, 2);
-    let ck = checkpoint::load(&c.learner.checkpoint_path).unwrap();
+    let ck = hippo_learner::load_checkpoint(&c.learner.checkpoint_path).unwrap();
     assert_eq!(ck.counters.updates, 3);
     assert_eq!(ck.counters.samples, 48);
     assert_eq!(ck.counters.human_samples, 12);
@@ -307,7 +309,7 @@ fn a_stop_request_ends_the_loop_with_a_checkpoint() {
     assert_eq!(reason, StopReason::Requested);
     assert_eq!(s.updates, 3);
     assert_eq!(
-        checkpoint::load(&c.learner.checkpoint_path)
+        hippo_learner::load_checkpoint(&c.learner.checkpoint_path)
             .unwrap()
             .counters
             .updates,

@@ -4,14 +4,15 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use hippo_learner::CheckpointConfig;
+use hippo_learner::Learner;
 use hippo_learner::LearnerConfig;
-use hippo_learner::checkpoint::CheckpointConfig;
-use hippo_learner::learner::Learner;
-use hippo_learner::link::{TransportReplay, TransportWeights, boxed_zeroed};
-use hippo_learner::metrics::LearnerMetrics;
-use hippo_learner::model::{ModelConfig, Policy, set_threads};
-use hippo_learner::trainer::{StopReason, Trainer};
+use hippo_learner::LearnerMetrics;
+use hippo_learner::{StopReason, Trainer};
+use hippo_learner::{TransportReplay, TransportWeights};
+use hippo_model::{ModelConfig, Policy, set_threads};
 use hippo_proto::config::{AlgoConfig, RunConfig};
+use hippo_proto::transport::boxed_zeroed;
 use hippo_proto::transport::{Transport, TransportMetrics, TransportOptions};
 use hippo_proto::{CHUNK_LEN, Chunk, ChunkHeader, PROTOCOL_VERSION, flags};
 use rand::{Rng, SeedableRng};
@@ -80,8 +81,7 @@ fn trains_over_shared_memory_and_actors_receive_the_weights() {
     for k in 0..8 {
         server.insert(&chunk(k, &mut rng)).unwrap();
     }
-    let service =
-        hippo_replay::service::Service::start(server.clone(), transport(&run, "replay")).unwrap();
+    let service = hippo_replay::Service::start(server.clone(), transport(&run, "replay")).unwrap();
 
     let model = ModelConfig {
         obs_side: 128,

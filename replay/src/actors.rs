@@ -151,12 +151,9 @@ impl ActorTracker {
         v
     }
 
+    #[cfg(test)]
     pub fn len(&self) -> usize {
         self.streams.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.streams.is_empty()
     }
 }
 

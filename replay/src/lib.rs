@@ -1,31 +1,42 @@
 //! hippo-replay: the prioritized replay server (library; the `hippo-replay` binary is a thin
-//! shell over [`service`]) and the pieces the learner shares with it ([`targets::priority`]).
+//! shell over [`Service`]). What the learner shares with it (the client, [`priority`]) lives in
+//! hippo-replay-client, so the learner does not link the server.
 //!
 //! Data flow (ARCHITECTURE.md): actors' chunks arrive, are validated and de-duplicated per actor
-//! stream ([`actors`]), get their learning targets computed ([`targets`]) and are written into
-//! a preallocated ring ([`store`]) at the current maximum priority of the sum tree ([`tree`]).
+//! stream (`actors`), get their learning targets computed (`targets`) and are written into
+//! a preallocated ring (`store`) at the current maximum priority of the sum tree (`tree`).
 //! The learner's requests carry its policy version (lag eviction) and get stratified
 //! prioritized minibatches with keys, importance weights and targets; its priority updates come
-//! back by key. A samples-per-insert limiter ([`limiter`]) paces both sides with timeouts.
-//! [`server::ReplayServer`] ties these together behind one lock, transport-free.
+//! back by key. A samples-per-insert limiter (`limiter`) paces both sides with timeouts.
+//! [`ReplayServer`] ties these together behind one lock, transport-free.
 
-pub mod actors;
-pub mod cli;
-pub mod client;
-pub mod config;
-pub mod limiter;
-pub mod memory;
-pub mod metrics;
-pub mod normalize;
-pub mod pod;
-pub mod server;
-pub mod service;
-pub mod snapshot;
-pub mod store;
-pub mod targets;
+mod actors;
+mod cli;
+mod config;
+mod limiter;
+mod memory;
+mod metrics;
+mod normalize;
+mod pod;
+mod server;
+mod service;
+mod snapshot;
+mod store;
+mod targets;
+// Synthetic chunks: for this crate's tests, its bench and stand-in, and other crates' tests
+// (feature `testkit`); never part of the server a process links.
+#[cfg(any(test, feature = "testkit"))]
 pub mod testkit;
-pub mod tree;
+mod tree;
 
-pub use config::ReplayConfig;
-pub use server::{InsertError, Inserted, ReplayServer, Summary};
-pub use targets::{human_gap, priority};
+pub use cli::Args as CliArgs;
+pub use config::{ReplayConfig, ReplayConfigError};
+pub use normalize::ReturnScaler;
+pub use server::{
+    Counts, InsertError, Inserted, ReplayServer, StartError, StreamSummary, Summary, UpdateReport,
+};
+pub use service::{Service, ServiceError};
+pub use snapshot::{SnapshotError, SnapshotState, read as read_snapshot, write as write_snapshot};
+pub use store::SlotMeta;
+pub use targets::{StepTargets, chunk_targets, human_gap, priority, rpa_reward};
+pub use tree::SumTree;

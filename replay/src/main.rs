@@ -8,9 +8,9 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use hippo_proto::metrics::MetricsServer;
 use hippo_proto::transport::{Transport, TransportMetrics};
+use hippo_replay::CliArgs as Args;
 use hippo_replay::ReplayServer;
-use hippo_replay::cli::Args;
-use hippo_replay::service::Service;
+use hippo_replay::Service;
 
 fn main() -> Result<()> {
     tracing_subscriber::fmt()

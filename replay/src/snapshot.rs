@@ -312,11 +312,6 @@ impl SnapshotReader {
         Ok((reader, state))
     }
 
-    /// Records not read yet.
-    pub fn remaining(&self) -> u64 {
-        self.remaining
-    }
-
     /// The next record (oldest first) into `step`, validated; None after the last.
     pub fn next_record(
         &mut self,

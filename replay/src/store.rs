@@ -286,11 +286,6 @@ impl Store {
         });
     }
 
-    /// Index entries (spans) held; bounded by the chunks that may still be live.
-    pub fn index_spans(&self) -> usize {
-        self.by_version.values().map(|s| s.len()).sum()
-    }
-
     /// Evicts every live transition acted by a policy version below `threshold`; returns how many.
     pub fn evict_versions_below(&mut self, threshold: u64) -> usize {
         let mut evicted = 0;
@@ -412,10 +407,6 @@ impl Store {
         self.by_version.clear();
         self.write_counter = 0;
         self.writes_since_prune = 0;
-    }
-
-    pub fn meta(&self, slot: usize) -> Option<&SlotMeta> {
-        self.meta.get(slot)
     }
 }
 

@@ -37,6 +37,9 @@ use hippo_proto::config::{AlgoConfig, HumanAdvantageBaseline, RpaMode};
 use hippo_proto::{CHUNK_LEN, Chunk, StepRecord, flags};
 use thiserror::Error;
 
+// Shared with the learner, which computes the new priorities with its current value head.
+pub use hippo_replay_client::{human_gap, priority};
+
 /// Why a trajectory cannot be evaluated.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum TargetError {
@@ -102,10 +105,6 @@ impl<'a> Trajectory<'a> {
         self.rewards.len()
     }
 
-    pub fn is_empty(&self) -> bool {
-        self.rewards.is_empty()
-    }
-
     /// V_{t} for t in 0..=L (V_L is the tail value).
     #[inline]
     fn v(&self, t: usize) -> f64 {
@@ -152,6 +151,7 @@ impl<'a> Trajectory<'a> {
 
     /// A^H_t = G_t - V_t where `human[t]`, else 0, into `out[..L]` (the paper's form, with the
     /// trajectory's own values as the baseline).
+    #[cfg(test)]
     pub fn human_advantage(&self, gamma: f64, human: &[bool], out: &mut [f64]) {
         self.human_advantage_against(gamma, human, self.values, out);
     }
@@ -174,36 +174,6 @@ impl<'a> Trajectory<'a> {
             };
         }
     }
-}
-
-/// The human-RL advantage gap of one transition: max(0, A^H) on human steps, 0 on agent steps.
-///
-/// A^H is the human's return against the agent-only value V^A (module docs): how much better the
-/// human did than the agent would have done from s_t. The paper writes max(0, A^H - A^RL); with
-/// A^H measured against V^A, the agent's own term is the advantage of its counterfactual action,
-/// whose expectation under its own policy is zero. Used by the priority and by the learner's omega.
-pub fn human_gap(adv_h: f32, intervened: bool) -> f32 {
-    if intervened { adv_h.max(0.0) } else { 0.0 }
-}
-
-/// The paper's priority (sec. 3.3) with the gap of [`human_gap`]:
-/// rho = |V(s) - V_target| + beta * M * max(0, A^H) + eps.
-///
-/// `value` is the *current* value head's V(s) (the learner's), the rest come with the sampled
-/// transition. M (= `intervened`) gates the gap. `adv_rl` is accepted for the paper's formula's
-/// shape and ignored (see [`human_gap`]). The result is >= eps > 0 for finite inputs; a non-finite
-/// input gives a non-finite result, which `PriorityUpdate::validate` refuses.
-pub fn priority(
-    value: f32,
-    v_target: f32,
-    adv_h: f32,
-    _adv_rl: f32,
-    intervened: bool,
-    beta: f32,
-    eps: f32,
-) -> f32 {
-    let critic = (value - v_target).abs();
-    critic + beta * human_gap(adv_h, intervened) + eps
 }
 
 /// The targets stored beside one transition.

@@ -307,7 +307,7 @@ fn actors_killed_and_restarted_every_survivor_chunk_stored_once() {
 
     // The snapshot written at SIGTERM holds each survivor transition exactly once.
     let mut seen: BTreeMap<(u32, u64, u64, u8), u32> = BTreeMap::new();
-    let state = hippo_replay::snapshot::read(&snap, |meta, step| {
+    let state = hippo_replay::read_snapshot(&snap, |meta, step| {
         let (cid, k) = read_stamp(step);
         assert_eq!(
             (cid.actor_id, cid.incarnation, cid.seq),

@@ -1,10 +1,10 @@
 //! Sampling statistics and importance weights through the server, on hand-computed examples.
 
 use hippo_proto::config::AlgoConfig;
+use hippo_proto::transport::boxed_zeroed;
 use hippo_proto::{
     MAX_BATCH, PROTOCOL_VERSION, PriorityItem, PriorityUpdate, SampleRequest, SampledBatch,
 };
-use hippo_replay::pod::boxed_zeroed;
 use hippo_replay::testkit::{ChunkId, chunk};
 use hippo_replay::{ReplayConfig, ReplayServer};
 

@@ -4,13 +4,13 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use hippo_proto::config::AlgoConfig;
+use hippo_proto::transport::boxed_zeroed;
 use hippo_proto::{
     BatchStatus, MAX_BATCH, PROTOCOL_VERSION, PriorityItem, PriorityUpdate, SampleRequest,
     SampledBatch, TransitionKey, flags,
 };
-use hippo_replay::pod::boxed_zeroed;
-use hippo_replay::server::{InsertError, Inserted, StartError};
 use hippo_replay::testkit::{ChunkId, chunk};
+use hippo_replay::{InsertError, Inserted, StartError};
 use hippo_replay::{ReplayConfig, ReplayServer};
 
 fn cfg(capacity: usize) -> ReplayConfig {
@@ -451,15 +451,15 @@ fn targets_travel_with(algo: &AlgoConfig) {
     s.insert(&c).unwrap();
     // The scale the server used: that of a fresh scaler after this one chunk (1 when off).
     let scale = if algo.normalize_returns {
-        let mut sc = hippo_replay::normalize::ReturnScaler::new(algo.gamma as f64);
-        let sc_scale = sc.observe_chunk(&c, |st| hippo_replay::targets::rpa_reward(st, algo));
+        let mut sc = hippo_replay::ReturnScaler::new(algo.gamma as f64);
+        let sc_scale = sc.observe_chunk(&c, |st| hippo_replay::rpa_reward(st, algo));
         assert!(sc_scale != 1.0, "the test must see a real scale");
         sc_scale
     } else {
         1.0
     };
-    let mut want = [hippo_replay::targets::StepTargets::default(); hippo_proto::CHUNK_LEN];
-    hippo_replay::targets::chunk_targets(&c, algo, scale, &mut want).unwrap();
+    let mut want = [hippo_replay::StepTargets::default(); hippo_proto::CHUNK_LEN];
+    hippo_replay::chunk_targets(&c, algo, scale, &mut want).unwrap();
     let mut b = boxed_zeroed::<SampledBatch>();
     assert_eq!(s.sample(&req(64, 7), &mut b), BatchStatus::Ok);
     for t in b.valid_items() {

@@ -3,14 +3,14 @@
 use std::path::PathBuf;
 
 use hippo_proto::config::AlgoConfig;
+use hippo_proto::transport::boxed_zeroed;
 use hippo_proto::{
     BatchStatus, PROTOCOL_VERSION, PriorityItem, PriorityUpdate, SampleRequest, SampledBatch,
     TransitionKey,
 };
-use hippo_replay::pod::boxed_zeroed;
-use hippo_replay::server::InsertError;
-use hippo_replay::snapshot::SnapshotError;
-use hippo_replay::store::SlotMeta;
+use hippo_replay::InsertError;
+use hippo_replay::SlotMeta;
+use hippo_replay::SnapshotError;
 use hippo_replay::testkit::{ChunkId, chunk, read_stamp};
 use hippo_replay::{ReplayConfig, ReplayServer};
 
@@ -240,9 +240,9 @@ fn corrupt_truncated_and_foreign_files_are_clear_errors() {
 #[test]
 fn a_failed_write_leaves_nothing_behind() {
     let path = tmp("failed");
-    let state = hippo_replay::snapshot::SnapshotState::default();
+    let state = hippo_replay::SnapshotState::default();
     // Five records announced, none given: refused after the header and state are written.
-    let r = hippo_replay::snapshot::write(&path, &state, 5, std::iter::empty());
+    let r = hippo_replay::write_snapshot(&path, &state, 5, std::iter::empty());
     assert!(matches!(r, Err(SnapshotError::Corrupt { .. })), "{r:?}");
     let left: Vec<_> = std::fs::read_dir(path.parent().unwrap())
         .unwrap()

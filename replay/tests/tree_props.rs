@@ -2,7 +2,7 @@
 //! sequences. Leaf values are small dyadic numbers, so every sum is exact in f64 and the tree's
 //! answers must equal the reference's exactly.
 
-use hippo_replay::tree::SumTree;
+use hippo_replay::SumTree;
 use proptest::prelude::*;
 
 #[derive(Debug, Clone)]

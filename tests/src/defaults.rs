@@ -12,7 +12,7 @@ pub struct FullConfig {
     pub actor: hippo_actor::ActorConfig,
     pub supervisor: hippo_sim::supervisor::SupervisorConfig,
     pub sim: hippo_sim::env::EnvConfig,
-    pub replay: hippo_replay::config::ReplayConfig,
+    pub replay: hippo_replay::ReplayConfig,
     pub learner: hippo_learner::LearnerConfig,
 }
 

@@ -23,11 +23,8 @@ use anyhow::{Context, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use hippo_learner::batch::TrainBatch;
-use hippo_learner::learner::{Learner, PriorityParams};
-use hippo_learner::loss::LossStats;
-use hippo_learner::model::{ModelConfig, ObsBatch, Policy, Precision, set_threads};
-use hippo_learner::{LearnerConfig, adam::AdamConfig};
+use hippo_learner::{AdamConfig, Learner, LearnerConfig, LossStats, PriorityParams, TrainBatch};
+use hippo_model::{ModelConfig, ObsBatch, Policy, Precision, set_threads};
 use hippo_proto::config::AlgoConfig;
 use hippo_proto::{OBS_BYTES, SampledTransition, TARGET_DIM, flags};
 
@@ -53,7 +50,7 @@ fn flag_value(name: &str) -> Option<String> {
 fn synthetic_items(n: usize, rng: &mut ChaCha8Rng) -> Vec<SampledTransition> {
     let mut items = Vec::with_capacity(n);
     for i in 0..n {
-        let mut t: SampledTransition = *hippo_learner::link::boxed_zeroed::<SampledTransition>();
+        let mut t: SampledTransition = *hippo_proto::transport::boxed_zeroed::<SampledTransition>();
         t.key.slot = i as u64;
         rng.fill(&mut t.step.rgb[..]);
         for d in 0..TARGET_DIM {
@@ -217,7 +214,7 @@ fn main() -> Result<()> {
          infer b16 1 thread: bf16 {infer_bf16_sps:.0}, f32 {infer_f32_sps:.0} samples/s; \
          params {params}; weights {wbytes} B in {weights_ms:.2} ms; native bf16: {}",
         train_s * 1e3 / updates as f64,
-        hippo_learner::model::precision::cpu_has_native_bf16(),
+        hippo_model::cpu_has_native_bf16(),
     );
     let json = serde_json::json!({
         "train_samples_per_s": train_sps,
@@ -233,8 +230,8 @@ fn main() -> Result<()> {
         "infer_samples_per_s_batch16_1thread_f32": infer_f32_sps,
         "precision": "bf16",
         // What `precision = "auto"` resolves to here: the precision real runs train at.
-        "auto_precision": hippo_learner::model::PrecisionPref::Auto.resolve(device).name(),
-        "cpu_native_bf16": hippo_learner::model::precision::cpu_has_native_bf16(),
+        "auto_precision": hippo_model::PrecisionPref::Auto.resolve(device).name(),
+        "cpu_native_bf16": hippo_model::cpu_has_native_bf16(),
         "params": params,
         "weights_bytes": wbytes,
         "weights_encode_ms": weights_ms,

@@ -1,8 +1,8 @@
 //! Helpers shared by the learner's integration tests.
 #![allow(dead_code)]
 
-use hippo_learner::batch::{BatchInfo, Columns, Row, TrainBatch};
-use hippo_learner::model::PolicyOutput;
+use hippo_learner::{BatchInfo, Columns, Row, TrainBatch};
+use hippo_model::PolicyOutput;
 use tch::{Device, Kind, Tensor};
 
 pub fn t1(v: &[f64]) -> Tensor {

@@ -16,9 +16,8 @@ use clap::{Parser, ValueEnum};
 use hippo_proto::config::RunConfig;
 use hippo_proto::transport::{Transport, TransportError, TransportMetrics, TransportOptions};
 use hippo_proto::{Chunk, MAX_BATCH};
-use hippo_replay::client::{Draw, ReplayClient};
-use hippo_replay::targets::priority;
 use hippo_replay::testkit::{ChunkId, chunk};
+use hippo_replay_client::{Draw, ReplayClient, priority};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum Role {

@@ -11,12 +11,12 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
-use super::config::ModelConfig;
-use super::dist;
-use super::net::PolicyNet;
-use super::weights;
+use crate::config::ModelConfig;
+use crate::dist;
 use crate::error::ModelError;
+use crate::net::PolicyNet;
 use crate::tensor_io::DecodeError;
+use crate::weights;
 use hippo_proto::{NUM_BENDS, TARGET_DIM, TRANSLATION_DIM};
 
 /// A batch of B observations in wire layout.
@@ -119,7 +119,7 @@ impl Policy {
         device: Device,
         rng_seed: u64,
     ) -> Result<Policy, DecodeError> {
-        let d = weights::decode(bytes)?;
+        let d = weights::decode_weights(bytes)?;
         let cfg = d.model_config()?;
         let p = Policy::new(&cfg, device, 0, rng_seed)
             .map_err(|e| DecodeError::Architecture(vec![e.to_string()]))?;
@@ -135,15 +135,15 @@ impl Policy {
 
     /// The parameters as a broadcast payload.
     pub fn weights_bytes(&self) -> Result<Vec<u8>, tch::TchError> {
-        weights::encode(&self.net)
+        weights::encode_weights(&self.net)
     }
 
     pub fn net(&self) -> &PolicyNet {
         &self.net
     }
 
-    /// Runs inference in `p` from now on (see [`super::precision`]).
-    pub fn set_precision(&mut self, p: super::precision::Precision) {
+    /// Runs inference in `p` from now on (see [`crate::precision`]).
+    pub fn set_precision(&mut self, p: crate::precision::Precision) {
         self.net.set_precision(p);
     }
 
@@ -281,7 +281,7 @@ impl Policy {
     }
 
     /// The deterministic action that drives (evaluation of the policy alone): translation
-    /// tanh(mean), bend by error diffusion over the bend probabilities ([`super::drive`]), so
+    /// tanh(mean), bend by error diffusion over the bend probabilities ([`crate::drive`]), so
     /// the tip translates as often as under [`Policy::act`] (the argmax bend of
     /// [`Policy::act_greedy`] may never translate). `state` holds one accumulator per
     /// observation; reset an env's entry when its episode restarts. No RNG is used. The
@@ -289,7 +289,7 @@ impl Policy {
     pub fn act_deterministic(
         &self,
         obs: &ObsBatch,
-        state: &mut [super::drive::DriveState],
+        state: &mut [crate::drive::DriveState],
     ) -> Result<ActOutput, ModelError> {
         if state.len() != obs.target.len() {
             return Err(ModelError::Input(format!(
@@ -323,7 +323,7 @@ impl Policy {
         let k = NUM_BENDS as usize;
         let mut row = [0f32; NUM_BENDS as usize];
         row.copy_from_slice(&h.logits[i * k..(i + 1) * k]);
-        super::drive::softmax(&row)
+        crate::drive::softmax(&row)
     }
 }
 

@@ -9,9 +9,9 @@ use rand_chacha::ChaCha8Rng;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
-use super::config::{CONV_LAYERS, ModelConfig};
-use super::precision::Precision;
+use crate::config::{CONV_LAYERS, ModelConfig};
 use crate::error::ModelError;
+use crate::precision::Precision;
 use hippo_proto::{AXIS_OFFSET_DIM, NUM_BENDS, TARGET_DIM, TRANSLATION_DIM};
 
 /// Bounds of the log standard deviation used in the forward pass (the parameter itself is free):
@@ -58,7 +58,7 @@ pub struct PolicyNet {
     value_agent_head: nn::Linear,
     offset_head: nn::Linear,
     log_std: Tensor,
-    /// Arithmetic of the convolutions and the feature layer (see [`super::precision`]).
+    /// Arithmetic of the convolutions and the feature layer (see [`crate::precision`]).
     precision: Precision,
 }
 
@@ -200,7 +200,7 @@ impl PolicyNet {
     }
 
     /// Computes the convolutions and the feature layer in `p` from now on (the parameters stay
-    /// f32; see [`super::precision`]).
+    /// f32; see [`crate::precision`]).
     pub fn set_precision(&mut self, p: Precision) {
         self.precision = p;
     }

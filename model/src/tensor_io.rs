@@ -162,8 +162,13 @@ impl<'a> Reader<'a> {
         serde_json::from_slice(b).map_err(|e| DecodeError::Json(e.to_string()))
     }
 
-    /// The tensor section written by [`encode_tensors`].
-    pub fn tensors(&mut self) -> Result<Vec<NamedArray>, DecodeError> {
+    /// The tensor section written by [`encode_tensors`], keeping only the tensors whose name passes `keep`: the others are
+    /// bounds-checked and stepped over without converting their data (a checkpoint's optimiser
+    /// state is twice the policy's size, and the policy-weights reader has no use for it).
+    pub fn tensors_where(
+        &mut self,
+        keep: impl Fn(&str) -> bool,
+    ) -> Result<Vec<NamedArray>, DecodeError> {
         let count = self.u32()? as usize;
         // Each entry takes at least 3 bytes: a count larger than that is corrupt, not a reason
         // to allocate.
@@ -204,6 +209,9 @@ impl<'a> Reader<'a> {
                 });
             }
             let raw = self.take(numel as usize * 4)?;
+            if !keep(name) {
+                continue;
+            }
             let data = raw
                 .chunks_exact(4)
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
@@ -241,7 +249,7 @@ pub fn architecture_diff(have: &[(String, Tensor)], got: &[NamedArray]) -> Vec<S
 }
 
 /// Copies decoded arrays into the live tensors (same names and shapes, checked first).
-pub fn assign(have: &[(String, Tensor)], got: &[NamedArray]) -> Result<(), DecodeError> {
+pub fn assign_tensors(have: &[(String, Tensor)], got: &[NamedArray]) -> Result<(), DecodeError> {
     let diffs = architecture_diff(have, got);
     if !diffs.is_empty() {
         return Err(DecodeError::Architecture(diffs));
@@ -257,44 +265,4 @@ pub fn assign(have: &[(String, Tensor)], got: &[NamedArray]) -> Result<(), Decod
         }
     }
     Ok(())
-}
-
-/// `v` as the JSON value its serialized text parses to: f32 fields then compare equal to what a
-/// file holds (`serde_json::to_value` widens an f32 0.95 to 0.949999988..., the text is "0.95").
-pub fn to_json_value<T: serde::Serialize>(v: &T) -> Result<Value, DecodeError> {
-    let text = serde_json::to_vec(v).map_err(|e| DecodeError::Json(e.to_string()))?;
-    serde_json::from_slice(&text).map_err(|e| DecodeError::Json(e.to_string()))
-}
-
-/// Keys whose values differ between two JSON objects, flattened with dots (`model.hidden_dim:
-/// here 128, file 64`). Keys present on one side only are listed too.
-pub fn json_diff(here: &Value, file: &Value) -> Vec<String> {
-    let mut out = Vec::new();
-    diff_into("", here, file, &mut out);
-    out
-}
-
-fn diff_into(prefix: &str, a: &Value, b: &Value, out: &mut Vec<String>) {
-    match (a, b) {
-        (Value::Object(ma), Value::Object(mb)) => {
-            let mut keys: Vec<&String> = ma.keys().chain(mb.keys()).collect();
-            keys.sort();
-            keys.dedup();
-            for k in keys {
-                let p = if prefix.is_empty() {
-                    k.clone()
-                } else {
-                    format!("{prefix}.{k}")
-                };
-                match (ma.get(k), mb.get(k)) {
-                    (Some(x), Some(y)) => diff_into(&p, x, y, out),
-                    (Some(x), None) => out.push(format!("{p}: here {x}, absent in the file")),
-                    (None, Some(y)) => out.push(format!("{p}: absent here, file {y}")),
-                    (None, None) => {}
-                }
-            }
-        }
-        _ if a != b => out.push(format!("{prefix}: here {a}, file {b}")),
-        _ => {}
-    }
 }

@@ -3,7 +3,7 @@
 //!
 //! *Why not the argmax bend.* Bends are mode-exclusive with translation: a step with a real bend
 //! (codes 0..=3) does not translate; only code 4 ("none") moves the tip. The greedy action
-//! ([`super::Policy::act_greedy`]) executes the most likely code every step, so as soon as one
+//! ([`crate::Policy::act_greedy`]) executes the most likely code every step, so as soon as one
 //! real bend is the most likely (say p = 0.4 against 0.35 for "none") the greedy tip never moves
 //! forward again, while the sampled policy it is meant to measure translates on 35 % of its
 //! steps. Evaluating the argmax therefore measures a different policy from the one trained.

@@ -4,9 +4,10 @@
 mod common;
 
 use common::*;
-use hippo_learner::model::policy::sample_categorical;
-use hippo_learner::model::{ModelConfig, ObsBatch, Policy, PolicyNet, weights};
-use hippo_learner::tensor_io::DecodeError;
+use hippo_model::{
+    DecodeError, DriveState, ModelConfig, ObsBatch, Policy, PolicyNet, decode_weights,
+    sample_categorical,
+};
 use hippo_proto::TARGET_DIM;
 use tch::{Device, Kind, Tensor};
 
@@ -161,7 +162,7 @@ fn act_reports_the_exact_joint_log_probability() {
         assert!((g.value_agent[i] as f64 - va[i]).abs() < 1e-6);
     }
     // The deterministic driver fills the same fields for the code it chose.
-    let mut st = vec![hippo_learner::model::drive::DriveState::default(); 6];
+    let mut st = vec![DriveState::default(); 6];
     let d = p
         .act_deterministic(
             &ObsBatch {
@@ -298,15 +299,15 @@ fn weights_round_trip_and_refusals() {
     let mut bad = bytes.clone();
     bad[bytes.len() / 2] ^= 0x10;
     assert!(matches!(
-        weights::decode(&bad),
+        decode_weights(&bad),
         Err(DecodeError::Checksum { .. })
     ));
-    assert!(weights::decode(&bytes[..100]).is_err());
-    assert!(weights::decode(&[]).is_err());
+    assert!(decode_weights(&bytes[..100]).is_err());
+    assert!(decode_weights(&[]).is_err());
     let mut magic = bytes.clone();
     magic[0] = b'X';
     assert!(matches!(
-        weights::decode(&magic),
+        decode_weights(&magic),
         Err(DecodeError::Magic { .. })
     ));
 }

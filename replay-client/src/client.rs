@@ -13,7 +13,7 @@ use hippo_proto::{
 };
 use thiserror::Error;
 
-use crate::pod::boxed_zeroed;
+use hippo_proto::transport::boxed_zeroed;
 
 #[derive(Debug, Error)]
 pub enum ClientError {
@@ -145,7 +145,7 @@ impl ReplayClient {
         self.late_samples
     }
 
-    /// Sends new priorities rho (> 0, see [`crate::targets::priority`]) for sampled keys, in
+    /// Sends new priorities rho (> 0, see [`crate::priority`]) for sampled keys, in
     /// messages of up to MAX_BATCH; a send that times out is retried until `timeout`. Returns
     /// the messages sent.
     pub fn send_priorities(
