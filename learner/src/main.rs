@@ -1,4 +1,4 @@
-//! hippo-learner: the HI-PPO learner process (a thin shell over `hippo_learner::app`).
+//! hippo-learner: the HI-PPO learner process (a thin shell over `hippo_learner::run`).
 //!
 //! Reads `[run]`, `[algo]`, `[learner]` and `[transport]` from the run file, applies the flags,
 //! then loops: request a batch from the replay server -> update -> send priorities -> broadcast
@@ -9,7 +9,6 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::Parser;
 
-use hippo_learner::app;
 use hippo_proto::config::RunFileArgs;
 
 #[derive(Debug, Parser)]
@@ -78,17 +77,18 @@ fn main() -> Result<()> {
         }
     }
     file.check()?;
-    let resolved = app::resolve(&file)?;
+    let resolved = hippo_learner::resolve_config(&file)?;
     if cli.check {
         if let Some(path) = cli.resume.as_deref() {
-            app::build_learner(&resolved, Some(path), cli.allow_config_change)
+            hippo_learner::build_learner(&resolved, Some(path), cli.allow_config_change)
                 .with_context(|| format!("checkpoint {}", path.display()))?;
         }
         println!("config ok");
         return Ok(());
     }
-    let (reason, summary) = app::run(&resolved, cli.resume.as_deref(), cli.allow_config_change)
-        .context("learner failed")?;
+    let (reason, summary) =
+        hippo_learner::run(&resolved, cli.resume.as_deref(), cli.allow_config_change)
+            .context("learner failed")?;
     tracing::info!(?reason, ?summary, "exit");
     // The last stdout line: exact counts of this run, for the launcher and the system tests.
     println!("{}", serde_json::to_string(&summary)?);
