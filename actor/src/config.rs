@@ -6,7 +6,7 @@ use hippo_model::PrecisionPref;
 use hippo_proto::config::ConfigError;
 
 /// The `[actor]` section. Every default is mirrored in `deploy/configs/default.toml`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActorConfig {
     /// Environments stepped in lock-step by one actor (one batched forward pass per step). Default 4.

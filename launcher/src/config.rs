@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use hippo_proto::config::ConfigError;
 
 /// The `[launch]` section. Every default is mirrored in `deploy/configs/default.toml`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct LaunchConfig {
     /// Actor processes; 0 picks one per CPU core. Default 0.
@@ -31,6 +31,7 @@ pub struct LaunchConfig {
     /// (`hippo-sim colons`). Default "3" (the paper's test colon). An integer is read as a
     /// preset's name.
     #[serde(deserialize_with = "colon_name")]
+    #[schemars(with = "String")]
     pub eval_colon: String,
     /// Episodes of the final evaluation; 0 skips it. Default 3.
     pub eval_episodes: u32,

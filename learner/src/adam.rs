@@ -20,13 +20,9 @@ pub struct AdamConfig {
 }
 
 impl Default for AdamConfig {
+    /// The `[learner]` defaults (`lr`, `adam_beta1`, `adam_beta2`, `adam_eps`).
     fn default() -> Self {
-        AdamConfig {
-            lr: 3e-4,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-5,
-        }
+        crate::config::LearnerConfig::default().adam_config()
     }
 }
 

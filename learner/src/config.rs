@@ -20,7 +20,7 @@ pub struct LearnerConfigError {
 }
 
 /// `[learner]` section.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct LearnerConfig {
     /// Network shape (`[learner.model]`), also broadcast to the actors with the weights.

@@ -124,27 +124,10 @@ pub struct LossConfig {
 }
 
 impl Default for LossConfig {
+    /// The `[learner]` and `[algo]` defaults: each is written once, on its config field.
     fn default() -> Self {
-        LossConfig {
-            clip_eps: 0.2,
-            ratio_cap: 3.0,
-            value_clip_eps: 0.2,
-            value_coef: 0.5,
-            entropy_coef: 0.01,
-            normalize_advantages: true,
-            bcs_alpha: 0.5,
-            kl_lambda: 0.1,
-            human_sigma: 0.3,
-            bend_smoothing: 0.1,
-            human_action_clamp: 0.995,
-            omega_eps: 1e-6,
-            bcs: true,
-            kl: true,
-            per: true,
-            max_policy_lag: 8,
-            mask_unacted_translation: true,
-            aux_offset_coef: 0.0,
-        }
+        crate::config::LearnerConfig::default()
+            .loss_config(&hippo_proto::config::AlgoConfig::default())
     }
 }
 

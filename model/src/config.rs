@@ -11,7 +11,7 @@ pub const CONV_LAYERS: [(i64, i64); 3] = [(8, 4), (4, 2), (3, 2)];
 
 /// `[learner.model]`: network shape. Changing any field changes the architecture: weights and
 /// checkpoints of another shape are refused with the differing keys named.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ModelConfig {
     /// Side of the square RGB input, pixels. Must be `hippo_proto::OBS_SIDE` (128) for real runs;

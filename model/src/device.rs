@@ -6,7 +6,9 @@ use tch::Device;
 use crate::error::ModelError;
 
 /// Where tensors live.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum DevicePref {
     /// CUDA when libtorch sees a GPU, else the CPU.

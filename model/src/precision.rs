@@ -16,7 +16,9 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind};
 
 /// `learner.precision` / `actor.precision`: what the config asks for.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum PrecisionPref {
     /// bf16 where the hardware computes it natively (a CPU with AMX-BF16 or AVX-512 BF16, or a

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 pub use hippo_config::{ConfigError, RunFile, RunFileArgs, check, off, parse_table};
 
 /// `[run]`: identity and plumbing shared by every process of a run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
     /// Prefixes every shared-memory resource of the run, so concurrent runs never meet.
@@ -53,7 +53,7 @@ impl RunConfig {
 }
 
 /// How the RPA penalty is charged (paper eq. 3 vs. Algorithm 1).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum RpaMode {
     /// Only on the intervention onset M_t = 1, M_{t-1} = 0 (eq. 3). Default.
@@ -63,7 +63,7 @@ pub enum RpaMode {
 }
 
 /// What A^H is measured against (see `AlgoConfig::human_advantage_baseline`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum HumanAdvantageBaseline {
     /// V^A, the agent-only value head. Default.
@@ -74,7 +74,7 @@ pub enum HumanAdvantageBaseline {
 
 /// `[algo]`: HI-PPO switches and the return / priority constants the replay server (targets at
 /// insert) and the learner (loss, priorities) must share.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct AlgoConfig {
     /// EEM: let the supervisor take over (M_t = 1). Off: no interventions at all. Default true.

@@ -18,7 +18,7 @@ pub struct ReplayConfigError {
     pub why: String,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReplayConfig {
     /// Store capacity, in transitions (one `StepRecord`, ~49 KB, each). Default 32768 (about
@@ -59,6 +59,7 @@ pub struct ReplayConfig {
     pub metrics_port: u16,
     /// Snapshot file written on shutdown and loaded at start when present; `"off"`: none.
     /// Default `"off"` (the launcher passes the run folder's `replay.snapshot`).
+    #[schemars(with = "Option<PathBuf>")]
     #[serde(with = "hippo_proto::config::off")]
     pub snapshot_path: Option<PathBuf>,
     /// Actor incarnations tracked for duplicate / gap counting; the least recently seen is

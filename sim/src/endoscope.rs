@@ -123,7 +123,7 @@ impl Action {
 }
 
 /// Kinematic constants of the endoscope.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct EndoscopeConfig {
     /// Translation speed at |v| = 1, m/s. Default 0.010 (the paper's 10 mm/s).

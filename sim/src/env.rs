@@ -36,7 +36,7 @@ use crate::target::{self, Target, TargetConfig};
 use crate::wall_cue;
 
 /// Which colon an env drives through.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum ColonSpec {
     /// Preset 1 (simple, training), 2 (complex, training) or 3 (complex, test only).
@@ -162,7 +162,7 @@ impl ColonSpec {
 }
 
 /// Everything an env needs. Every default is documented on its field's type.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct EnvConfig {
     /// The colon. Default preset 1.
@@ -186,7 +186,7 @@ pub struct EnvConfig {
 }
 
 /// Randomisation of the start pose by the reset seed.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct StartConfig {
     /// Largest lateral offset from the axis at reset, m. Default 0.002.

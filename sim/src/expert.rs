@@ -22,7 +22,7 @@ use crate::env::{Env, EnvError, Privileged, Step};
 use crate::metrics::EpisodeMetrics;
 
 /// Expert gains.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ExpertConfig {
     /// Look-ahead distance along the centreline, m. Default 0.02.

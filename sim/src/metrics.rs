@@ -29,7 +29,7 @@ use crate::colon::Segment;
 pub const SEGMENTS: usize = 6;
 
 /// Constants of the metrics.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct MetricsConfig {
     /// Distance-violation threshold D on the tip clearance, m. Default 0.005 (paper: 5 mm).

@@ -39,7 +39,7 @@ use serde::{Deserialize, Serialize};
 use crate::colon::Colon;
 
 /// Contact and tissue constants.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct PhysicsConfig {
     /// Radius of the tip ball, m. Default 0.006 (12 mm endoscope).

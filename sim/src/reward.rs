@@ -14,7 +14,7 @@
 use serde::{Deserialize, Serialize};
 
 /// Reward and termination constants.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
     /// Normalisation of the pixel distance, px. Default 64 (half the image width, paper).
@@ -43,6 +43,7 @@ pub struct RewardConfig {
     /// Optional perforation limit: a contact force above this terminates the episode, N.
     /// Default `"off"`. The tip is never pushed deeper than the physics' penetration bound,
     /// so the force cannot exceed `stiffness × max_penetration` anyway.
+    #[schemars(with = "Option<f64>")]
     #[serde(with = "hippo_config::off")]
     pub perforation_force_n: Option<f64>,
     /// Reward units paid for a full traversal from the start arc length to the centreline's end,
@@ -90,6 +91,7 @@ pub struct RewardConfig {
     /// stuck against the wall used to spend the rest of its 6,000 steps there: four expert
     /// traversals' worth of identical data and sim time. Default 600 (60 s; the expert never
     /// needs more than a few dozen steps without progress).
+    #[schemars(with = "Option<u32>")]
     #[serde(with = "hippo_config::off")]
     pub stall_steps: Option<u32>,
     /// Progress that resets the stall clock, m. Default 0.005.

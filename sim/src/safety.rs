@@ -36,7 +36,9 @@ use serde::{Deserialize, Serialize};
 use crate::endoscope::{Action, EndoscopeConfig};
 
 /// Which part of the translation the freeze (L = 0, τ below the timeout) stops.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum FreezeMode {
     /// Only insertion: the camera-frame z component is clamped to ≤ 0; lateral and backward
@@ -58,7 +60,7 @@ impl FreezeMode {
 }
 
 /// Constants of the override.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct SafetyConfig {
     /// Apply the override at all. Default true.

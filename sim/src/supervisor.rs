@@ -78,7 +78,7 @@ impl Supervisor for NoSupervisor {
 }
 
 /// Triggers, hand-back rule, budget and schedule of the scripted supervisor.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct SupervisorConfig {
     /// Stuck: the best arc length did not improve by `stuck_progress_m` for this many steps.
@@ -87,10 +87,12 @@ pub struct SupervisorConfig {
     /// Progress that counts as "not stuck", m. Default 0.005.
     pub stuck_progress_m: f64,
     /// Take over when the clearance falls below this (D), m; `"off"` disables. Default 0.005.
+    #[schemars(with = "Option<f64>")]
     #[serde(with = "hippo_config::off")]
     pub violation_distance_m: Option<f64>,
     /// Take over after this many consecutive lost-target steps; `"off"` disables. Default 10
     /// (1 s: before the safety override's 5 s retraction).
+    #[schemars(with = "Option<u32>")]
     #[serde(with = "hippo_config::off")]
     pub lost_steps: Option<u32>,
     /// Take over on a collision (contact onset). Default true.
@@ -102,13 +104,16 @@ pub struct SupervisorConfig {
     /// Total intervened steps over the supervisor's life; `"off"`: unlimited. Default 50,000.
     /// (A caller that splits `run_budget_steps` over its envs sets this to each env's share.)
     /// Once spent the supervisor stops acting; its shadow keeps counting.
+    #[schemars(with = "Option<u64>")]
     #[serde(with = "hippo_config::off")]
     pub budget_steps: Option<u64>,
     /// Active only during the first this many env steps it sees; `"off"`: always. Default
     /// `"off"` (the learner's schedule decides; the paper intervened only early in training).
+    #[schemars(with = "Option<u64>")]
     #[serde(with = "hippo_config::off")]
     pub active_env_steps: Option<u64>,
     /// Active only during the first this many episodes; `"off"`: always. Default `"off"`.
+    #[schemars(with = "Option<u64>")]
     #[serde(with = "hippo_config::off")]
     pub active_episodes: Option<u64>,
     /// The stand-in human's policy.
@@ -132,12 +137,15 @@ pub struct SupervisorConfig {
     /// Run-wide cap of intervened steps, split evenly by the caller over all envs of the run (each
     /// env's share becomes its supervisor's `budget_steps`); `"off"`: no run-wide cap. Default
     /// 200,000.
+    #[schemars(with = "Option<u64>")]
     #[serde(with = "hippo_config::off")]
     pub run_budget_steps: Option<u64>,
 }
 
 /// How the takeover probability evolves over a run (see [`takeover_probability`]).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum InterventionSchedule {
     /// Always 1: every shadow takeover is executed (while the budget lasts).

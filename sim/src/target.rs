@@ -30,7 +30,7 @@ use crate::render::{IMG_H, IMG_W};
 pub const TARGET_DIM: usize = 4;
 
 /// Target detection settings.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct TargetConfig {
     /// Pixels deeper than this form the "far part" of the depth map, m. Default 0.025 m.

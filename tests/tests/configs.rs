@@ -2,7 +2,7 @@
 //! defaults, and every section of `ci.toml` is accepted by its strict (deny_unknown_fields) type.
 
 use hippo_proto::config::RunFile;
-use hippo_tests::defaults::{FullConfig, default_toml};
+use hippo_tests::defaults::{FullConfig, default_toml, documented_default_toml};
 use hippo_tests::run::workspace;
 
 fn read(name: &str) -> toml::Table {
@@ -14,22 +14,25 @@ fn read(name: &str) -> toml::Table {
 
 #[test]
 fn default_toml_matches_the_code() {
-    let file = read("default.toml");
-    let code: toml::Table = default_toml().unwrap().parse().unwrap();
-    for (section, v) in &code {
-        assert_eq!(
-            file.get(section),
-            Some(v),
-            "[{section}] of deploy/configs/default.toml differs from the code's defaults; \
-             regenerate it with deploy/tools/default-config.py"
+    let p = workspace().join("deploy/configs/default.toml");
+    let file = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    let code = documented_default_toml().unwrap();
+    if file != code {
+        let line = file
+            .lines()
+            .zip(code.lines())
+            .position(|(a, b)| a != b)
+            .map_or(file.lines().count().min(code.lines().count()), |i| i)
+            + 1;
+        panic!(
+            "deploy/configs/default.toml differs from the code's defaults and doc comments from \
+             line {line}; regenerate it: cargo run --release -p hippo-tests --bin default-config \
+             > deploy/configs/default.toml"
         );
     }
-    for section in file.keys() {
-        assert!(
-            code.contains_key(section),
-            "default.toml has an unknown section [{section}]"
-        );
-    }
+    // And the values read back as exactly the defaults.
+    let values: toml::Table = default_toml().unwrap().parse().unwrap();
+    assert_eq!(read("default.toml"), values);
 }
 
 fn load(names: &[&str]) -> RunFile {

@@ -21,7 +21,9 @@ pub const HELD_OUT_TEXTURE_VARIANTS: [usize; 2] = [2, 3];
 pub const FAMILY_DRAWS: u64 = 16;
 
 /// Tortuosity of a family's colons.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum FamilyComplexity {
     /// Every member is [`Complexity::Simple`].

@@ -51,7 +51,7 @@ use super::validate::geometry_report;
 use super::{Colon, ColonError, ColonSource};
 
 /// How a real surface is distended and rebuilt as a tube. Every length in metres.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct InsufflationConfig {
     /// Distended lumen radius per segment (rectum, sigmoid, descending, transverse, ascending,

@@ -29,7 +29,7 @@ const BLEND_HALF_WIDTH_M: f64 = 0.015;
 const MAX_ATTEMPTS: u64 = 64;
 
 /// How tortuous the colon is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 pub enum Complexity {
     /// Gentle bends, shallow folds (preset 1).
     Simple,

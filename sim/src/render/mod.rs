@@ -33,7 +33,7 @@ pub const IMG_W: usize = 128;
 pub const IMG_H: usize = 128;
 
 /// Camera settings.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct CameraConfig {
     /// Field of view across the image width (and height), rad. Default 110 degrees.
