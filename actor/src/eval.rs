@@ -19,10 +19,10 @@ use std::str::FromStr;
 
 use hippo_model::DriveState;
 use hippo_model::{ObsBatch, Policy};
-use hippo_sim::colon::Segment;
 use hippo_sim::endoscope::Action;
 use hippo_sim::env::{Env, EnvConfig};
 use hippo_sim::metrics::EpisodeMetrics;
+use hippo_sim::segment_table::segment_table;
 use serde::{Deserialize, Serialize};
 
 use crate::error::ActorError;
@@ -251,46 +251,10 @@ pub fn evaluate(
     evaluate_in(&mut env, &colon, policy, episodes, seed, mode, &|| false)
 }
 
-/// The per-segment table: ATE mean (std) in mm, Security, Jerk in mm/s^3, collisions, over all
-/// episodes (segment figures averaged over the episodes that visited the segment), then the
-/// summary line.
+/// The per-segment table (`hippo_sim::segment_table`) over all episodes, then the summary line.
 pub fn table(report: &EvalReport) -> String {
-    let mut s = format!(
-        "{:<11} {:>8} {:>16} {:>9} {:>12} {:>10}\n",
-        "segment", "episodes", "ATE mm (std)", "S", "Jerk mm/s^3", "collisions"
-    );
-    let rows = Segment::ALL
-        .iter()
-        .enumerate()
-        .map(|(k, seg)| (format!("{seg:?}"), Some(k)));
-    for (name, idx) in rows.chain(std::iter::once(("total".to_string(), None))) {
-        let ms: Vec<_> = report
-            .episodes
-            .iter()
-            .map(|e| match idx {
-                Some(k) => e.metrics.per_segment[k],
-                None => e.metrics.total,
-            })
-            .filter(|m| m.steps > 0)
-            .collect();
-        if ms.is_empty() {
-            s.push_str(&format!("{name:<11} {:>8}\n", 0));
-            continue;
-        }
-        let n = ms.len() as f64;
-        let mean = |f: &dyn Fn(&hippo_sim::metrics::SegmentMetrics) -> f64| {
-            ms.iter().map(f).sum::<f64>() / n
-        };
-        s.push_str(&format!(
-            "{name:<11} {:>8} {:>8.2} ({:>5.2}) {:>9.3} {:>12.2} {:>10.1}\n",
-            ms.len(),
-            mean(&|m| m.ate_m * 1e3),
-            mean(&|m| m.ate_std_m * 1e3),
-            mean(&|m| m.security),
-            mean(&|m| m.jerk_m_per_s3 * 1e3),
-            mean(&|m| m.collisions as f64),
-        ));
-    }
+    let episodes: Vec<_> = report.episodes.iter().map(|e| &e.metrics).collect();
+    let mut s = segment_table(&episodes);
     let m = &report.summary;
     s.push_str(&format!(
         "{} policy alone: success {}/{} episodes ({:.0}%), mean progress {:.1}%, ATE {:.2} mm, S {:.3}, Jerk {:.2} mm/s^3, {} collisions\n",

@@ -17,7 +17,6 @@
 //! allowed, except the operational keys in [`OPERATIONAL_KEYS`] (paths, ports, limits), which may
 //! change between a run and its resume.
 
-use std::fs::File;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -115,32 +114,14 @@ pub fn encode(learner: &Learner, config: &CheckpointConfig) -> Result<Vec<u8>, C
     Ok(encode_checkpoint(&json, &tensors)?)
 }
 
-/// Writes `bytes` to `path` atomically (owner-only tmp file, fsync, rename, fsync of the
-/// folder); the tmp file is removed on failure.
+/// Writes `bytes` to `path` atomically (`hippo_proto::private_file::write_atomic`: owner-only
+/// temporary, fsync, rename, fsync of the folder; the temporary is removed on failure).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
     let io = |source| CheckpointError::Io {
         path: path.to_path_buf(),
         source,
     };
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    std::fs::create_dir_all(&dir).map_err(io)?;
-    // Owner-only, a unique name, never through a planted link (`private_file`).
-    let (mut f, tmp) = hippo_proto::private_file::create_private_temp(path).map_err(io)?;
-    let written = f
-        .write_all(bytes)
-        .and_then(|()| f.sync_all())
-        .and_then(|()| std::fs::rename(&tmp, path));
-    drop(f);
-    if let Err(e) = written {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(io(e));
-    }
-    // Make the rename itself durable.
-    File::open(&dir).and_then(|d| d.sync_all()).map_err(io)?;
-    Ok(())
+    hippo_proto::private_file::write_atomic(path, io, |f| f.write_all(bytes).map_err(io))
 }
 
 /// Writes a checkpoint of `learner` to `path`; returns its size in bytes.

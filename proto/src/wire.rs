@@ -70,7 +70,7 @@ pub mod flags {
 /// on every step, also under a takeover: the actor always samples); `exec_*` is what the
 /// environment executed after a human takeover and the safety override; `human_*` is the human's
 /// action, meaningful only when [`flags::INTERVENTION`] is set.
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("hippo.v4.StepRecord")]
 pub struct StepRecord {
@@ -203,7 +203,7 @@ impl StepRecord {
 }
 
 /// Identifies a chunk and the policy that produced it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("hippo.v4.ChunkHeader")]
 pub struct ChunkHeader {
@@ -232,7 +232,7 @@ pub struct ChunkHeader {
 }
 
 /// The unit actors send: up to [`CHUNK_LEN`] consecutive steps of one env.
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("hippo.v4.Chunk")]
 pub struct Chunk {
@@ -296,7 +296,9 @@ impl Chunk {
 }
 
 /// Header of a weights broadcast; the payload is `len` bytes of serialized parameters.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 #[type_name("hippo.v4.WeightsHeader")]
 pub struct WeightsHeader {
@@ -342,7 +344,7 @@ impl WeightsHeader {
 }
 
 /// The learner asks the replay server for a prioritized minibatch.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("hippo.v4.SampleRequest")]
 pub struct SampleRequest {
@@ -382,7 +384,18 @@ impl SampleRequest {
 
 /// Address of a stored transition: the slot and the generation it was written in, so a priority
 /// update for a transition that was overwritten meanwhile is recognised and dropped.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    Default,
+    ZeroCopySend,
+    bytemuck::Pod,
+    bytemuck::Zeroable,
+)]
 #[repr(C)]
 #[type_name("hippo.v4.TransitionKey")]
 pub struct TransitionKey {
@@ -391,7 +404,7 @@ pub struct TransitionKey {
 }
 
 /// One sampled transition with the learning targets the replay server computed at insert.
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("hippo.v4.SampledTransition")]
 pub struct SampledTransition {
@@ -414,7 +427,7 @@ pub struct SampledTransition {
 }
 
 /// Header of a sampled minibatch.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("hippo.v4.BatchHeader")]
 pub struct BatchHeader {
@@ -453,7 +466,7 @@ impl BatchStatus {
 }
 
 /// A prioritized minibatch (answer to a [`SampleRequest`]).
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("hippo.v4.SampledBatch")]
 pub struct SampledBatch {
@@ -503,7 +516,9 @@ impl SampledBatch {
 }
 
 /// One new priority, keyed by the transition it was computed for.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
 #[repr(C)]
 #[type_name("hippo.v4.PriorityItem")]
 pub struct PriorityItem {
@@ -514,7 +529,7 @@ pub struct PriorityItem {
 }
 
 /// Learner -> replay: new priorities for the transitions of a minibatch.
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("hippo.v4.PriorityUpdate")]
 pub struct PriorityUpdate {

@@ -2,7 +2,8 @@
 //!
 //! A `Chunk` is ~788 KB and a `SampledBatch` ~12.6 MB: a stack temporary would overflow a thread's
 //! stack, and `vec![x; n]` of a struct writes every byte through a clone. These helpers hand out
-//! zero-filled heap memory, valid for proto's [`Pod`] types (every bit pattern is a valid value).
+//! zero-filled heap memory, valid for proto's [`Pod`] types (every bit pattern is a valid value;
+//! `bytemuck` checks it at compile time).
 
 use std::collections::TryReserveError;
 
@@ -16,11 +17,6 @@ pub use hippo_proto::transport::boxed_zeroed;
 pub fn zeroed_vec<T: Pod>(n: usize) -> Result<Vec<T>, TryReserveError> {
     let mut v: Vec<T> = Vec::new();
     v.try_reserve_exact(n)?;
-    // SAFETY: capacity >= n was reserved above; zero bytes are a valid `T` (`Pod`), so setting
-    // the length to n exposes only initialised values.
-    unsafe {
-        std::ptr::write_bytes(v.as_mut_ptr(), 0, n);
-        v.set_len(n);
-    }
+    v.resize(n, T::zeroed());
     Ok(v)
 }

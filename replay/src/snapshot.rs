@@ -107,22 +107,19 @@ pub fn write<'a>(
     n_records: u64,
     records: impl Iterator<Item = (&'a SlotMeta, &'a StepRecord)>,
 ) -> Result<u64, SnapshotError> {
-    // Owner-only, a unique name, never through a planted link (`private_file`); removed on
-    // any failure.
-    let (file, tmp) = hippo_proto::private_file::create_private_temp(path).map_err(|source| {
-        SnapshotError::Io {
-            path: path.to_path_buf(),
-            source,
-        }
-    })?;
-    write_into(file, &tmp, path, state, n_records, records).inspect_err(|_| {
-        let _ = std::fs::remove_file(&tmp);
+    let io = |source| SnapshotError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    // Owner-only, a unique name, never through a planted link, removed on any failure, synced
+    // and renamed into place (`private_file::write_atomic`).
+    hippo_proto::private_file::write_atomic(path, io, |file| {
+        write_into(file, path, state, n_records, records)
     })
 }
 
 fn write_into<'a>(
-    file: File,
-    tmp: &Path,
+    file: &mut File,
     path: &Path,
     state: &SnapshotState,
     n_records: u64,
@@ -133,7 +130,7 @@ fn write_into<'a>(
         source,
     };
     let mut w = CrcWriter {
-        inner: BufWriter::with_capacity(1 << 20, file),
+        inner: BufWriter::with_capacity(1 << 20, &mut *file),
         crc: crc32fast::Hasher::new(),
         len: 0,
     };
@@ -161,7 +158,7 @@ fn write_into<'a>(
         });
     }
     let (crc, len) = (w.crc.finalize(), w.len);
-    let mut file = w.inner.into_inner().map_err(|e| io(e.into_error()))?;
+    let file = w.inner.into_inner().map_err(|e| io(e.into_error()))?;
     let mut header = Vec::with_capacity(HEADER_BYTES as usize);
     header.extend_from_slice(&MAGIC);
     header.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
@@ -171,15 +168,6 @@ fn write_into<'a>(
     header.extend_from_slice(&0u32.to_le_bytes());
     file.seek(SeekFrom::Start(0)).map_err(io)?;
     file.write_all(&header).map_err(io)?;
-    file.sync_all().map_err(io)?;
-    drop(file);
-    std::fs::rename(tmp, path).map_err(io)?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty())
-        && let Ok(d) = File::open(dir)
-    {
-        // Makes the rename durable; a failure here loses nothing already written.
-        let _ = d.sync_all();
-    }
     Ok(HEADER_BYTES + len)
 }
 

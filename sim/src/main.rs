@@ -7,15 +7,15 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand};
 use hippo_config::RunFileArgs;
-use hippo_sim::colon::{
-    Colon, FamilyComplexity, Segment, TEXTURE_VARIANTS, colon_names, texture_variant,
-};
+use hippo_sim::colon::{Colon, FamilyComplexity, TEXTURE_VARIANTS, colon_names, texture_variant};
 use hippo_sim::endoscope::Action;
 use hippo_sim::env::{ColonSpec, Env, EnvConfig, Step};
 use hippo_sim::expert::{Expert, ExpertConfig, run_episode};
 use hippo_sim::metrics::EpisodeMetrics;
+use hippo_sim::percentile::percentile;
 use hippo_sim::physics::{Physics, Wall};
 use hippo_sim::render::{Frame, Renderer};
+use hippo_sim::segment_table::segment_table;
 use hippo_sim::supervisor::SupervisorConfig;
 use hippo_sim::vecenv::VecEnv;
 use nalgebra::{Isometry3, Point3};
@@ -288,47 +288,11 @@ fn write_row(w: &mut impl Write, s: &Step) -> Result<()> {
 }
 
 fn print_table(m: &EpisodeMetrics) {
-    println!(
-        "{:<11} {:>6} {:>16} {:>7} {:>14} {:>10} {:>10} {:>9}",
-        "segment",
-        "steps",
-        "ATE mm (std)",
-        "S",
-        "Jerk mm/s^3",
-        "collisions",
-        "violations",
-        "maxF N"
-    );
-    let row = |name: &str, s: &hippo_sim::metrics::SegmentMetrics| {
-        println!(
-            "{:<11} {:>6} {:>9.2} ({:>4.2}) {:>7.3} {:>14.0} {:>10} {:>10} {:>9.3}",
-            name,
-            s.steps,
-            s.ate_m * 1e3,
-            s.ate_std_m * 1e3,
-            s.security,
-            s.jerk_m_per_s3 * 1e3,
-            s.collisions,
-            s.violations,
-            s.max_force_n
-        );
-    };
-    for seg in Segment::ALL {
-        row(seg.name(), &m.per_segment[seg.index()]);
-    }
-    row("total", &m.total);
+    print!("{}", segment_table(&[m]));
     println!(
         "success {}, progress {:.3}, episode length {} steps",
         m.success, m.progress, m.length_steps
     );
-}
-
-fn percentile(v: &mut [f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
 /// Times `resets` family resets and their parts (colon, wall); `None` when `resets` is 0.

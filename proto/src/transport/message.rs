@@ -8,47 +8,17 @@ use super::spec::{self, ServiceSpec};
 use crate::error::WireError;
 use crate::wire::*;
 
-/// Plain old data: `Copy`, no pointers, no drop glue, and *every* bit pattern of every field is
-/// a valid value (integers, floats and arrays of them; no `bool`, `char` or enums).
-///
-/// # Safety
-///
-/// Implement only for `#[repr(C)]` types whose fields are all integers, floats, or arrays or
-/// structs of `Pod` types. The transport relies on it to hand out `&mut T` over loaned shared
-/// memory that still holds the bytes of an earlier message (the OS zero-fills new shared memory
-/// and afterwards only values of `T` are written there), instead of zeroing ~0.8-12 MB per send.
-pub unsafe trait Pod: Copy + 'static {}
-
-// SAFETY: all of these are repr(C) structs of integers, floats and arrays of Pod structs.
-unsafe impl Pod for StepRecord {}
-unsafe impl Pod for ChunkHeader {}
-unsafe impl Pod for Chunk {}
-unsafe impl Pod for WeightsHeader {}
-unsafe impl Pod for SampleRequest {}
-unsafe impl Pod for TransitionKey {}
-unsafe impl Pod for SampledTransition {}
-unsafe impl Pod for BatchHeader {}
-unsafe impl Pod for SampledBatch {}
-unsafe impl Pod for PriorityItem {}
-unsafe impl Pod for PriorityUpdate {}
+/// Plain old data: `Copy`, no pointers, no padding, and *every* bit pattern of every field is a
+/// valid value. The transport relies on it to hand out `&mut T` over loaned shared memory that
+/// still holds the bytes of an earlier message (the OS zero-fills new shared memory and
+/// afterwards only values of `T` are written there), instead of zeroing ~0.8-12 MB per send.
+/// Every wire type derives it (`bytemuck`), so the compiler checks those properties.
+pub use bytemuck::Pod;
 
 /// A zero-filled `T` on the heap, built without a stack temporary (a `Chunk` is 788 KB, a
 /// `SampledBatch` 12.6 MB). All-zero is a valid value of every [`Pod`] type.
 pub fn boxed_zeroed<T: Pod>() -> Box<T> {
-    let layout = std::alloc::Layout::new::<T>();
-    if layout.size() == 0 {
-        // SAFETY: a zero-sized Pod has exactly one value; a dangling aligned pointer is valid.
-        return unsafe { Box::from_raw(std::ptr::NonNull::<T>::dangling().as_ptr()) };
-    }
-    // SAFETY: non-zero size; zeroed memory is a valid T (Pod); Box takes the allocation with
-    // the same layout.
-    unsafe {
-        let p = std::alloc::alloc_zeroed(layout).cast::<T>();
-        if p.is_null() {
-            std::alloc::handle_alloc_error(layout);
-        }
-        Box::from_raw(p)
-    }
+    bytemuck::zeroed_box()
 }
 
 // The layouts have no padding where code relies on reading them as bytes (the bench, tests).

@@ -1,5 +1,6 @@
 //! Render micro-benchmark and pose sets for looking at / timing the camera.
 
+use crate::percentile::percentile;
 use std::time::Instant;
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
@@ -59,15 +60,6 @@ pub struct RenderBench {
     /// Triangles submitted / rasterized per frame (mean).
     pub triangles_mean: f64,
     pub rasterized_mean: f64,
-}
-
-fn percentile(v: &mut [f64], q: f64) -> f64 {
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() {
-        0.0
-    } else {
-        v[((v.len() - 1) as f64 * q).round() as usize]
-    }
 }
 
 /// Time `frames` renders (and target detections) of perturbed poses on the current thread.

@@ -141,10 +141,9 @@ pub fn check_payload(c: &Chunk) -> Result<()> {
     Ok(())
 }
 
-/// The bytes of a chunk (it has no padding, so every byte is initialized).
+/// The bytes of a chunk (`Pod`: no padding, so every byte is initialized).
 pub fn chunk_bytes(c: &Chunk) -> &[u8] {
-    // SAFETY: Chunk is repr(C) plain data without padding (size asserted in wire.rs tests).
-    unsafe { std::slice::from_raw_parts((c as *const Chunk).cast::<u8>(), CHUNK_BYTES) }
+    bytemuck::bytes_of(c)
 }
 
 /// The subscriber's own store: `STORE_SLOTS` chunk-sized, chunk-aligned slots.
@@ -162,15 +161,14 @@ impl Store {
 
     pub fn slot_mut(&mut self, i: usize) -> &mut [u8] {
         let w = CHUNK_BYTES / 8;
-        let words = &mut self.words[(i % STORE_SLOTS) * w..][..w];
-        // SAFETY: u64 -> u8 view of the same initialized memory.
-        unsafe { std::slice::from_raw_parts_mut(words.as_mut_ptr().cast::<u8>(), CHUNK_BYTES) }
+        bytemuck::cast_slice_mut(&mut self.words[(i % STORE_SLOTS) * w..][..w])
     }
 
     pub fn chunk(&self, i: usize) -> &Chunk {
         let w = CHUNK_BYTES / 8;
-        let words = &self.words[(i % STORE_SLOTS) * w..][..w];
-        // SAFETY: the slot is 8-aligned, chunk-sized, initialized; Chunk is plain data.
-        unsafe { &*words.as_ptr().cast::<Chunk>() }
+        // The slot is 8-aligned and chunk-sized; `from_bytes` checks both.
+        bytemuck::from_bytes(bytemuck::cast_slice(
+            &self.words[(i % STORE_SLOTS) * w..][..w],
+        ))
     }
 }
