@@ -44,9 +44,18 @@
 //! (the replay server also evicts it; the learner re-checks because the version moved on while
 //! the batch was in flight).
 //!
+//! **Where the inputs come from.** Every target is computed once, by the replay server when a
+//! chunk arrives (`replay/src/targets.rs`), from the behaviour network's values the actor
+//! recorded: A_i by GAE (paper eq. 7, `Trajectory::gae`), the lambda-return R, the n-step
+//! V_target (sec. 3.3, `Trajectory::n_step`), A^H (eq. 6, `Trajectory::human_advantage_against`)
+//! and the RPA reward r' (eq. 3, `rpa_reward`). The importance weight w_i comes with the sample
+//! (eq. 8's p(i), `replay/src/store.rs`, `Store::sample`); the new priorities (eq. 5) are
+//! computed after the update from this loss's value head (`hippo_replay_client::priority`).
+//!
 //! The loss minimised is
 //! `L = -J_ppo + c_v (L_V + L_VA) - c_H H - alpha J_bcs + lambda L_KL + c_aux L_aux`, where
-//! - `J_ppo = sum_agent w_i min(r_i A_i, clip(r_i) A_i) / N_agent` (dual-clipped, see above),
+//! - `J_ppo = sum_agent w_i min(r_i A_i, clip(r_i) A_i) / N_agent` (the first term of eqs. 4 and
+//!   9, dual-clipped, see above),
 //!   `r_i = exp(log pi_theta - log pi_b)` with the hybrid log-probabilities above;
 //! - `L_V = sum_all w_i 0.5 max((V - R)^2, (V_b + clip(V - V_b, +-eps_v) - R)^2) / N` with R the
 //!   lambda-return;
@@ -55,11 +64,12 @@
 //!   advantages; V^A's stored values are only the A^H baseline of future inserts, so there is
 //!   nothing in flight for it to stay consistent with;
 //! - `H = sum_all w_i (H_gauss + H_cat,i) / N` (pre-squash Gaussian entropy);
-//! - `J_bcs = sum_human w_i sim_i / N_human` with
+//! - `J_bcs = sum_human w_i sim_i / N_human` (eq. 4's `alpha sim(a^theta, a^H)`) with
 //!   `sim_i = -v_i sum_d (tanh(mean_id) - a^H_id)^2 + log pi_theta(b^H_i | s_i)`: the negative
 //!   squared error of the deterministic translation against the human's, per dimension (counted
 //!   where v_i = `human_translation_valid` = 1), plus the log-likelihood of the human's bend;
-//! - `L_KL = sum_human w_i omega_i (v_i KL_gauss + KL_cat)(pi_theta(.|s_i) || pi^H(.|s_i))` with
+//! - `L_KL = sum_human w_i omega_i (v_i KL_gauss + KL_cat)(pi_theta(.|s_i) || pi^H(.|s_i))`
+//!   (eq. 9's `lambda omega_t D_KL`, its sign below) with
 //!   `omega_i = min(1, gap_i / max(sum_human |A^H_j|, omega_eps))`, gap_i = max(0, A^H_i) (see
 //!   `batch::human_gap`: A^H is already measured against the agent-only value, and the paper's
 //!   A^RL term, the agent's advantage of its own unexecuted action, has expectation zero), pi^H a
