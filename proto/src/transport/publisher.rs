@@ -85,11 +85,7 @@ impl<T: Message> Publisher<T> {
             })
             .create()
             .map_err(|e| TransportError::ice("publisher create", &opened.name, e))?;
-        let notifier = opened
-            .event
-            .notifier_builder()
-            .create()
-            .map_err(|e| TransportError::ice("notifier create", &opened.name, e))?;
+        let notifier = opened.notifier()?;
         let maintenance = Maintenance::new(spec, &inner);
         let sent = inner.metrics.sent(spec.base);
         let retries = inner.metrics.retries(spec.base);

@@ -1,6 +1,9 @@
 //! Opening (or creating) a service pair: the pub-sub service that carries the data and its
 //! companion event service that wakes the subscriber up.
 
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::ServiceName;
 use iceoryx2::service::builder::publish_subscribe::{
     PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
@@ -22,6 +25,42 @@ pub(crate) struct Opened<
     pub(crate) event: event::PortFactory<Ipc>,
     /// Full service name, for errors and logs.
     pub(crate) name: String,
+}
+
+impl<P, H> Opened<P, H>
+where
+    P: std::fmt::Debug + ?Sized + iceoryx2::prelude::IceoryxSend,
+    H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend,
+{
+    /// The event notifier a publisher wakes the subscribers with.
+    pub(crate) fn notifier(&self) -> Result<Notifier<Ipc>, TransportError> {
+        self.event
+            .notifier_builder()
+            .create()
+            .map_err(|e| TransportError::ice("notifier create", &self.name, e))
+    }
+
+    /// The event listener a subscriber sleeps on.
+    pub(crate) fn listener(&self) -> Result<Listener<Ipc>, TransportError> {
+        self.event
+            .listener_builder()
+            .create()
+            .map_err(|e| TransportError::ice("listener create", &self.name, e))
+    }
+}
+
+impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend> Opened<T, ()> {
+    /// A subscriber port of a typed service with the spec's buffer.
+    pub(crate) fn subscriber(
+        &self,
+        spec: &ServiceSpec,
+    ) -> Result<Subscriber<Ipc, T, ()>, TransportError> {
+        self.data
+            .subscriber_builder()
+            .buffer_size(spec.subscriber_buffer)
+            .create()
+            .map_err(|e| TransportError::ice("subscriber create", &self.name, e))
+    }
 }
 
 /// Applies a spec's limits to a pub-sub builder (typed and slice builders are distinct types).

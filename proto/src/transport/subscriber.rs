@@ -85,17 +85,8 @@ impl<T: Message> Subscriber<T> {
     ) -> Result<Self, TransportError> {
         let inner = t.inner.clone();
         let opened = open_typed::<T>(&inner, spec)?;
-        let port = opened
-            .data
-            .subscriber_builder()
-            .buffer_size(spec.subscriber_buffer)
-            .create()
-            .map_err(|e| TransportError::ice("subscriber create", &opened.name, e))?;
-        let listener = opened
-            .event
-            .listener_builder()
-            .create()
-            .map_err(|e| TransportError::ice("listener create", &opened.name, e))?;
+        let port = opened.subscriber(spec)?;
+        let listener = opened.listener()?;
         let maintenance = Maintenance::new(spec, &inner);
         let delivered = inner.metrics.delivered(spec.base);
         let spin = options.receive_spin.unwrap_or(inner.options.receive_spin());

@@ -107,11 +107,7 @@ impl WeightsPublisher {
             .create()
             .map_err(|e| TransportError::ice("publisher create", &opened.name, e))?;
         let port = Arc::new(port);
-        let notifier = opened
-            .event
-            .notifier_builder()
-            .create()
-            .map_err(|e| TransportError::ice("notifier create", &opened.name, e))?;
+        let notifier = opened.notifier()?;
         let stop = Arc::new(AtomicBool::new(false));
         let refresher = {
             let (stop, port) = (stop.clone(), port.clone());
@@ -225,17 +221,14 @@ impl WeightsSubscriber {
     fn create(t: &Transport, spec: &'static ServiceSpec) -> Result<Self, TransportError> {
         let inner = t.inner.clone();
         let opened = open_weights(&inner, spec)?;
+        // The slice service's builder is another type than the typed one (`Opened::subscriber`).
         let port = opened
             .data
             .subscriber_builder()
             .buffer_size(spec.subscriber_buffer)
             .create()
             .map_err(|e| TransportError::ice("subscriber create", &opened.name, e))?;
-        let listener = opened
-            .event
-            .listener_builder()
-            .create()
-            .map_err(|e| TransportError::ice("listener create", &opened.name, e))?;
+        let listener = opened.listener()?;
         let maintenance = Maintenance::new(spec, &inner);
         let delivered = inner.metrics.delivered(spec.base);
         Ok(WeightsSubscriber {
