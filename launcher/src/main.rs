@@ -6,8 +6,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 
 use hippo_launch::VARIANTS;
-use hippo_launch::launch::{self, LaunchRequest};
-use hippo_launch::signals;
+use hippo_launch::{LaunchRequest, install_signal_handlers};
 
 /// Start, supervise and stop one hippo training run, then evaluate it.
 #[derive(Debug, Parser)]
@@ -90,7 +89,7 @@ fn config_files(ci: bool, given: Vec<PathBuf>, variant: Option<&str>) -> Result<
 fn main() -> Result<()> {
     hippo_config::init_logging("warn");
     let cli = Cli::parse();
-    signals::install().context("installing signal handlers")?;
+    install_signal_handlers().context("installing signal handlers")?;
     let config_paths = config_files(cli.ci, cli.config, cli.variant.as_deref())?;
     let mut overrides = cli.set;
     let run_id = cli.run_id.unwrap_or_else(default_run_id);
@@ -128,7 +127,7 @@ fn main() -> Result<()> {
         learning_bench: cli.learning_bench,
         bench_episodes: cli.bench_episodes,
     };
-    let out = launch::run(&req)?;
+    let out = hippo_launch::run(&req)?;
     let e = &out.end;
     // Assisted training episodes are never reported as plain "success": the supervisor helped.
     println!(
@@ -186,7 +185,7 @@ fn default_run_id() -> String {
     )
 }
 
-fn bench_json(out: &launch::RunOutcome) -> String {
+fn bench_json(out: &hippo_launch::RunOutcome) -> String {
     let (s, e, w) = (&out.start, &out.end, out.window_s);
     let lag_n = e.lag_count - s.lag_count;
     let v = serde_json::json!({

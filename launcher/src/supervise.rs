@@ -143,11 +143,6 @@ impl Managed {
         }
     }
 
-    /// How long the process has been running (since its last start), if it is.
-    pub fn uptime(&self) -> Option<Duration> {
-        self.started_at.map(|t| t.elapsed())
-    }
-
     /// Schedules a restart after the back-off. A process that ran for at least
     /// `healthy_after` before this exit starts a fresh count; past `max_restarts` consecutive
     /// failures it is an error.
