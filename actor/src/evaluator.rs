@@ -17,6 +17,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use hippo_model::Policy;
+use hippo_proto::metrics::register;
 use hippo_proto::transport::{Transport, TransportError};
 use hippo_sim::env::{ColonSpec, Env, EnvConfig, EnvError};
 use prometheus::{GaugeVec, IntCounter, Opts, Registry};
@@ -67,15 +68,15 @@ pub struct EvaluatorMetrics {
 impl EvaluatorMetrics {
     pub fn register(r: &Registry) -> Result<Self, prometheus::Error> {
         fn gv(r: &Registry, n: &str, h: &str) -> Result<GaugeVec, prometheus::Error> {
-            let m = GaugeVec::new(Opts::new(n, h), &["colon", "mode"])?;
-            r.register(Box::new(m.clone()))?;
-            Ok(m)
+            register(r, GaugeVec::new(Opts::new(n, h), &["colon", "mode"])?)
         }
-        let rounds = IntCounter::new(
-            "hippo_eval_rounds_total",
-            "Evaluation rounds of the policy alone completed",
+        let rounds = register(
+            r,
+            IntCounter::new(
+                "hippo_eval_rounds_total",
+                "Evaluation rounds of the policy alone completed",
+            )?,
         )?;
-        r.register(Box::new(rounds.clone()))?;
         Ok(EvaluatorMetrics {
             success_rate: gv(
                 r,

@@ -1,5 +1,6 @@
 //! The actor's Prometheus series. Names starting `hippo_actor_` are read by `hippo-launch`.
 
+use hippo_proto::metrics::register;
 use prometheus::{
     Counter, Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
 };
@@ -51,14 +52,10 @@ pub struct ActorMetrics {
 impl ActorMetrics {
     pub fn register(r: &Registry) -> Result<Self, prometheus::Error> {
         fn c(r: &Registry, n: &str, h: &str) -> Result<IntCounter, prometheus::Error> {
-            let m = IntCounter::new(n, h)?;
-            r.register(Box::new(m.clone()))?;
-            Ok(m)
+            register(r, IntCounter::new(n, h)?)
         }
         fn g(r: &Registry, n: &str, h: &str) -> Result<Gauge, prometheus::Error> {
-            let m = Gauge::new(n, h)?;
-            r.register(Box::new(m.clone()))?;
-            Ok(m)
+            register(r, Gauge::new(n, h)?)
         }
         fn hist(
             r: &Registry,
@@ -66,36 +63,41 @@ impl ActorMetrics {
             h: &str,
             b: Vec<f64>,
         ) -> Result<Histogram, prometheus::Error> {
-            let m = Histogram::with_opts(HistogramOpts::new(n, h).buckets(b))?;
-            r.register(Box::new(m.clone()))?;
-            Ok(m)
+            register(
+                r,
+                Histogram::with_opts(HistogramOpts::new(n, h).buckets(b))?,
+            )
         }
-        let outbox_len = IntGauge::new(
-            "hippo_actor_outbox_chunks",
-            "Chunks waiting for the replay server",
+        let outbox_len = register(
+            r,
+            IntGauge::new(
+                "hippo_actor_outbox_chunks",
+                "Chunks waiting for the replay server",
+            )?,
         )?;
-        r.register(Box::new(outbox_len.clone()))?;
-        let policy_version =
-            IntGauge::new("hippo_actor_policy_version", "Weights version acting now")?;
-        r.register(Box::new(policy_version.clone()))?;
-        let weights_rejected = IntCounterVec::new(
-            Opts::new(
-                "hippo_actor_weights_rejected_total",
-                "Weights broadcasts refused, by cause",
-            ),
-            &["cause"],
+        let policy_version = register(
+            r,
+            IntGauge::new("hippo_actor_policy_version", "Weights version acting now")?,
         )?;
-        r.register(Box::new(weights_rejected.clone()))?;
+        let weights_rejected = register(
+            r,
+            IntCounterVec::new(
+                Opts::new(
+                    "hippo_actor_weights_rejected_total",
+                    "Weights broadcasts refused, by cause",
+                ),
+                &["cause"],
+            )?,
+        )?;
         Ok(ActorMetrics {
             env_steps: c(r, "hippo_actor_env_steps_total", "Env steps taken")?,
-            reward: {
-                let m = Counter::new(
+            reward: register(
+                r,
+                Counter::new(
                     "hippo_actor_reward_total",
                     "Sum of base rewards r_t (eq. 1) over all steps",
-                )?;
-                r.register(Box::new(m.clone()))?;
-                m
-            },
+                )?,
+            )?,
             mean_progress: g(
                 r,
                 "hippo_actor_mean_progress",
@@ -137,14 +139,13 @@ impl ActorMetrics {
                 "hippo_actor_takeover_probability",
                 "Probability the schedule executes a takeover onset now",
             )?,
-            progress_reward: {
-                let m = Counter::new(
+            progress_reward: register(
+                r,
+                Counter::new(
                     "hippo_actor_progress_reward_total",
                     "Reward of the progress term, summed",
-                )?;
-                r.register(Box::new(m.clone()))?;
-                m
-            },
+                )?,
+            )?,
             chunk_length: hist(
                 r,
                 "hippo_actor_chunk_length",

@@ -5,6 +5,7 @@ use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
+use hippo_proto::metrics::register;
 use prometheus::{
     Counter, Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
 };
@@ -68,14 +69,10 @@ impl LearnerMetrics {
     /// Creates the metrics and registers them in `registry`.
     pub fn register(registry: &Registry) -> Result<Self, prometheus::Error> {
         fn g(r: &Registry, name: &str, help: &str) -> Result<Gauge, prometheus::Error> {
-            let m = Gauge::new(format!("hippo_learner_{name}"), help)?;
-            r.register(Box::new(m.clone()))?;
-            Ok(m)
+            register(r, Gauge::new(format!("hippo_learner_{name}"), help)?)
         }
         fn c(r: &Registry, name: &str, help: &str) -> Result<IntCounter, prometheus::Error> {
-            let m = IntCounter::new(format!("hippo_learner_{name}"), help)?;
-            r.register(Box::new(m.clone()))?;
-            Ok(m)
+            register(r, IntCounter::new(format!("hippo_learner_{name}"), help)?)
         }
         fn cv(
             r: &Registry,
@@ -83,29 +80,36 @@ impl LearnerMetrics {
             help: &str,
             l: &[&str],
         ) -> Result<IntCounterVec, prometheus::Error> {
-            let m = IntCounterVec::new(Opts::new(format!("hippo_learner_{name}"), help), l)?;
-            r.register(Box::new(m.clone()))?;
-            Ok(m)
-        }
-        let policy_version = IntGauge::new(
-            "hippo_learner_policy_version",
-            "version of the current weights",
-        )?;
-        registry.register(Box::new(policy_version.clone()))?;
-        let wait_seconds = Counter::new(
-            "hippo_learner_wait_seconds_total",
-            "seconds spent waiting for the replay server's answers",
-        )?;
-        registry.register(Box::new(wait_seconds.clone()))?;
-        let lag = Histogram::with_opts(
-            HistogramOpts::new(
-                "hippo_learner_sample_lag",
-                "policy versions between the learner and the policy that acted, per sample \
-                 (unit: versions)",
+            register(
+                r,
+                IntCounterVec::new(Opts::new(format!("hippo_learner_{name}"), help), l)?,
             )
-            .buckets(vec![0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 32.0]),
+        }
+        let policy_version = register(
+            registry,
+            IntGauge::new(
+                "hippo_learner_policy_version",
+                "version of the current weights",
+            )?,
         )?;
-        registry.register(Box::new(lag.clone()))?;
+        let wait_seconds = register(
+            registry,
+            Counter::new(
+                "hippo_learner_wait_seconds_total",
+                "seconds spent waiting for the replay server's answers",
+            )?,
+        )?;
+        let lag = register(
+            registry,
+            Histogram::with_opts(
+                HistogramOpts::new(
+                    "hippo_learner_sample_lag",
+                    "policy versions between the learner and the policy that acted, per sample \
+                 (unit: versions)",
+                )
+                .buckets(vec![0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 32.0]),
+            )?,
+        )?;
         let r = registry;
         Ok(LearnerMetrics {
             updates: c(r, "updates_total", "gradient updates applied")?,

@@ -3,9 +3,10 @@
 //! Rates (inserts/s, samples/s) are the `rate()` of the `_total` counters. Priority gauges are
 //! over the sampling mass p = rho^alpha held in the tree.
 
+use hippo_proto::metrics::register;
 use prometheus::{
-    CounterVec, Encoder, Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge,
-    Opts, Registry, TextEncoder,
+    CounterVec, Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts,
+    Registry,
 };
 
 /// Every metric the server exports.
@@ -50,24 +51,16 @@ pub struct Metrics {
     pub priority_updates: IntCounterVec,
 }
 
-fn reg<T: prometheus::core::Collector + Clone + 'static>(
-    r: &Registry,
-    m: T,
-) -> prometheus::Result<T> {
-    r.register(Box::new(m.clone()))?;
-    Ok(m)
-}
-
 impl Metrics {
     /// Fails only on an invalid or duplicate metric name (a programming error, caught by tests).
     pub fn new() -> prometheus::Result<Metrics> {
         let r = Registry::new();
-        let counter = |name: &str, help: &str| reg(&r, IntCounter::new(name, help)?);
+        let counter = |name: &str, help: &str| register(&r, IntCounter::new(name, help)?);
         let vec = |name: &str, help: &str, label: &str| {
-            reg(&r, IntCounterVec::new(Opts::new(name, help), &[label])?)
+            register(&r, IntCounterVec::new(Opts::new(name, help), &[label])?)
         };
-        let gauge = |name: &str, help: &str| reg(&r, Gauge::new(name, help)?);
-        let igauge = |name: &str, help: &str| reg(&r, IntGauge::new(name, help)?);
+        let gauge = |name: &str, help: &str| register(&r, Gauge::new(name, help)?);
+        let igauge = |name: &str, help: &str| register(&r, IntGauge::new(name, help)?);
         let m = Metrics {
             received_chunks: counter(
                 "hippo_replay_received_chunks_total",
@@ -106,7 +99,7 @@ impl Metrics {
                 "hippo_replay_return_scale",
                 "Factor on rewards before the targets (1 / running std of the discounted return)",
             )?,
-            chunk_length: reg(
+            chunk_length: register(
                 &r,
                 Histogram::with_opts(
                     HistogramOpts::new(
@@ -116,7 +109,7 @@ impl Metrics {
                     .buckets(vec![1.0, 2.0, 4.0, 8.0, 12.0, 15.0, 16.0]),
                 )?,
             )?,
-            policy_lag: reg(
+            policy_lag: register(
                 &r,
                 Histogram::with_opts(
                     HistogramOpts::new(
@@ -159,7 +152,7 @@ impl Metrics {
                 "Rate-limiter waits that ran out their timeout",
                 "side",
             )?,
-            limiter_wait_seconds: reg(
+            limiter_wait_seconds: register(
                 &r,
                 CounterVec::new(
                     Opts::new(
@@ -196,11 +189,7 @@ impl Metrics {
 
     /// The Prometheus text exposition of every metric.
     pub fn render(&self) -> String {
-        let mut buf = Vec::new();
-        if let Err(e) = TextEncoder::new().encode(&self.registry.gather(), &mut buf) {
-            tracing::warn!("metrics encoding failed: {e}");
-        }
-        String::from_utf8_lossy(&buf).into_owned()
+        hippo_proto::metrics::encode(&self.registry)
     }
 }
 

@@ -6,6 +6,17 @@ mod server;
 
 pub use server::{MetricsError, MetricsServer};
 
+/// Registers `metric` in `registry` and hands it back: the one registration helper of every
+/// process's metrics. Fails only on an invalid or duplicate name (a programming error, which
+/// each crate's metrics test catches).
+pub fn register<T: prometheus::core::Collector + Clone + 'static>(
+    registry: &prometheus::Registry,
+    metric: T,
+) -> prometheus::Result<T> {
+    registry.register(Box::new(metric.clone()))?;
+    Ok(metric)
+}
+
 /// The registry's metrics in Prometheus text format 0.0.4.
 pub fn encode(registry: &prometheus::Registry) -> String {
     let mut out = String::new();
