@@ -212,4 +212,53 @@ mod tests {
         assert!(undocumented.is_empty(), "no doc comment: {undocumented:?}");
         assert!(!text.contains("[`"), "a rustdoc link leaked");
     }
+
+    /// The number a doc comment states as its default ("Default 0.5", "Default 50,000",
+    /// "Default 4°" or "Default 110 degrees" in radians), if it states one.
+    fn stated_default(doc: &str) -> Option<f64> {
+        let rest = doc.split("Default ").nth(1)?;
+        let rest = rest.strip_prefix(':').unwrap_or(rest).trim_start();
+        let end = rest
+            .find(|c: char| !(c.is_ascii_digit() || matches!(c, '.' | ',' | '_' | '-' | 'e')))
+            .unwrap_or(rest.len());
+        let number = rest[..end]
+            .trim_end_matches(['.', ','])
+            .replace([',', '_'], "");
+        let value: f64 = number.parse().ok()?;
+        let unit = rest[end..].trim_start();
+        let degrees = unit.starts_with('°') || unit.starts_with("degrees");
+        Some(if degrees { value.to_radians() } else { value })
+    }
+
+    #[test]
+    fn every_default_a_doc_comment_states_is_the_value() {
+        // The doc comments still say each default in words (default.toml shows them): this
+        // keeps the two from drifting apart.
+        let text = documented_default_toml().unwrap();
+        let (mut doc, mut checked, mut wrong) = (String::new(), 0, Vec::new());
+        for line in text.lines() {
+            if let Some(c) = line.strip_prefix('#') {
+                doc.push_str(c);
+                doc.push(' ');
+                continue;
+            }
+            if let Some((key, value)) = line.split_once(" = ")
+                && let (Some(stated), Ok(actual)) = (stated_default(&doc), value.parse::<f64>())
+            {
+                checked += 1;
+                if (stated - actual).abs() > 1e-9 * actual.abs().max(1.0) {
+                    wrong.push(format!("{key}: the doc says {stated}, the code {actual}"));
+                }
+            }
+            doc.clear();
+        }
+        assert!(checked >= 100, "only {checked} stated defaults found");
+        assert!(wrong.is_empty(), "{wrong:#?}");
+        assert_eq!(stated_default("Default 50,000. (A caller"), Some(50_000.0));
+        assert_eq!(
+            stated_default("rad. Default 110 degrees."),
+            Some(110f64.to_radians())
+        );
+        assert_eq!(stated_default("no default here"), None);
+    }
 }
