@@ -5,6 +5,12 @@ use hippo_learner::{BatchInfo, Columns, Row, TrainBatch};
 use hippo_model::PolicyOutput;
 use tch::{Device, Kind, Tensor};
 
+// The hand formulas the model's tests check the network with (`vals`, `LN_2PI`,
+// `log_softmax`, `joint_logp`): one copy, shared.
+#[path = "../../../model/tests/common/mod.rs"]
+mod hand;
+pub use hand::*;
+
 pub fn t1(v: &[f64]) -> Tensor {
     let v: Vec<f32> = v.iter().map(|x| *x as f32).collect();
     Tensor::from_slice(&v)
@@ -18,11 +24,6 @@ pub fn t2(v: &[[f64; 3]]) -> Tensor {
 pub fn t2k(v: &[[f64; 5]]) -> Tensor {
     let flat: Vec<f32> = v.iter().flatten().map(|x| *x as f32).collect();
     Tensor::from_slice(&flat).view([v.len() as i64, 5])
-}
-
-pub fn vals(t: &Tensor) -> Vec<f64> {
-    let t = t.to_kind(Kind::Double).contiguous().view([-1]);
-    Vec::<f64>::try_from(&t).unwrap()
 }
 
 pub fn val(t: &Tensor) -> f64 {
@@ -82,26 +83,6 @@ pub fn trans_logp(u: [f64; 3], m: [f64; 3], ls: [f64; 3]) -> f64 {
 }
 
 // --- hand formulas in f64, independent of the tensor code ---------------------------------
-
-pub const LN_2PI: f64 = 1.8378770664093453;
-
-pub fn log_softmax(l: &[f64; 5]) -> [f64; 5] {
-    let m = l.iter().cloned().fold(f64::MIN, f64::max);
-    let z: f64 = l.iter().map(|x| (x - m).exp()).sum::<f64>().ln() + m;
-    l.map(|x| x - z)
-}
-
-/// log N(u; m, s) + bend log-prob, with the tanh correction.
-pub fn joint_logp(u: [f64; 3], m: [f64; 3], ls: [f64; 3], logits: &[f64; 5], bend: usize) -> f64 {
-    let mut lp = 0.0;
-    for d in 0..3 {
-        let s = ls[d].exp();
-        let z = (u[d] - m[d]) / s;
-        lp += -0.5 * z * z - ls[d] - 0.5 * LN_2PI;
-        lp -= (1.0 - u[d].tanh().powi(2)).ln();
-    }
-    lp + log_softmax(logits)[bend]
-}
 
 pub fn cat_entropy(l: &[f64; 5]) -> f64 {
     let lp = log_softmax(l);
