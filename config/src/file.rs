@@ -146,7 +146,10 @@ impl RunFile {
                 ));
             }
         }
-        finite(&mut String::new(), &toml::Value::Table(self.table.clone()))
+        for (name, v) in &self.table {
+            finite(&mut name.clone(), v)?;
+        }
+        Ok(())
     }
 }
 
