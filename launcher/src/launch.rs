@@ -196,9 +196,8 @@ fn scrape_all(host: &str, procs: &[Managed]) -> Snapshot {
         if !m.running() {
             continue;
         }
-        match scrape::fetch(host, port, Duration::from_millis(500)).and_then(|t| scrape::parse(&t))
-        {
-            Ok(samples) => snap.add_samples(&samples),
+        match scrape::fetch(host, port, Duration::from_millis(500)) {
+            Ok(text) => snap.add_samples(&scrape::parse(&text)),
             Err(e) => tracing::debug!(name = %m.spec.name, error = %e, "scrape failed"),
         }
     }

@@ -109,10 +109,10 @@ impl Snapshot {
                 names::EVAL_POLICY_VERSION => |r| &mut r.version,
                 _ => continue,
             };
-            if scrape::label(&s.labels, "mode").as_deref() != Some("deterministic") {
+            if s.label("mode") != Some("deterministic") {
                 continue;
             }
-            let Some(colon) = scrape::label(&s.labels, "colon") else {
+            let Some(colon) = s.label("colon").map(str::to_string) else {
                 continue;
             };
             *field(self.eval.entry(colon).or_default()) = s.value;
@@ -387,7 +387,7 @@ mod tests {
             hippo_eval_policy_version{colon=\"3\",mode=\"deterministic\"} 12\n\
             hippo_eval_progress{colon=\"3\",mode=\"sampled\"} 0.9\n";
         let mut s = Snapshot::default();
-        s.add_samples(&scrape::parse(text).unwrap());
+        s.add_samples(&scrape::parse(text));
         assert_eq!(s.eval_rounds, Some(2.0));
         assert_eq!(s.eval["1"].progress, 0.5);
         assert_eq!(s.eval["1"].success_rate, 1.0);
@@ -399,7 +399,7 @@ mod tests {
             "policy alone v12: colon1 progress 50.0% success 100%, colon3 progress 12.5% success 0%"
         );
         let mut none_yet = Snapshot::default();
-        none_yet.add_samples(&scrape::parse("hippo_eval_rounds_total 0\n").unwrap());
+        none_yet.add_samples(&scrape::parse("hippo_eval_rounds_total 0\n"));
         assert_eq!(none_yet.eval_text().unwrap(), "policy alone: no round yet");
     }
 }

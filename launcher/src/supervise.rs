@@ -254,8 +254,8 @@ mod tests {
 
     #[test]
     fn restarts_a_crashed_process_and_gives_up_after_the_limit() {
-        let dir = std::env::temp_dir().join(format!("hippo-launch-test-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let guard = tempfile::tempdir().unwrap();
+        let dir = guard.path();
         let log = dir.join("t.log");
         let mut m = Managed::new(spec("/bin/sh", &["-c", "echo ran; exit 3"], &log));
         let b = Backoff {
@@ -284,13 +284,12 @@ mod tests {
         }
         let text = std::fs::read_to_string(&log).unwrap();
         assert_eq!(text.matches("ran").count(), 3);
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn failures_count_in_a_row_and_a_healthy_run_resets_the_count() {
-        let dir = std::env::temp_dir().join(format!("hippo-launch-row-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let guard = tempfile::tempdir().unwrap();
+        let dir = guard.path();
         let log = dir.join("r.log");
         let b = Backoff {
             initial_s: 0.01,
@@ -326,13 +325,12 @@ mod tests {
         run_once(&mut m, "exit 1");
         let e = m.schedule_restart(b, 2, healthy).unwrap_err();
         assert!(e.to_string().contains("3 times in a row"), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn a_niced_process_runs_at_the_lower_priority() {
-        let dir = std::env::temp_dir().join(format!("hippo-launch-nice-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let guard = tempfile::tempdir().unwrap();
+        let dir = guard.path();
         let log = dir.join("n.log");
         // Field 19 of /proc/self/stat is the niceness (the command name in field 2 has no
         // spaces here: "sh"); `nice` is not needed on PATH.
@@ -350,7 +348,6 @@ mod tests {
         let text = std::fs::read_to_string(&log).unwrap();
         let got: i32 = text.trim().parse().unwrap();
         assert_eq!(got, (own + 7).min(19));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
@@ -377,8 +374,8 @@ mod tests {
 
     #[test]
     fn stop_escalates_to_sigkill() {
-        let dir = std::env::temp_dir().join(format!("hippo-launch-stop-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let guard = tempfile::tempdir().unwrap();
+        let dir = guard.path();
         let mut m = Managed::new(spec(
             "/bin/sh",
             &["-c", "trap '' TERM; exec sleep 30"],
@@ -390,6 +387,5 @@ mod tests {
         use std::os::unix::process::ExitStatusExt;
         assert_eq!(st.signal(), Some(libc::SIGKILL));
         assert!(!m.running());
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

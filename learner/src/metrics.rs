@@ -183,8 +183,9 @@ impl LearnerMetrics {
             )?,
             omega_sum: g(
                 r,
-                "omega_sum",
-                "sum of the KL weights omega over human steps",
+                // Not `_sum`: Prometheus keeps that suffix for histograms and summaries.
+                "omega_in_batch",
+                "sum of the KL weights omega over the batch's human steps",
             )?,
             human_gap_mean: g(
                 r,

@@ -2,31 +2,15 @@
 //! and never hangs; SIGTERM writes a checkpoint and exits 0 leaving no shared memory behind;
 //! `--resume` continues from a checkpoint and refuses a mismatched one, naming the key.
 
-use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
 
 use hippo_learner::CheckpointConfig;
 use hippo_learner::Learner;
 use hippo_learner::LearnerConfig;
 use hippo_proto::config::AlgoConfig;
-
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hippo-learner-proc-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
+use hippo_testkit::{Proc, free_port, tempdir};
 
 fn write_config(d: &Path, run_id: &str, hidden_dim: i64, metrics_port: u16) -> PathBuf {
     let text = format!(
@@ -62,81 +46,34 @@ log_std_init = -0.5
     p
 }
 
-/// Starts the binary; stderr lines arrive on the channel.
-fn spawn(args: &[&str]) -> (Child, mpsc::Receiver<String>) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_hippo-learner"))
-        .args(args)
-        .env("RUST_LOG", "info")
-        .env("NO_COLOR", "1")
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let err = child.stderr.take().unwrap();
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(err).lines().map_while(Result::ok) {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
-    });
-    (child, rx)
+/// Starts the binary with its logs at `info` (the tests read its log lines).
+fn spawn(args: &[&str]) -> Proc {
+    Proc::spawn(
+        "hippo-learner",
+        Command::new(env!("CARGO_BIN_EXE_hippo-learner"))
+            .args(args)
+            .env("RUST_LOG", "info")
+            .env("NO_COLOR", "1"),
+    )
 }
 
-/// Waits for a stderr line containing `needle`; returns every line seen.
-fn wait_for(rx: &mpsc::Receiver<String>, needle: &str, within: Duration) -> Vec<String> {
-    let end = Instant::now() + within;
-    let mut seen = vec![];
-    while Instant::now() < end {
-        if let Ok(l) = rx.recv_timeout(Duration::from_millis(100)) {
-            let hit = l.contains(needle);
-            seen.push(l);
-            if hit {
-                return seen;
-            }
-        }
-    }
-    panic!(
-        "no line with {needle:?} within {within:?}; saw:\n{}",
-        seen.join("\n")
-    );
-}
-
-fn sigterm_and_wait(child: &mut Child, within: Duration) -> std::process::ExitStatus {
-    // SAFETY: plain kill(2) on our own child's pid.
-    unsafe {
-        libc::kill(child.id() as i32, libc::SIGTERM);
-    }
-    let end = Instant::now() + within;
-    loop {
-        if let Some(st) = child.try_wait().unwrap() {
-            return st;
-        }
-        if Instant::now() > end {
-            let _ = child.kill();
-            panic!("no exit within {within:?} of SIGTERM");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
+fn sigterm_and_wait(child: &mut Proc, within: Duration) -> std::process::ExitStatus {
+    child.signal(libc::SIGTERM);
+    child.wait_exit(within)
 }
 
 fn scrape(port: u16) -> String {
-    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
-    s.write_all(b"GET /metrics HTTP/1.0\r\nHost: x\r\n\r\n")
-        .unwrap();
-    let mut body = String::new();
-    s.read_to_string(&mut body).unwrap();
-    body
+    hippo_testkit::metrics::scrape(&format!("127.0.0.1:{port}")).unwrap()
 }
 
 #[test]
 fn without_a_replay_it_waits_counts_and_exits_cleanly_on_sigterm() {
-    let d = dir("noreplay");
+    let folder = tempdir("learner-proc");
+    let d = folder.path();
     let run_id = format!("lrn-proc-{}", std::process::id());
     let port = free_port();
-    let cfg = write_config(&d, &run_id, 32, port);
-    let (mut child, rx) = spawn(&[
+    let cfg = write_config(d, &run_id, 32, port);
+    let mut child = spawn(&[
         "--config",
         cfg.to_str().unwrap(),
         "--set",
@@ -148,16 +85,14 @@ fn without_a_replay_it_waits_counts_and_exits_cleanly_on_sigterm() {
         "--set",
         "algo.kl=false",
     ]);
-    let seen = wait_for(&rx, "learner starting", Duration::from_secs(60));
-    let start = seen.last().unwrap();
+    let start = child.find_stderr(Duration::from_secs(60), "learner starting");
     assert!(
         start.contains("eem=false") && start.contains("bcs=true") && start.contains("kl=false"),
         "{start}"
     );
-    wait_for(
-        &rx,
-        "no batch from the replay server yet",
+    child.find_stderr(
         Duration::from_secs(20),
+        "no batch from the replay server yet",
     );
     let metrics = scrape(port);
     let failures = metrics
@@ -181,9 +116,10 @@ fn without_a_replay_it_waits_counts_and_exits_cleanly_on_sigterm() {
 
 #[test]
 fn resume_continues_and_a_mismatched_checkpoint_is_refused_by_name() {
-    let d = dir("resume");
+    let folder = tempdir("learner-resume");
+    let d = folder.path();
     let run_id = format!("lrn-res-{}", std::process::id());
-    let cfg_path = write_config(&d, &run_id, 32, 0);
+    let cfg_path = write_config(d, &run_id, 32, 0);
     // The checkpoint the binary will resume: same sections as the file, 0 updates, version 0,
     // but a distinctive counter.
     let file = hippo_proto::config::RunFile::load(&[&cfg_path], &[]).unwrap();
@@ -203,24 +139,20 @@ fn resume_continues_and_a_mismatched_checkpoint_is_refused_by_name() {
     let ck_path = d.join("start.hck");
     hippo_learner::save_checkpoint(&ck_path, &l, &CheckpointConfig { algo, learner }).unwrap();
 
-    let (mut child, rx) = spawn(&[
+    let mut child = spawn(&[
         "--config",
         cfg_path.to_str().unwrap(),
         "--resume",
         ck_path.to_str().unwrap(),
     ]);
-    let seen = wait_for(&rx, "learner starting", Duration::from_secs(60));
-    assert!(
-        seen.iter()
-            .any(|l| l.contains("resumed from checkpoint") && l.contains("version=7")),
-        "{seen:?}"
-    );
+    child.find_stderr(Duration::from_secs(60), "learner starting");
+    let resumed = child.find_stderr(Duration::from_secs(10), "resumed from checkpoint");
+    assert!(resumed.contains("version=7"), "{resumed}");
     let st = sigterm_and_wait(&mut child, Duration::from_secs(10));
-    let rest: Vec<String> = rx.iter().collect();
     assert!(
         st.success(),
-        "exit status {st:?}; stderr after the start:\n{}",
-        rest.join("\n")
+        "exit status {st:?}; stderr:\n{}",
+        child.stderr()
     );
     assert_eq!(
         hippo_learner::load_checkpoint(&d.join("ck.hck"))
@@ -231,17 +163,16 @@ fn resume_continues_and_a_mismatched_checkpoint_is_refused_by_name() {
     );
 
     // Another architecture in the config: refused at start, the key named, non-zero exit.
-    let bad = write_config(&d, &run_id, 64, 0);
-    let (mut child, rx) = spawn(&[
+    let bad = write_config(d, &run_id, 64, 0);
+    let mut child = spawn(&[
         "--config",
         bad.to_str().unwrap(),
         "--resume",
         ck_path.to_str().unwrap(),
     ]);
-    let st = child.wait().unwrap();
-    let text: Vec<String> = rx.iter().collect();
+    let st = child.wait_exit(Duration::from_secs(60));
     assert!(!st.success());
-    let text = text.join("\n");
+    let text = child.stderr();
     assert!(
         text.contains("learner.model.hidden_dim: here 64, file 32"),
         "{text}"

@@ -4,7 +4,6 @@
 //! and the JSON-lines log are written.
 
 use std::collections::VecDeque;
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -40,14 +39,9 @@ fn small_model() -> ModelConfig {
     }
 }
 
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!(
-        "hippo-learner-trainer-{}-{name}",
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh folder, removed with the returned guard.
+fn dir(name: &str) -> tempfile::TempDir {
+    hippo_testkit::tempdir(&format!("learner-trainer-{name}"))
 }
 
 fn config(d: &std::path::Path, algo: AlgoConfig) -> CheckpointConfig {
@@ -167,8 +161,9 @@ impl ReplayLink for Scripted {
 
 #[test]
 fn the_loop_counts_waits_and_sends_priorities_weights_checkpoints_and_log_lines() {
-    let d = dir("loop");
-    let mut c = config(&d, AlgoConfig::default());
+    let d_guard = dir("loop");
+    let d = d_guard.path();
+    let mut c = config(d, AlgoConfig::default());
     c.learner.max_updates = 3;
     let script = vec![
         Step::NoAnswer,
@@ -296,8 +291,9 @@ fn the_loop_counts_waits_and_sends_priorities_weights_checkpoints_and_log_lines(
 
 #[test]
 fn a_stop_request_ends_the_loop_with_a_checkpoint() {
-    let d = dir("stop");
-    let c = config(&d, AlgoConfig::default());
+    let d_guard = dir("stop");
+    let d = d_guard.path();
+    let c = config(d, AlgoConfig::default());
     let mut t = trainer(&c, Scripted::new((0..10).map(|_| Step::Batch).collect()));
     let mut calls = 0;
     let (reason, s) = t
@@ -319,8 +315,9 @@ fn a_stop_request_ends_the_loop_with_a_checkpoint() {
 
 #[test]
 fn a_silent_replay_is_a_clear_error_not_a_hang() {
-    let d = dir("silent");
-    let mut c = config(&d, AlgoConfig::default());
+    let d_guard = dir("silent");
+    let d = d_guard.path();
+    let mut c = config(d, AlgoConfig::default());
     c.learner.give_up_after_s = 0.3;
     let mut replay = Scripted::new(vec![]);
     replay.delay = Duration::from_millis(50);
@@ -414,9 +411,10 @@ fn replay_server(algo: &AlgoConfig) -> Arc<hippo_replay::ReplayServer> {
 
 #[test]
 fn trains_against_the_real_replay_server() {
-    let d = dir("replay");
+    let d_guard = dir("replay");
+    let d = d_guard.path();
     let algo = AlgoConfig::default();
-    let mut c = config(&d, algo.clone());
+    let mut c = config(d, algo.clone());
     c.learner.max_updates = 4;
     let server = replay_server(&algo);
     let mut actor = Policy::new(&small_model(), tch::Device::Cpu, 0, 3).unwrap();
@@ -443,12 +441,13 @@ fn trains_against_the_real_replay_server() {
 fn lag_eviction_starves_the_learner_into_a_clear_error() {
     // max_policy_lag 2: once the learner reaches version 3 the replay evicts everything acted
     // at version 0, answers RateLimited, and the learner gives up after give_up_after_s.
-    let d = dir("lag");
+    let d_guard = dir("lag");
+    let d = d_guard.path();
     let algo = AlgoConfig {
         max_policy_lag: 2,
         ..AlgoConfig::default()
     };
-    let mut c = config(&d, algo.clone());
+    let mut c = config(d, algo.clone());
     c.learner.give_up_after_s = 0.5;
     let server = replay_server(&algo);
     let mut actor = Policy::new(&small_model(), tch::Device::Cpu, 0, 3).unwrap();

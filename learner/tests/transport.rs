@@ -64,8 +64,8 @@ fn trains_over_shared_memory_and_actors_receive_the_weights() {
         run_id: format!("lrn-tr-{}", std::process::id()),
         ..Default::default()
     };
-    let d = std::env::temp_dir().join(format!("hippo-learner-transport-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
+    let d_guard = hippo_testkit::tempdir("learner-transport");
+    let d = d_guard.path();
     let algo = AlgoConfig::default();
 
     let rcfg = hippo_replay::ReplayConfig {
@@ -168,5 +168,4 @@ fn trains_over_shared_memory_and_actors_receive_the_weights() {
     drop(tl);
     let left = hippo_proto::transport::leftovers(&run.run_id);
     assert!(left.is_empty(), "left behind: {left:?}");
-    let _ = std::fs::remove_dir_all(&d);
 }

@@ -71,8 +71,8 @@ mod tests {
 
     #[test]
     fn temporaries_are_owner_only_unique_and_never_follow_a_link() {
-        let dir = std::env::temp_dir().join(format!("hippo-private-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let guard = tempfile::tempdir().unwrap();
+        let dir = guard.path();
         let target = dir.join("latest.ckpt");
         let (_a, ta) = create_private_temp(&target).unwrap();
         let (_b, tb) = create_private_temp(&target).unwrap();
@@ -92,12 +92,12 @@ mod tests {
             .unwrap_err();
         assert_eq!(err.kind(), std::io::ErrorKind::AlreadyExists);
         assert_eq!(std::fs::read(&victim).unwrap(), b"keep");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn an_atomic_write_replaces_the_file_or_leaves_it_and_no_temporary() {
-        let dir = std::env::temp_dir().join(format!("hippo-atomic-{}", std::process::id()));
+        let guard = tempfile::tempdir().unwrap();
+        let dir = guard.path();
         let path = dir.join("sub").join("state.bin");
         let io = |e: std::io::Error| e.to_string();
         // The folder is made; the file is owner-only.
@@ -120,6 +120,5 @@ mod tests {
         // The writer's value comes back.
         let n = write_atomic(&path, io, |f| f.write_all(b"three").map(|()| 5).map_err(io)).unwrap();
         assert_eq!((n, std::fs::read(&path).unwrap()), (5, b"three".to_vec()));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -132,8 +132,8 @@ fn out_of_range_values_are_refused() {
 
 #[test]
 fn files_are_read_and_missing_ones_reported() {
-    let dir = std::env::temp_dir().join(format!("hippo-config-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let guard = tempfile::tempdir().unwrap();
+    let dir = guard.path();
     let path = dir.join("run.toml");
     std::fs::write(&path, "[run]\nrun_id = \"from-file\"\n").unwrap();
     let t = RunFile::load(&[&path], &[]).unwrap();
@@ -147,5 +147,4 @@ fn files_are_read_and_missing_ones_reported() {
         RunFile::load(&[dir.join("absent.toml")], &[]),
         Err(ConfigError::Read { .. })
     ));
-    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -87,8 +87,9 @@ impl Metrics {
             size: igauge("hippo_replay_size", "Transitions stored now")?,
             capacity: igauge("hippo_replay_capacity", "Store capacity, transitions")?,
             priority_sum: gauge(
-                "hippo_replay_priority_sum",
-                "Sum of sampling mass rho^alpha",
+                // Not `_sum`: Prometheus keeps that suffix for histograms and summaries.
+                "hippo_replay_priority_mass",
+                "Sum of sampling mass rho^alpha over the store",
             )?,
             priority_max: gauge(
                 "hippo_replay_priority_max",

@@ -4,89 +4,43 @@
 //! must match what was sent. Then the server restarts from its snapshot.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::path::Path;
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use hippo_replay::testkit::read_stamp;
+use hippo_testkit::{Proc, free_port, tempdir};
 use serde_json::Value;
 
 const SERVER: &str = env!("CARGO_BIN_EXE_hippo-replay");
 const STANDIN: &str = env!("CARGO_BIN_EXE_replay-standin");
 const LEN: usize = 4;
 
-/// Kills what it holds when dropped, so a failing test leaves no processes behind.
-struct Proc(Option<Child>);
-
-impl Proc {
-    fn spawn(cmd: &mut Command) -> Proc {
-        Proc(Some(
-            cmd.stdout(Stdio::piped())
-                .stderr(Stdio::piped())
-                .spawn()
-                .unwrap(),
-        ))
-    }
-    fn pid(&self) -> i32 {
-        self.0.as_ref().unwrap().id() as i32
-    }
-    fn signal(&self, sig: i32) {
-        // SAFETY: kill(2) on our own child's pid.
-        assert_eq!(unsafe { libc::kill(self.pid(), sig) }, 0);
-    }
-    /// Waits (at most `limit`) and returns (success, stdout, stderr).
-    fn finish(mut self, limit: Duration) -> (bool, String, String) {
-        let mut child = self.0.take().unwrap();
-        let start = Instant::now();
-        loop {
-            if let Some(status) = child.try_wait().unwrap() {
-                let out = child.wait_with_output().unwrap();
-                return (
-                    status.success(),
-                    String::from_utf8_lossy(&out.stdout).into_owned(),
-                    String::from_utf8_lossy(&out.stderr).into_owned(),
-                );
-            }
-            if start.elapsed() > limit {
-                let _ = child.kill();
-                let out = child.wait_with_output().unwrap();
-                panic!(
-                    "process did not finish in {limit:?}; stderr:\n{}",
-                    String::from_utf8_lossy(&out.stderr)
-                );
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.0.take() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
+/// Waits (at most `limit`) for `p` to exit; returns (success, stdout, stderr).
+fn finish(p: &mut Proc, limit: Duration) -> (bool, String, String) {
+    let status = p.wait_exit(limit);
+    (status.success(), p.stdout().join("\n"), p.stderr())
 }
 
 fn server(run_id: &str, snapshot: &Path, metrics_port: u16) -> Proc {
     let port = metrics_port.to_string();
-    Proc::spawn(Command::new(SERVER).args([
-        "--run-id",
-        run_id,
-        "--capacity",
-        "2048",
-        "--min-size",
-        "64",
-        "--samples-per-insert",
-        "0",
-        "--metrics-port",
-        &port,
-        "--snapshot",
-        snapshot.to_str().unwrap(),
-    ]))
+    Proc::spawn(
+        "hippo-replay",
+        Command::new(SERVER).args([
+            "--run-id",
+            run_id,
+            "--capacity",
+            "2048",
+            "--min-size",
+            "64",
+            "--samples-per-insert",
+            "0",
+            "--metrics-port",
+            &port,
+            "--snapshot",
+            snapshot.to_str().unwrap(),
+        ]),
+    )
 }
 
 fn actor(run_id: &str, actor_id: u32, chunks: u64, rate_hz: f64, malformed_every: u64) -> Command {
@@ -116,97 +70,60 @@ fn last_json(stdout: &str) -> Value {
     serde_json::from_str(line).unwrap_or_else(|e| panic!("last line {line:?} is not JSON: {e}"))
 }
 
-/// A port that was free a moment ago (the server binds it right after).
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 fn scrape(port: u16) -> String {
-    use std::io::{Read, Write};
-    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
-    s.write_all(b"GET /metrics HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n")
-        .unwrap();
-    let mut text = String::new();
-    s.read_to_string(&mut text).unwrap();
-    text
-}
-
-fn tempdir() -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hippo-replay-proc-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    hippo_testkit::metrics::scrape(&format!("127.0.0.1:{port}")).unwrap()
 }
 
 #[test]
 fn actors_killed_and_restarted_every_survivor_chunk_stored_once() {
     let run_id = format!("rpt{}", std::process::id());
-    let dir = tempdir();
-    let snap = dir.join("replay.snap");
-    let _ = std::fs::remove_file(&snap);
+    let dir = tempdir("replay-proc");
+    let snap = dir.path().join("replay.snap");
     let limit = Duration::from_secs(60);
 
     let port = free_port();
-    let srv = server(&run_id, &snap, port);
+    let mut srv = server(&run_id, &snap, port);
     // Actor 1: 160 chunks, every 25th malformed (6 of them, all followed by good ones). Actor 2: paced, killed mid-stream.
-    let a1 = Proc::spawn(&mut actor(&run_id, 1, 160, 300.0, 25));
-    let mut a2 = Proc::spawn(&mut actor(&run_id, 2, 100_000, 200.0, 0));
-    let learner = Proc::spawn(Command::new(STANDIN).args([
-        "--role",
-        "learner",
-        "--run-id",
-        &run_id,
-        "--batches",
-        "12",
-        "--batch",
-        "64",
-        "--learner-version",
-        "0",
-    ]));
+    let mut a1 = Proc::spawn("actor 1", &mut actor(&run_id, 1, 160, 300.0, 25));
+    let mut a2 = Proc::spawn("actor 2", &mut actor(&run_id, 2, 100_000, 200.0, 0));
+    let mut learner = Proc::spawn(
+        "learner stand-in",
+        Command::new(STANDIN).args([
+            "--role",
+            "learner",
+            "--run-id",
+            &run_id,
+            "--batches",
+            "12",
+            "--batch",
+            "64",
+            "--learner-version",
+            "0",
+        ]),
+    );
 
     // Follow actor 2's progress; SIGKILL it after 30 delivered chunks.
-    let out = a2.0.as_mut().unwrap().stdout.take().unwrap();
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(out).lines().map_while(Result::ok) {
-            if tx.send(line).is_err() {
-                break;
-            }
-        }
+    let last_sent = |p: &Proc| -> Option<u64> {
+        p.stdout()
+            .iter()
+            .filter_map(|l| l.strip_prefix("sent ")?.parse::<u64>().ok())
+            .next_back()
+    };
+    hippo_testkit::wait_until(limit, "actor 2 delivering 30 chunks", || {
+        last_sent(&a2).is_some_and(|s| s >= 30)
     });
-    let mut last_sent = None;
-    let start = Instant::now();
-    while last_sent.is_none_or(|s| s < 30) {
-        assert!(start.elapsed() < limit, "actor 2 made no progress");
-        if let Ok(line) = rx.recv_timeout(Duration::from_millis(100)) {
-            last_sent = line
-                .strip_prefix("sent ")
-                .and_then(|s| s.parse::<u64>().ok());
-        }
-    }
-    a2.signal(libc::SIGKILL);
-    let _ = a2.finish(limit);
+    a2.sigkill();
     // Whatever it printed after the count we saw was also delivered.
-    while let Ok(line) = rx.try_recv() {
-        if let Some(s) = line
-            .strip_prefix("sent ")
-            .and_then(|s| s.parse::<u64>().ok())
-        {
-            last_sent = Some(s);
-        }
-    }
+    let last_sent = last_sent(&a2);
     let killed_delivered = last_sent.unwrap() + 1;
 
     // Restarted actor 2: same id, new incarnation, seq from 0.
-    let a2b = Proc::spawn(&mut actor(&run_id, 2, 60, 0.0, 0));
-    let (ok1, out1, err1) = a1.finish(limit);
+    let mut a2b = Proc::spawn("actor 2 again", &mut actor(&run_id, 2, 60, 0.0, 0));
+    let (ok1, out1, err1) = finish(&mut a1, limit);
     assert!(ok1, "actor 1 failed: {err1}");
-    let (ok2, out2, err2) = a2b.finish(limit);
+    let (ok2, out2, err2) = finish(&mut a2b, limit);
     assert!(ok2, "restarted actor 2 failed: {err2}");
-    let (okl, outl, errl) = learner.finish(limit);
+    let (okl, outl, errl) = finish(&mut learner, limit);
     assert!(okl, "learner failed: {errl}");
     let (s1, s2, sl) = (last_json(&out1), last_json(&out2), last_json(&outl));
     assert_eq!(s1["malformed"], 6);
@@ -231,7 +148,7 @@ fn actors_killed_and_restarted_every_survivor_chunk_stored_once() {
 
     // Everything sent has been delivered into the server's queue; it drains it on SIGTERM.
     srv.signal(libc::SIGTERM);
-    let (oks, outs, errs) = srv.finish(limit);
+    let (oks, outs, errs) = finish(&mut srv, limit);
     assert!(oks, "server failed: {errs}");
     let sum = last_json(&outs);
     let c = &sum["counts"];
@@ -342,10 +259,10 @@ fn actors_killed_and_restarted_every_survivor_chunk_stored_once() {
     assert_eq!(seqs(2, inc2), (0..killed_stored).collect());
 
     // A restart reloads the snapshot.
-    let srv = server(&run_id, &snap, 0);
+    let mut srv = server(&run_id, &snap, 0);
     std::thread::sleep(Duration::from_millis(500));
     srv.signal(libc::SIGTERM);
-    let (oks, outs, errs) = srv.finish(limit);
+    let (oks, outs, errs) = finish(&mut srv, limit);
     assert!(oks, "restarted server failed: {errs}");
     let sum2 = last_json(&outs);
     assert_eq!(
@@ -359,5 +276,4 @@ fn actors_killed_and_restarted_every_survivor_chunk_stored_once() {
     let _ = hippo_proto::transport::cleanup_dead(&run_id);
     let left = hippo_proto::transport::leftovers(&run_id);
     assert!(left.is_empty(), "left behind: {left:?}");
-    let _ = std::fs::remove_dir_all(&dir);
 }

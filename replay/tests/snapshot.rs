@@ -26,10 +26,11 @@ fn cfg(capacity: usize) -> ReplayConfig {
     }
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("hippo-replay-snap-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join("replay.snap")
+/// A snapshot path in a fresh folder, removed with the returned guard.
+fn tmp(name: &str) -> (tempfile::TempDir, PathBuf) {
+    let dir = hippo_testkit::tempdir(&format!("replay-snap-{name}"));
+    let path = dir.path().join("replay.snap");
+    (dir, path)
 }
 
 fn id(seq: u64) -> ChunkId {
@@ -92,7 +93,7 @@ fn contents(s: &ReplayServer) -> Vec<(SlotMeta, Vec<u8>, f32, f32, u8)> {
 
 #[test]
 fn round_trip_keeps_contents_streams_and_limiter() {
-    let path = tmp("round");
+    let (_dir, path) = tmp("round");
     let a = populated(128);
     let bytes = a.write_snapshot(&path).unwrap();
     assert_eq!(bytes, std::fs::metadata(&path).unwrap().len());
@@ -169,7 +170,7 @@ fn round_trip_keeps_contents_streams_and_limiter() {
 
 #[test]
 fn a_smaller_store_keeps_the_newest() {
-    let path = tmp("smaller");
+    let (_dir, path) = tmp("smaller");
     let a = populated(128); // 8 + 9 + 10 + 11 + 12 = 50 transitions
     a.write_snapshot(&path).unwrap();
     let b = ReplayServer::with_store(cfg(20), AlgoConfig::default()).unwrap();
@@ -188,7 +189,7 @@ fn expect_err(path: &std::path::Path) -> SnapshotError {
 
 #[test]
 fn corrupt_truncated_and_foreign_files_are_clear_errors() {
-    let path = tmp("corrupt");
+    let (_dir, path) = tmp("corrupt");
     populated(128).write_snapshot(&path).unwrap();
     let good = std::fs::read(&path).unwrap();
 
@@ -239,7 +240,7 @@ fn corrupt_truncated_and_foreign_files_are_clear_errors() {
 /// A write that fails half way leaves no temporary file behind (and no snapshot).
 #[test]
 fn a_failed_write_leaves_nothing_behind() {
-    let path = tmp("failed");
+    let (_dir, path) = tmp("failed");
     let state = hippo_replay::SnapshotState::default();
     // Five records announced, none given: refused after the header and state are written.
     let r = hippo_replay::write_snapshot(&path, &state, 5, std::iter::empty());

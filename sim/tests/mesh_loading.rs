@@ -9,10 +9,12 @@ use hippo_sim::colon::{
     load_gca_dir, load_landmarks, load_mesh, load_midline_path,
 };
 
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hippo-sim-mesh-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh folder, removed with the returned guard.
+fn dir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("hippo-sim-mesh-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 fn write(d: &Path, file: &str, text: &str) -> PathBuf {
@@ -40,8 +42,9 @@ fn tet_polys() -> String {
 
 #[test]
 fn good_files_in_every_format() {
-    let d = dir("good");
-    let vtk = write(&d, "tet.vtk", &tet_vtk(TET_POINTS, &tet_polys()));
+    let d_guard = dir("good");
+    let d = d_guard.path();
+    let vtk = write(d, "tet.vtk", &tet_vtk(TET_POINTS, &tet_polys()));
     let m = load_mesh(&vtk).unwrap();
     assert_eq!(m.vertices.len(), 4);
     assert_eq!(m.triangles, TET_TRIS.to_vec());
@@ -49,7 +52,7 @@ fn good_files_in_every_format() {
     assert_eq!(m.vertices[1], [0.01, 0.0, 0.0]);
 
     let obj = "# tet\nv 0 0 0\nv 10 0 0\nv 0 10 0\nv 0 0 10\nvn 0 0 1\nf 1/1/1 3/1/1 2/1/1\nf 1 2 4\nf -3 -2 -1\nf 1 4 3\n";
-    let m = load_mesh(&write(&d, "tet.obj", obj)).unwrap();
+    let m = load_mesh(&write(d, "tet.obj", obj)).unwrap();
     assert_eq!(m.triangles, TET_TRIS.to_vec());
 
     let v = [
@@ -68,7 +71,7 @@ fn good_files_in_every_format() {
         stl += "endloop\nendfacet\n";
     }
     stl += "endsolid tet\n";
-    let m = load_mesh(&write(&d, "tet.stl", &stl)).unwrap();
+    let m = load_mesh(&write(d, "tet.stl", &stl)).unwrap();
     assert_eq!((m.vertices.len(), m.triangles.len()), (4, 4));
 
     // Binary STL of the same tetrahedron.
@@ -91,11 +94,12 @@ fn good_files_in_every_format() {
 
 #[test]
 fn bad_files_give_the_right_error() {
-    let d = dir("bad");
+    let d_guard = dir("bad");
+    let d = d_guard.path();
     let full = tet_vtk(TET_POINTS, &tet_polys());
     // Truncated in the middle of the polygons.
     let truncated = &full[..full.len() - 10];
-    match load_mesh(&write(&d, "trunc.vtk", truncated)) {
+    match load_mesh(&write(d, "trunc.vtk", truncated)) {
         Err(ColonError::Parse { line, message, .. }) => {
             assert!(line >= 9, "line {line}");
             assert!(message.contains("holds only"), "{message}");
@@ -104,30 +108,30 @@ fn bad_files_give_the_right_error() {
     }
     // Truncated in the points.
     assert!(matches!(
-        load_mesh(&write(&d, "trunc2.vtk", &full[..80])),
+        load_mesh(&write(d, "trunc2.vtk", &full[..80])),
         Err(ColonError::Parse { .. })
     ));
     // NaN coordinate.
     let nan = tet_vtk("0 0 0\n10 nan 0\n0 10 0\n0 0 10\n", &tet_polys());
     assert!(matches!(
-        load_mesh(&write(&d, "nan.vtk", &nan)),
+        load_mesh(&write(d, "nan.vtk", &nan)),
         Err(ColonError::NonFinite { .. })
     ));
     // Index out of range.
     let bad = tet_vtk(TET_POINTS, "3 0 2 1\n3 0 1 3\n3 1 2 4\n3 0 3 2\n");
-    match load_mesh(&write(&d, "index.vtk", &bad)) {
+    match load_mesh(&write(d, "index.vtk", &bad)) {
         Err(ColonError::IndexOutOfRange { index, count, .. }) => assert_eq!((index, count), (4, 4)),
         other => panic!("index: {other:?}"),
     }
     let neg = tet_vtk(TET_POINTS, "3 0 2 1\n3 0 1 -1\n3 1 2 3\n3 0 3 2\n");
     assert!(matches!(
-        load_mesh(&write(&d, "neg.vtk", &neg)),
+        load_mesh(&write(d, "neg.vtk", &neg)),
         Err(ColonError::IndexOutOfRange { .. })
     ));
     // A declared count far larger than the file holds is refused before anything is
     // allocated for it (a billion points would be 24 GB).
     let huge = full.replace("POINTS 4 float", "POINTS 1000000000 float");
-    match load_mesh(&write(&d, "huge.vtk", &huge)) {
+    match load_mesh(&write(d, "huge.vtk", &huge)) {
         Err(ColonError::Parse { message, .. }) => {
             assert!(message.contains("declares 1000000000 points"), "{message}")
         }
@@ -143,27 +147,27 @@ fn bad_files_give_the_right_error() {
     std::fs::remove_file(&big).unwrap();
     let huge_cells = full.replace("POLYGONS 4 16", "POLYGONS 4000000000 16000000000");
     assert!(matches!(
-        load_mesh(&write(&d, "huge_cells.vtk", &huge_cells)),
+        load_mesh(&write(d, "huge_cells.vtk", &huge_cells)),
         Err(ColonError::Parse { .. })
     ));
     // Declared cell list size does not match.
     let size = tet_vtk(TET_POINTS, &tet_polys()).replace("POLYGONS 4 16", "POLYGONS 4 15");
     assert!(matches!(
-        load_mesh(&write(&d, "size.vtk", &size)),
+        load_mesh(&write(d, "size.vtk", &size)),
         Err(ColonError::Parse { .. })
     ));
     // Not a VTK file / binary / unsupported extension / missing file.
     assert!(matches!(
-        load_mesh(&write(&d, "junk.vtk", "hello\n")),
+        load_mesh(&write(d, "junk.vtk", "hello\n")),
         Err(ColonError::Parse { line: 1, .. })
     ));
     let binary = full.replace("ASCII", "BINARY");
     assert!(matches!(
-        load_mesh(&write(&d, "bin.vtk", &binary)),
+        load_mesh(&write(d, "bin.vtk", &binary)),
         Err(ColonError::Parse { .. })
     ));
     assert!(matches!(
-        load_mesh(&write(&d, "x.ply", "ply\n")),
+        load_mesh(&write(d, "x.ply", "ply\n")),
         Err(ColonError::UnsupportedFormat { .. })
     ));
     assert!(matches!(
@@ -172,12 +176,12 @@ fn bad_files_give_the_right_error() {
     ));
     // OBJ and STL failures.
     assert!(matches!(
-        load_mesh(&write(&d, "bad.obj", "v 0 0 0\nv 1 0 0\nf 1 2 3\n")),
+        load_mesh(&write(d, "bad.obj", "v 0 0 0\nv 1 0 0\nf 1 2 3\n")),
         Err(ColonError::IndexOutOfRange { .. })
     ));
     assert!(matches!(
         load_mesh(&write(
-            &d,
+            d,
             "bad.stl",
             "solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\n"
         )),
@@ -193,8 +197,8 @@ fn bad_files_give_the_right_error() {
     let open = format!(
         "# vtk DataFile Version 3.0\nt\nASCII\nDATASET POLYDATA\nPOINTS 4 float\n{TET_POINTS}POLYGONS 5 20\n3 0 2 1\n3 0 1 3\n3 1 2 3\n3 0 0 1\n3 1 3 0\n"
     );
-    let m = load_mesh(&write(&d, "open.vtk", &open)).unwrap();
-    let (r, rep) = hippo_sim::colon::repair(&m, 1, &d).unwrap();
+    let m = load_mesh(&write(d, "open.vtk", &open)).unwrap();
+    let (r, rep) = hippo_sim::colon::repair(&m, 1, d).unwrap();
     assert_eq!((rep.degenerate_triangles, rep.duplicate_triangles), (1, 1));
     assert_eq!(
         (r.triangles.len(), rep.boundary_edges, rep.boundary_loops),
@@ -249,24 +253,25 @@ fn paths_and_landmarks_validate() {
     assert_eq!(l.get("dsj"), Some(423));
     assert_eq!(l.get("AO"), Some(1403));
 
-    let d = dir("json");
-    let bad_n = write(&d, "p.jsn", r#"{"n": 3, "points": [[0,0,0],[1,0,0]]}"#);
+    let d_guard = dir("json");
+    let d = d_guard.path();
+    let bad_n = write(d, "p.jsn", r#"{"n": 3, "points": [[0,0,0],[1,0,0]]}"#);
     assert!(matches!(
         load_midline_path(&bad_n),
         Err(ColonError::BadPath { .. })
     ));
-    let nan = write(&d, "q.jsn", r#"{"points": [[0,0,0],[1,0,1e999]]}"#);
+    let nan = write(d, "q.jsn", r#"{"points": [[0,0,0],[1,0,1e999]]}"#);
     assert!(matches!(
         load_midline_path(&nan),
         Err(ColonError::Json { .. }) | Err(ColonError::NonFinite { .. })
     ));
-    let junk = write(&d, "r.jsn", "{");
+    let junk = write(d, "r.jsn", "{");
     assert!(matches!(
         load_midline_path(&junk),
         Err(ColonError::Json { .. })
     ));
     let neg = write(
-        &d,
+        d,
         "l.json",
         r#"{"landmarks": [{"abbrev": "DSJ", "index": -1}]}"#,
     );
@@ -276,7 +281,7 @@ fn paths_and_landmarks_validate() {
     ));
     // Landmarks out of range or order are refused when building.
     let lm = write(
-        &d,
+        d,
         "order.json",
         r#"{"landmarks": [{"abbrev":"DSJ","index":700},{"abbrev":"SF","index":600},{"abbrev":"HF","index":1100},{"abbrev":"ICVc","index":1300}]}"#,
     );
@@ -285,7 +290,7 @@ fn paths_and_landmarks_validate() {
     let r = Colon::from_mesh_files(&mesh, Some(&path), Some(&lm), &cfg);
     assert!(matches!(r, Err(ColonError::BadLandmarks { .. })), "{r:?}");
     let lm = write(
-        &d,
+        d,
         "range.json",
         r#"{"landmarks": [{"abbrev":"DSJ","index":400},{"abbrev":"SF","index":600},{"abbrev":"HF","index":1100},{"abbrev":"ICVc","index":9999}]}"#,
     );
@@ -309,7 +314,7 @@ fn paths_and_landmarks_validate() {
         })
         .collect();
     let off = write(
-        &d,
+        d,
         "off.jsn",
         &serde_json::json!({ "points": moved }).to_string(),
     );
@@ -333,20 +338,22 @@ fn paths_and_landmarks_validate() {
         Err(ColonError::UnknownColon(_))
     ));
     // A folder with no surface, and a surface that bounds no tube (no mid-line can be found).
-    let empty = dir("empty-gca");
-    match Colon::gca(&empty, &cfg) {
+    let empty_guard = dir("empty-gca");
+    let empty = empty_guard.path();
+    match Colon::gca(empty, &cfg) {
         Err(ColonError::BadPath { message, .. }) => {
             assert!(message.contains("no large-intestine surface"), "{message}")
         }
         other => panic!("{other:?}"),
     }
-    let tet = dir("tet-gca");
+    let tet_guard = dir("tet-gca");
+    let tet = tet_guard.path();
     write(
-        &tet,
+        tet,
         "large-intestine.vtk",
         &tet_vtk(TET_POINTS, &tet_polys()),
     );
-    let r = Colon::gca(&tet, &cfg);
+    let r = Colon::gca(tet, &cfg);
     assert!(
         r.is_err(),
         "a tetrahedron is no colon: {:?}",
@@ -464,17 +471,18 @@ fn tube_vtk(r_mm: impl Fn(f64) -> f64) -> String {
 #[test]
 fn wide_mesh_keeps_its_radius_and_narrow_mesh_is_inflated() {
     // A closed straight tube of radius 20 mm, 600 mm long, along +z, with its path and landmarks.
-    let d = dir("tube");
+    let d_guard = dir("tube");
+    let d = d_guard.path();
     let vtk = tube_vtk(|_| 20.0);
-    let mesh = write(&d, "tube.vtk", &vtk);
+    let mesh = write(d, "tube.vtk", &vtk);
     let pts: Vec<String> = (0..=600).map(|z| format!("[0, 0, {z}]")).collect();
     let path = write(
-        &d,
+        d,
         "path.jsn",
         &format!("{{\"points\": [{}]}}", pts.join(",")),
     );
     let lm = write(
-        &d,
+        d,
         "lm.json",
         r#"{"landmarks": [{"abbrev":"anus","index":0},{"abbrev":"DSJ","index":200},{"abbrev":"SF","index":300},{"abbrev":"HF","index":420},{"abbrev":"ICVc","index":520}]}"#,
     );
@@ -509,7 +517,7 @@ fn wide_mesh_keeps_its_radius_and_narrow_mesh_is_inflated() {
     // wall moves out by the same 5 mm at the crest and in the trough, up to the deepest fold
     // kept (here half the target: the 8 mm fold is kept whole).
     let folded = write(
-        &d,
+        d,
         "fold.vtk",
         &tube_vtk(|z| 20.0 - 8.0 * (-((z - 300.0) / 4.0).powi(2)).exp()),
     );

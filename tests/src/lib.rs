@@ -1,12 +1,13 @@
 //! hippo-tests: end-to-end tests across real processes, and the stand-in binaries they run.
 //!
 //! * [`content`]: deterministic chunk contents, so a receiver can check every byte it got.
-//! * [`procs`]: spawning stand-ins, reading their JSON status lines, signals, timeouts.
-//! * [`prom`]: a strict checker of the Prometheus text exposition format.
+//! * [`run`]: a whole run started through `hippo-launch`.
+//! * [`defaults`]: the documented `default.toml`, generated from the code's defaults.
+//!
+//! Child processes, waits, ports, temporary folders and `/metrics` scrapes come from
+//! `hippo-testkit`, which every crate's process tests share.
 
 pub mod content;
-pub mod procs;
-pub mod prom;
 
 /// A run id unique to this test process and call (tests run in parallel threads).
 pub fn unique_run_id(tag: &str) -> String {

@@ -92,8 +92,8 @@ fn every_binary_accepts_the_run_file_and_refuses_what_is_wrong_by_name() {
 
 #[test]
 fn the_launcher_refuses_a_bad_file_before_it_starts_anything() {
-    let runs = std::env::temp_dir().join(format!("hippo-cli-cfg-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&runs);
+    let folder = hippo_testkit::tempdir("cli-cfg");
+    let runs = folder.path().join("runs");
     let runs_set = format!("launch.runs_dir={:?}", runs.display().to_string());
     for (set, named) in [
         ("learnr.threads=2", "unknown config section [learnr]"),

@@ -1,9 +1,9 @@
-//! `/metrics` of this test process (transport counters and every metric kind) is strict
-//! Prometheus text.
+//! `/metrics` of this test process (transport counters and every metric kind) is Prometheus
+//! text that `promtool check metrics` passes.
 
 use hippo_proto::metrics::MetricsServer;
 use hippo_proto::transport::TransportMetrics;
-use hippo_tests::prom;
+use hippo_testkit::metrics as prom;
 
 #[test]
 fn metrics_of_a_test_process_are_valid_prometheus_text() {
@@ -25,7 +25,8 @@ fn metrics_of_a_test_process_are_valid_prometheus_text() {
     g.with_label_values(&["a\"b\\c"]).set(-1.5);
     let server = MetricsServer::start(registry, "127.0.0.1", 0).unwrap();
     let text = prom::scrape(&server.local_addr().to_string()).unwrap();
-    let samples = prom::parse(&text).unwrap_or_else(|e| panic!("{e}\n{text}"));
+    prom::check(&text).unwrap_or_else(|e| panic!("{e}\n{text}"));
+    let samples = prom::parse(&text);
     assert_eq!(
         prom::value(&samples, "hippo_test_lag_versions_bucket", &[("le", "4")]),
         Some(1.0)

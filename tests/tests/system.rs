@@ -4,7 +4,9 @@
 
 use std::time::Duration;
 
-use hippo_tests::run::{LaunchedRun, alive, eventually, kill, scrape_totals};
+use hippo_testkit::metrics::scrape_totals;
+use hippo_testkit::{alive, eventually, kill};
+use hippo_tests::run::LaunchedRun;
 use hippo_tests::unique_run_id;
 use serde_json::Value;
 
@@ -26,28 +28,19 @@ fn num(v: &Value, key: &str) -> f64 {
 
 /// Asks the run's Prometheus server's HTTP query API.
 fn prom_query(port: u16, query: &str) -> Option<Value> {
-    use std::io::{Read, Write};
-    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
-    let q: String = query
-        .bytes()
-        .map(|b| match b {
-            b'A'..=b'Z' | b'a'..=b'z' | b'0'..=b'9' | b'_' => (b as char).to_string(),
-            _ => format!("%{b:02X}"),
-        })
-        .collect();
-    write!(
-        s,
-        "GET /api/v1/query?query={q} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n"
-    )
-    .ok()?;
-    let mut resp = String::new();
-    s.read_to_string(&mut resp).ok()?;
-    let (_, body) = resp.split_once("\r\n\r\n")?;
-    // Prometheus answers with chunked encoding at times: take the JSON object inside.
-    let start = body.find('{')?;
-    let end = body.rfind('}')?;
-    serde_json::from_str(&body[start..=end]).ok()
+    let agent: ureq::Agent = ureq::Agent::config_builder()
+        .timeout_global(Some(Duration::from_secs(10)))
+        .build()
+        .into();
+    let text = agent
+        .get(format!("http://127.0.0.1:{port}/api/v1/query"))
+        .query("query", query)
+        .call()
+        .ok()?
+        .body_mut()
+        .read_to_string()
+        .ok()?;
+    serde_json::from_str(&text).ok()
 }
 
 /// The jobs (process names) that have a series `metric` in Prometheus.
@@ -99,6 +92,15 @@ fn pipeline_counts_agree_at_every_hop_and_prometheus_scrapes_every_process() {
         want("hippo_actor_env_steps_total", &["actor0", "actor1"]);
         want("hippo_replay_inserted_transitions_total", &["replay"]);
         want("hippo_learner_updates_total", &["learner"]);
+        // Each process's page passes Prometheus's own parser and linter.
+        for name in ["replay", "learner", "actor0", "actor1"] {
+            let port = run
+                .metrics_port(name)
+                .unwrap_or_else(|| panic!("no metrics port for {name}"));
+            let text = hippo_testkit::metrics::scrape(&format!("127.0.0.1:{port}"))
+                .unwrap_or_else(|e| panic!("{name}: {e}"));
+            hippo_testkit::metrics::check(&text).unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
     } else {
         assert!(
             run.stdout().iter().any(|l| l.contains("not installed")),
@@ -355,11 +357,12 @@ fn bad_input_is_refused_before_anything_starts() {
         ),
         ("badckpt", vec!["--resume".into(), "CORRUPT".into()], "checkpoint"),
     ];
+    let scratch = hippo_testkit::tempdir("bad-input");
     for (tag, args, needle) in cases {
         let id = unique_run_id(tag);
         let mut args = args;
         if args[0] == "--resume" {
-            let p = std::env::temp_dir().join(format!("{id}.ckpt"));
+            let p = scratch.path().join(format!("{id}.ckpt"));
             std::fs::write(&p, b"HIPPOCKP this is not a checkpoint").expect("write");
             args[1] = p.display().to_string();
         }
@@ -444,7 +447,7 @@ fn a_run_id_with_live_processes_is_refused() {
     let mut first = LaunchedRun::start(&id, &["--duration-s", "30", "--no-eval"]);
     // Its processes hold their shared memory once they step: wait for the first progress line.
     first.wait_line(MIN, "the first progress line", |l| l.contains("env steps"));
-    let mut second = LaunchedRun::start_in(&id, &format!("{id}-b"), &["--no-eval"]);
+    let mut second = LaunchedRun::start(&id, &["--no-eval"]);
     let status = second.wait_exit(MIN);
     assert!(
         !status.success(),

@@ -4,9 +4,12 @@
 
 use std::time::Duration;
 
+use std::process::Command;
+
 use hippo_proto::transport;
-use hippo_tests::procs::{Proc, wait_until};
-use hippo_tests::{prom, unique_run_id};
+use hippo_testkit::metrics as prom;
+use hippo_testkit::{Proc, wait_until};
+use hippo_tests::unique_run_id;
 use serde_json::Value;
 
 const PUB: &str = env!("CARGO_BIN_EXE_tp-publisher");
@@ -19,6 +22,12 @@ fn args(list: &[&str]) -> Vec<String> {
     list.iter().map(|s| s.to_string()).collect()
 }
 
+/// Starts a stand-in; its logs stay quiet unless the test's own `RUST_LOG` asks for more.
+fn start(name: &str, bin: &str, args: &[String]) -> Proc {
+    let log = std::env::var("RUST_LOG").unwrap_or_else(|_| "warn".into());
+    Proc::spawn(name, Command::new(bin).args(args).env("RUST_LOG", log))
+}
+
 fn subscriber(run: &str, extra: &[&str]) -> Proc {
     subscriber_ready(run, extra).0
 }
@@ -27,7 +36,7 @@ fn subscriber(run: &str, extra: &[&str]) -> Proc {
 fn subscriber_ready(run: &str, extra: &[&str]) -> (Proc, Value) {
     let mut a = args(&["--run-id", run]);
     a.extend(args(extra));
-    let mut p = Proc::spawn("subscriber", SUB, &a);
+    let mut p = start("subscriber", SUB, &a);
     let ready = p.wait_event("ready", SHORT);
     (p, ready)
 }
@@ -36,7 +45,7 @@ fn publisher(run: &str, actor: u32, extra: &[&str]) -> Proc {
     let actor_s = actor.to_string();
     let mut a = args(&["--run-id", run, "--actor-id", &actor_s]);
     a.extend(args(extra));
-    Proc::spawn(&format!("publisher-{actor}"), PUB, &a)
+    start(&format!("publisher-{actor}"), PUB, &a)
 }
 
 /// The summary's stream of `actor` with incarnation `inc` (or the only one if `inc` is None).
@@ -128,7 +137,7 @@ fn a_killed_publisher_does_not_disturb_the_others_and_can_come_back() {
     let done_again = again.finish("done", LONG);
     assert_eq!(done_again["sent"], 1000);
     // The survivors kept going all along: they deliver more after the restart too.
-    sub.wait_line(LONG, |v| {
+    sub.next_json(LONG, |v| {
         v["event"] == "progress" && (1..=3).all(|a| progress_of(v, a) > progress_of(&before, a))
     });
     let mut sent = Vec::new();
@@ -160,7 +169,7 @@ fn publishers_survive_a_killed_subscriber_and_reach_its_successor() {
     let mut pubs: Vec<Proc> = (1..=2)
         .map(|a| publisher(&run, a, &["--deadline-ms", "300"]))
         .collect();
-    first.wait_line(LONG, |v| {
+    first.next_json(LONG, |v| {
         v["event"] == "progress" && progress_of(v, 1) > 0 && progress_of(v, 2) > 0
     });
     first.sigkill();
@@ -169,7 +178,7 @@ fn publishers_survive_a_killed_subscriber_and_reach_its_successor() {
         p.wait_event("timeout", LONG);
     }
     let mut second = subscriber(&run, &["--progress-every", "100"]);
-    second.wait_line(LONG, |v| {
+    second.next_json(LONG, |v| {
         v["event"] == "progress" && progress_of(v, 1) > 0 && progress_of(v, 2) > 0
     });
     let mut done = Vec::new();
@@ -268,15 +277,17 @@ fn wrong_protocol_and_invalid_chunks_are_refused_counted_and_survived() {
         )
     };
     let mut samples = Vec::new();
+    let mut text = String::new();
     wait_until(LONG, "all good chunks counted on /metrics", || {
-        let text = prom::scrape(&metrics_addr).unwrap();
-        samples = prom::parse(&text).unwrap_or_else(|e| panic!("bad exposition: {e}\n{text}"));
+        text = prom::scrape(&metrics_addr).unwrap();
+        samples = prom::parse(&text);
         prom::value(
             &samples,
             "hippo_transport_delivered_total",
             &[("service", "transitions")],
         ) == Some((2 * good) as f64)
     });
+    prom::check(&text).unwrap_or_else(|e| panic!("bad exposition: {e}\n{text}"));
     assert_eq!(
         rejected(&samples, "not_finite"),
         Some((2 * per_kind) as f64)

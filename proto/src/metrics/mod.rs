@@ -1,10 +1,9 @@
 //! Per-process Prometheus metrics: one [`prometheus::Registry`] per process, served as text
 //! format at `http://<host>:<port>/metrics` by [`MetricsServer`].
 
-mod http;
 mod server;
 
-pub use server::{MetricsError, MetricsServer};
+pub use server::{CONNECTION_DEADLINE, MAX_CONNECTIONS, MetricsError, MetricsServer};
 
 /// Registers `metric` in `registry` and hands it back: the one registration helper of every
 /// process's metrics. Fails only on an invalid or duplicate name (a programming error, which
