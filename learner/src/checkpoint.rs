@@ -1,13 +1,13 @@
 //! Checkpoints: everything needed to continue a run exactly.
 //!
-//! The file's framing is hippo-model's (`hippo_model::encode_checkpoint`, the one definition the
-//! actors' policy-weights reader `hippo_model::checkpoint_policy_weights` reads too); this module
-//! owns its content:
+//! The file's framing is hippo-model's (`hippo_model::encode_checkpoint`: a safetensors file, the
+//! one definition the actors' policy-weights reader `hippo_model::checkpoint_policy_weights`
+//! reads too); this module owns its content:
 //!
 //! ```text
-//! header: JSON { config: {algo, learner}, counters, adam_step, rng }
-//! tensors: every parameter (name-sorted), then `adam_m/<name>` and `adam_v/<name>` for each
-//! parameter
+//! header { config: {algo, learner}, counters, adam_step, rng }: one `__metadata__` entry per
+//! key, its value as JSON
+//! tensors: every parameter, and `adam_m/<name>` and `adam_v/<name>` for each parameter
 //! ```
 //!
 //! Written atomically: `<path>.tmp`, fsync, rename over `<path>`, fsync of the folder, so a crash
@@ -107,11 +107,9 @@ pub fn encode(learner: &Learner, config: &CheckpointConfig) -> Result<Vec<u8>, C
         adam_step: learner.adam().step,
         rng: RngState::capture(&learner.rng),
     };
-    let json = serde_json::to_vec(&header)
-        .map_err(|e| CheckpointError::Torch(tch::TchError::Convert(e.to_string())))?;
     let mut tensors = learner.net().sorted_variables();
     tensors.extend(learner.adam().state_tensors());
-    Ok(encode_checkpoint(&json, &tensors)?)
+    Ok(encode_checkpoint(&header, &tensors)?)
 }
 
 /// Writes `bytes` to `path` atomically (`hippo_proto::private_file::write_atomic`: owner-only
@@ -135,7 +133,7 @@ pub fn save(
     Ok(bytes.len())
 }
 
-/// Reads and checks a checkpoint file (magic, format, checksum, header).
+/// Reads and checks a checkpoint file (checksum, container, format, header).
 pub fn load(path: &Path) -> Result<Checkpoint, CheckpointError> {
     // Bounded: a wrong path is refused before it is read whole (hippo-model's limit).
     let bytes = read_checkpoint_file(path).map_err(|source| CheckpointError::Io {

@@ -212,8 +212,15 @@ fn corrupt_files_are_refused_with_the_reason() {
     assert!(e.to_string().contains("checksum"), "{e}");
     let e = hippo_learner::decode_checkpoint(&p, &bytes[..bytes.len() - 10]).unwrap_err();
     assert!(matches!(e, CheckpointError::Decode { .. }), "{e}");
-    let e = hippo_learner::decode_checkpoint(&p, b"HIPPOWTS\x01\x00\x00\x00garbage").unwrap_err();
-    assert!(e.to_string().contains("bad magic"), "{e}");
+    let e = hippo_learner::decode_checkpoint(&p, b"HIPPOCKP\x01\x00\x00\x00garbage").unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("checkpoint of format 1 (pre-safetensors), which is no longer read"),
+        "{e}"
+    );
+    let weights = l.weights_bytes().unwrap();
+    let e = hippo_learner::decode_checkpoint(&p, &weights).unwrap_err();
+    assert!(e.to_string().contains("format \"hippo-weights/2\""), "{e}");
     let e = hippo_learner::load_checkpoint(&tmp("missing").with_file_name("nope.hck")).unwrap_err();
     assert!(matches!(e, CheckpointError::Io { .. }), "{e}");
 }

@@ -18,17 +18,18 @@
 //! Files: [`encode_weights`] / [`decode_weights`] (the broadcast payload),
 //! [`encode_checkpoint`] / [`decode_checkpoint`] (the learner checkpoint's framing; its header
 //! is the learner's business) and [`checkpoint_policy_weights`] (only the policy's parameters of
-//! a checkpoint file, as a broadcast payload, without building a learner). Both formats share
-//! one framing (magic, version, JSON header, tensor section, CRC-32).
+//! a checkpoint file, as a broadcast payload, without building a learner). Both are plain
+//! safetensors files (readable from Python), told apart by a `format` entry in `__metadata__`
+//! and checked by a CRC-32 there (`container` documents what it covers).
 
 mod checkpoint_file;
 mod config;
+mod container;
 mod device;
 // A namespace of formulas on purpose: callers read as `dist::gaussian_kl(..)`.
 pub mod dist;
 mod drive;
 mod error;
-mod frame;
 mod json_diff;
 mod net;
 mod policy;
@@ -37,8 +38,8 @@ mod tensor_io;
 mod weights;
 
 pub use checkpoint_file::{
-    CHECKPOINT_FORMAT, CHECKPOINT_MAGIC, CheckpointContents, CheckpointReadError,
-    MAX_CHECKPOINT_BYTES, checkpoint_policy_weights, decode_checkpoint, encode_checkpoint,
+    CHECKPOINT_FORMAT, CheckpointContents, CheckpointReadError, MAX_CHECKPOINT_BYTES,
+    checkpoint_policy_weights, decode_checkpoint, encode_checkpoint,
     policy_weights_from_checkpoint, read_checkpoint_file,
 };
 pub use config::ModelConfig;
@@ -50,4 +51,4 @@ pub use net::{PolicyNet, PolicyOutput};
 pub use policy::{ActOutput, ObsBatch, Policy, RngState, sample_categorical, to_vec};
 pub use precision::{Precision, PrecisionPref, cpu_has_native_bf16};
 pub use tensor_io::{DecodeError, NamedArray, assign_tensors};
-pub use weights::{DecodedWeights, WEIGHTS_FORMAT, WEIGHTS_MAGIC, decode_weights, encode_weights};
+pub use weights::{DecodedWeights, WEIGHTS_FORMAT, decode_weights, encode_weights};

@@ -1,33 +1,33 @@
-//! The weights broadcast payload: the architecture plus every parameter, deterministic bytes.
+//! The weights broadcast payload: the architecture plus every parameter, deterministic bytes, in
+//! the safetensors container of `container`:
 //!
 //! ```text
-//! magic "HIPPOWTS" | format: u32 = 1 | model config: u32 length + JSON | tensor section
-//! (see `tensor_io`) | CRC-32 (IEEE) of everything before it: u32
+//! __metadata__: { crc32, format: "hippo-weights/2", model: <ModelConfig as JSON> }
+//! tensors: every parameter, F32, under its VarStore name (`conv1.weight`, ...)
 //! ```
 //!
-//! (the framing of `frame`). proto's `WeightsHeader` carries its own CRC of the whole payload
-//! for the transport; the trailer here makes a payload self-checking when it is stored or handed
-//! over some other way.
+//! proto's `WeightsHeader` carries its own CRC of the whole payload for the transport; the
+//! container's makes a payload self-checking when it is stored or handed over some other way.
+
+use std::collections::BTreeMap;
 
 use crate::config::ModelConfig;
-use crate::frame;
+use crate::container;
 use crate::json_diff::{json_diff, to_json_value};
 use crate::net::PolicyNet;
 use crate::tensor_io::{self, DecodeError};
 
-pub const WEIGHTS_MAGIC: &[u8; 8] = b"HIPPOWTS";
-pub const WEIGHTS_FORMAT: u32 = 1;
+/// The `format` entry of a payload's `__metadata__`.
+pub const WEIGHTS_FORMAT: &str = "hippo-weights/2";
+/// The `__metadata__` entry holding the architecture.
+const MODEL_KEY: &str = "model";
 
-/// Serializes the architecture and every parameter of `net` (sorted by name).
+/// Serializes the architecture and every parameter of `net`.
 pub fn encode_weights(net: &PolicyNet) -> Result<Vec<u8>, tch::TchError> {
     let json =
-        serde_json::to_vec(net.config()).map_err(|e| tch::TchError::Convert(e.to_string()))?;
-    frame::encode(
-        WEIGHTS_MAGIC,
-        WEIGHTS_FORMAT,
-        &json,
-        &net.sorted_variables(),
-    )
+        serde_json::to_string(net.config()).map_err(|e| tch::TchError::Convert(e.to_string()))?;
+    let fields = BTreeMap::from([(MODEL_KEY, json.as_str())]);
+    container::encode(WEIGHTS_FORMAT, &fields, &net.sorted_variables())
 }
 
 /// A decoded payload, not yet applied to a network.
@@ -44,12 +44,18 @@ impl DecodedWeights {
     }
 }
 
-/// Checks magic, format and checksum, and decodes.
+/// Checks checksum, container and format, and decodes.
 pub fn decode_weights(bytes: &[u8]) -> Result<DecodedWeights, DecodeError> {
-    let f = frame::decode(WEIGHTS_MAGIC, WEIGHTS_FORMAT, bytes, |_| true)?;
+    let d = container::decode(WEIGHTS_FORMAT, bytes, |_| true)?;
+    let model = d
+        .fields
+        .get(MODEL_KEY)
+        .ok_or_else(|| DecodeError::Json(format!("no `{MODEL_KEY}` in `__metadata__`")))?;
+    let config_json = serde_json::from_str(model)
+        .map_err(|e| DecodeError::Json(format!("`{MODEL_KEY}`: {e}")))?;
     Ok(DecodedWeights {
-        config_json: f.header,
-        tensors: f.tensors,
+        config_json,
+        tensors: d.tensors,
     })
 }
 

@@ -23,7 +23,7 @@ fn checkpoint_of(net: &PolicyNet) -> Vec<u8> {
         .map(|(n, t)| (format!("adam_m/{n}"), t.ones_like()))
         .collect();
     tensors.extend(state);
-    encode_checkpoint(&serde_json::to_vec(&header).unwrap(), &tensors).unwrap()
+    encode_checkpoint(&header, &tensors).unwrap()
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -73,7 +73,7 @@ fn damaged_checkpoints_are_errors() {
     assert!(matches!(
         policy_weights_from_checkpoint(p, &encode_weights(&net).unwrap()),
         Err(CheckpointReadError::Decode {
-            source: DecodeError::Magic { .. },
+            source: DecodeError::Format { .. },
             ..
         })
     ));
@@ -87,7 +87,11 @@ fn damaged_checkpoints_are_errors() {
 fn a_checkpoint_without_its_architecture_or_parameters_is_refused() {
     let net = PolicyNet::new(&ModelConfig::tiny(), Device::Cpu, 7).unwrap();
     let p = Path::new("test.hck");
-    let no_arch = encode_checkpoint(b"{\"config\":{}}", &net.sorted_variables()).unwrap();
+    let no_arch = encode_checkpoint(
+        &serde_json::json!({ "config": {} }),
+        &net.sorted_variables(),
+    )
+    .unwrap();
     assert!(matches!(
         policy_weights_from_checkpoint(p, &no_arch),
         Err(CheckpointReadError::Decode {
@@ -98,7 +102,7 @@ fn a_checkpoint_without_its_architecture_or_parameters_is_refused() {
     let header = serde_json::json!({ "config": { "learner": { "model": net.config() } } });
     let mut vars = net.sorted_variables();
     vars.pop();
-    let missing = encode_checkpoint(&serde_json::to_vec(&header).unwrap(), &vars).unwrap();
+    let missing = encode_checkpoint(&header, &vars).unwrap();
     assert!(matches!(
         policy_weights_from_checkpoint(p, &missing),
         Err(CheckpointReadError::Decode {

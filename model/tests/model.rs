@@ -295,7 +295,8 @@ fn weights_round_trip_and_refusals() {
     }
     assert_eq!(p_other.weights_bytes().unwrap(), before);
 
-    // One flipped bit: checksum error. Truncation and a foreign magic are refused too.
+    // One flipped bit: checksum error. Truncation and a damaged length prefix are refused too
+    // (the container's own refusals are in tests/safetensors_files.rs).
     let mut bad = bytes.clone();
     bad[bytes.len() / 2] ^= 0x10;
     assert!(matches!(
@@ -304,12 +305,9 @@ fn weights_round_trip_and_refusals() {
     ));
     assert!(decode_weights(&bytes[..100]).is_err());
     assert!(decode_weights(&[]).is_err());
-    let mut magic = bytes.clone();
-    magic[0] = b'X';
-    assert!(matches!(
-        decode_weights(&magic),
-        Err(DecodeError::Magic { .. })
-    ));
+    let mut length = bytes.clone();
+    length[0] = b'X';
+    assert!(decode_weights(&length).is_err());
 }
 
 #[test]
