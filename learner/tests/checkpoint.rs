@@ -19,10 +19,14 @@ const PRIO: PriorityParams = PriorityParams {
     epsilon: 0.01,
 };
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hippo-learner-ckpt-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d.join("ck.hck")
+/// A checkpoint path in a fresh folder, removed with the returned guard.
+fn tmp(name: &str) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::Builder::new()
+        .prefix(&format!("hippo-learner-ckpt-{name}-"))
+        .tempdir()
+        .unwrap();
+    let path = dir.path().join("ck.hck");
+    (dir, path)
 }
 
 fn config() -> CheckpointConfig {
@@ -112,7 +116,7 @@ fn round_trip_is_bit_identical() {
     let c = config();
     let mut l = new_learner(&c);
     train(&mut l, 0..3);
-    let path = tmp("roundtrip");
+    let (_path_dir, path) = tmp("roundtrip");
     hippo_learner::save_checkpoint(&path, &l, &c).unwrap();
     // The temporary was renamed into place: no other file beside it, owner-only.
     let dir = path.parent().unwrap();
@@ -166,7 +170,7 @@ fn resume_continues_identically() {
 
     let mut first = new_learner(&c);
     train(&mut first, 0..3);
-    let path = tmp("resume");
+    let (_path_dir, path) = tmp("resume");
     hippo_learner::save_checkpoint(&path, &first, &c).unwrap();
     drop(first);
     let ck = hippo_learner::load_checkpoint(&path).unwrap();
@@ -221,7 +225,8 @@ fn corrupt_files_are_refused_with_the_reason() {
     let weights = l.weights_bytes().unwrap();
     let e = hippo_learner::decode_checkpoint(&p, &weights).unwrap_err();
     assert!(e.to_string().contains("format \"hippo-weights/2\""), "{e}");
-    let e = hippo_learner::load_checkpoint(&tmp("missing").with_file_name("nope.hck")).unwrap_err();
+    let e =
+        hippo_learner::load_checkpoint(&tmp("missing").1.with_file_name("nope.hck")).unwrap_err();
     assert!(matches!(e, CheckpointError::Io { .. }), "{e}");
 }
 
@@ -231,7 +236,7 @@ fn the_policy_weights_of_a_checkpoint_are_the_learners_broadcast() {
     // byte for byte what the learner broadcast for the same network.
     let c = config();
     let l = new_learner(&c);
-    let path = tmp("weights");
+    let (_path_dir, path) = tmp("weights");
     hippo_learner::save_checkpoint(&path, &l, &c).unwrap();
     assert_eq!(
         hippo_model::checkpoint_policy_weights(&path).unwrap(),
@@ -249,7 +254,7 @@ fn the_policy_weights_of_a_checkpoint_are_the_learners_broadcast() {
 fn mismatched_configs_name_the_differing_keys() {
     let c = config();
     let l = new_learner(&c);
-    let path = tmp("mismatch");
+    let (_path_dir, path) = tmp("mismatch");
     hippo_learner::save_checkpoint(&path, &l, &c).unwrap();
     let ck = hippo_learner::load_checkpoint(&path).unwrap();
 

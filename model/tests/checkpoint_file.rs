@@ -26,17 +26,21 @@ fn checkpoint_of(net: &PolicyNet) -> Vec<u8> {
     encode_checkpoint(&header, &tensors).unwrap()
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hippo-model-ck-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d.join("ck.hck")
+/// A checkpoint path in a fresh folder, removed with the returned guard.
+fn tmp(name: &str) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::Builder::new()
+        .prefix(&format!("hippo-model-ck-{name}-"))
+        .tempdir()
+        .unwrap();
+    let path = dir.path().join("ck.hck");
+    (dir, path)
 }
 
 #[test]
 fn policy_weights_are_the_networks_broadcast_payload() {
     let net = PolicyNet::new(&ModelConfig::tiny(), Device::Cpu, 7).unwrap();
     let bytes = checkpoint_of(&net);
-    let path = tmp("same");
+    let (_path_dir, path) = tmp("same");
     std::fs::write(&path, &bytes).unwrap();
     assert_eq!(
         checkpoint_policy_weights(&path).unwrap(),
@@ -78,7 +82,7 @@ fn damaged_checkpoints_are_errors() {
         })
     ));
     assert!(matches!(
-        checkpoint_policy_weights(&tmp("missing").with_file_name("nope.hck")),
+        checkpoint_policy_weights(&tmp("missing").1.with_file_name("nope.hck")),
         Err(CheckpointReadError::Io { .. })
     ));
 }
