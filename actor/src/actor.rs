@@ -2,15 +2,16 @@
 //! weights in.
 
 use std::io::Write;
+use std::ops::ControlFlow;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use hippo_model::{ObsBatch, Policy};
+use hippo_model::{ActOutput, ObsBatch, Policy};
 use hippo_proto::config::{AlgoConfig, RunConfig};
 use hippo_proto::transport::{
-    PortOptions, Publisher, Transport, TransportError, TransportOptions, spec,
+    PortOptions, Publisher, Transport, TransportError, TransportOptions, WeightsSubscriber, spec,
 };
-use hippo_proto::{Chunk, StepRecord};
+use hippo_proto::{Chunk, StepRecord, TARGET_DIM};
 use hippo_sim::endoscope::Action;
 use hippo_sim::env::EnvConfig;
 use hippo_sim::supervisor::{
@@ -109,23 +110,90 @@ struct Lane {
     supervisor: ScriptedSupervisor,
 }
 
-/// Runs the actor until SIGTERM / Ctrl-C (or `max_steps_per_env`).
+impl Lane {
+    fn new(setup: &ActorSetup, env: usize, incarnation: u64, sup_cfg: &SupervisorConfig) -> Lane {
+        let salt = ((setup.actor_id as u64) << 32) | env as u64;
+        Lane {
+            chunker: Chunker::new(Origin {
+                actor_id: setup.actor_id,
+                env_id: env as u32,
+                incarnation,
+            }),
+            track: InterventionTrack::default(),
+            record: Box::new(boxed_chunk().steps[0]),
+            awaiting_bootstrap: false,
+            has_last: false,
+            episode: 0,
+            episode_return: 0.0,
+            episode_interventions: 0,
+            episode_would_intervene: 0,
+            would_prev: false,
+            shadow_onset: false,
+            supervisor: ScriptedSupervisor::with_salt(sup_cfg.clone(), salt),
+        }
+    }
+
+    /// Starts the lane's next episode (its env is reset by the caller).
+    fn next_episode(&mut self) {
+        self.episode += 1;
+        self.episode_return = 0.0;
+        self.episode_interventions = 0;
+        self.episode_would_intervene = 0;
+        self.would_prev = false;
+        self.has_last = false;
+        self.track.reset();
+        self.supervisor.on_reset();
+    }
+}
+
+/// Runs the actor until SIGTERM / Ctrl-C (or `max_steps_per_env`). One turn of the loop is the
+/// steps below, in this order: weights, act, close the chunks that waited for a bootstrap value,
+/// intervene, step, record, close the truncated episodes' chunks, reset the ended ones, send.
 pub fn run(
     setup: &ActorSetup,
     transport: &Transport,
     metrics: &ActorMetrics,
 ) -> Result<ActorSummary, ActorError> {
-    let cfg = &setup.actor;
-    let n = cfg.envs as usize;
-    let incarnation = incarnation_id();
     let mut publ = transport.publisher_with::<Chunk>(
         &spec::TRANSITIONS,
         &PortOptions {
-            send_deadline: Some(Duration::from_millis(cfg.send_deadline_ms)),
+            send_deadline: Some(Duration::from_millis(setup.actor.send_deadline_ms)),
             receive_spin: None,
         },
     )?;
     let mut weights = transport.weights_subscriber()?;
+    let incarnation = incarnation_id();
+    let policy = first_weights(setup, &mut weights, metrics, incarnation)?;
+    let mut a = ActorLoop::new(setup, metrics, policy, incarnation)?;
+    while !transport.termination_requested()
+        && setup.max_steps_per_env.is_none_or(|m| a.steps_per_env < m)
+    {
+        if a.take_weights(&mut weights).is_break() {
+            break;
+        }
+        let out = a.act()?;
+        a.close_bootstrapped(&out.value);
+        a.intervene(&out);
+        a.step()?;
+        let truncated = a.record();
+        a.close_truncated(&truncated)?;
+        a.reset_ended();
+        match a.send(&mut publ, transport) {
+            Err(TransportError::TerminationRequested) => break,
+            other => other?,
+        }
+    }
+    Ok(a.finish(&mut publ))
+}
+
+/// Waits for the learner's first weights and builds the policy on them.
+fn first_weights(
+    setup: &ActorSetup,
+    weights: &mut WeightsSubscriber,
+    metrics: &ActorMetrics,
+    incarnation: u64,
+) -> Result<(Policy, u64), ActorError> {
+    let cfg = &setup.actor;
     tracing::info!(
         actor = setup.actor_id,
         "waiting for the learner's first weights"
@@ -136,86 +204,114 @@ pub fn run(
     let rng_seed = episode_seed(cfg.seed, setup.actor_id, u32::MAX, incarnation);
     let mut policy = Policy::from_weights(first.bytes(), tch::Device::Cpu, rng_seed)?;
     policy.set_precision(cfg.inference_precision());
-    let mut version = first.version();
-    let mut last_weights_warning: Option<Instant> = None;
-    drop(first);
+    let version = first.version();
     metrics.policy_version.set(version as i64);
     metrics.weights_loaded.inc();
     tracing::info!(
         actor = setup.actor_id,
         version,
-        "weights loaded; stepping {n} envs"
+        "weights loaded; stepping {} envs",
+        cfg.envs
     );
+    Ok((policy, version))
+}
 
-    let mut venv = VecEnv::new(setup.env.clone(), n)?;
-    if let Some(env) = venv.envs().first() {
-        tracing::info!(
-            actor = setup.actor_id,
-            colon = env.colon().name(),
-            length_mm = (env.colon().length_m() * 1e3).round(),
-            "colon built"
-        );
-    }
-    let sup_cfg = env_supervisor_config(setup);
-    let schedule = Schedule::new(setup);
-    let mut lanes: Vec<Lane> = (0..n)
-        .map(|i| {
-            let salt = ((setup.actor_id as u64) << 32) | i as u64;
-            let supervisor = ScriptedSupervisor::with_salt(sup_cfg.clone(), salt);
-            Lane {
-                chunker: Chunker::new(Origin {
-                    actor_id: setup.actor_id,
-                    env_id: i as u32,
-                    incarnation,
-                }),
-                track: InterventionTrack::default(),
-                record: Box::new(boxed_chunk().steps[0]),
-                awaiting_bootstrap: false,
-                has_last: false,
-                episode: 0,
-                episode_return: 0.0,
-                episode_interventions: 0,
-                episode_would_intervene: 0,
-                would_prev: false,
-                shadow_onset: false,
-                supervisor,
-            }
+/// The actor's state between two turns of its loop.
+struct ActorLoop<'a> {
+    setup: &'a ActorSetup,
+    metrics: &'a ActorMetrics,
+    policy: Policy,
+    /// The policy's weights version.
+    version: u64,
+    last_weights_warning: Option<Instant>,
+    venv: VecEnv,
+    lanes: Vec<Lane>,
+    schedule: Schedule,
+    log: Option<std::fs::File>,
+    outbox: Outbox,
+    summary: ActorSummary,
+    /// The next chunk's sequence number.
+    seq: u64,
+    steps_per_env: u64,
+    /// This turn's takeover probability (the schedule's, 0 with EEM off).
+    p_takeover: f64,
+    // Buffers reused every turn.
+    rgb: Vec<u8>,
+    targets: Vec<[f32; TARGET_DIM]>,
+    actions: Vec<Action>,
+    human: Vec<Option<Action>>,
+    human_flags: Vec<bool>,
+}
+
+impl<'a> ActorLoop<'a> {
+    fn new(
+        setup: &'a ActorSetup,
+        metrics: &'a ActorMetrics,
+        (policy, version): (Policy, u64),
+        incarnation: u64,
+    ) -> Result<Self, ActorError> {
+        let cfg = &setup.actor;
+        let n = cfg.envs as usize;
+        let mut venv = VecEnv::new(setup.env.clone(), n)?;
+        if let Some(env) = venv.envs().first() {
+            tracing::info!(
+                actor = setup.actor_id,
+                colon = env.colon().name(),
+                length_mm = (env.colon().length_m() * 1e3).round(),
+                "colon built"
+            );
+        }
+        let sup_cfg = env_supervisor_config(setup);
+        let mut lanes: Vec<Lane> = (0..n)
+            .map(|i| Lane::new(setup, i, incarnation, &sup_cfg))
+            .collect();
+        let seeds: Vec<u64> = (0..n)
+            .map(|i| episode_seed(cfg.seed, setup.actor_id, i as u32, 0))
+            .collect();
+        venv.reset(&seeds)?;
+        for l in &mut lanes {
+            l.supervisor.on_reset();
+        }
+        Ok(ActorLoop {
+            setup,
+            metrics,
+            policy,
+            version,
+            last_weights_warning: None,
+            venv,
+            lanes,
+            schedule: Schedule::new(setup),
+            log: setup.episode_log.as_deref().map(open_append).transpose()?,
+            outbox: Outbox::new(cfg.send_buffer_chunks as usize),
+            summary: ActorSummary::default(),
+            seq: 0,
+            steps_per_env: 0,
+            p_takeover: 0.0,
+            rgb: Vec::with_capacity(n * hippo_proto::OBS_BYTES),
+            targets: Vec::with_capacity(n),
+            actions: vec![
+                Action {
+                    translation: [0.0; 3],
+                    bend: hippo_proto::BEND_NONE
+                };
+                n
+            ],
+            human: vec![None; n],
+            human_flags: vec![false; n],
         })
-        .collect();
-    let seeds: Vec<u64> = (0..n)
-        .map(|i| episode_seed(cfg.seed, setup.actor_id, i as u32, 0))
-        .collect();
-    venv.reset(&seeds)?;
-    for l in &mut lanes {
-        l.supervisor.on_reset();
     }
 
-    let mut log = setup.episode_log.as_deref().map(open_append).transpose()?;
-    let mut outbox = Outbox::new(cfg.send_buffer_chunks as usize);
-    let mut summary = ActorSummary::default();
-    let mut seq: u64 = 0;
-    let mut rgb = Vec::with_capacity(n * hippo_proto::OBS_BYTES);
-    let mut targets = Vec::with_capacity(n);
-    let mut actions = vec![
-        Action {
-            translation: [0.0; 3],
-            bend: hippo_proto::BEND_NONE
-        };
-        n
-    ];
-    let mut human: Vec<Option<Action>> = vec![None; n];
-    let mut human_flags = vec![false; n];
-    let mut steps_per_env: u64 = 0;
-
-    while !transport.termination_requested()
-        && setup.max_steps_per_env.is_none_or(|m| steps_per_env < m)
-    {
-        // New weights between steps, never blocking.
+    /// Weights: takes newer weights between steps, never blocking. Whatever the weights service
+    /// reports, the actor keeps acting with the weights it has: counted, logged at most every
+    /// few seconds, tried again at the next turn. Breaks only on a termination request.
+    fn take_weights(&mut self, weights: &mut WeightsSubscriber) -> ControlFlow<()> {
+        let metrics = self.metrics;
         match weights.try_latest() {
-            Ok(Some(w)) if w.version() != version => match policy.load_weights(w.bytes()) {
+            Ok(Some(w)) if w.version() != self.version => match self.policy.load_weights(w.bytes())
+            {
                 Ok(()) => {
-                    version = w.version();
-                    metrics.policy_version.set(version as i64);
+                    self.version = w.version();
+                    metrics.policy_version.set(self.version as i64);
                     metrics.weights_loaded.inc();
                 }
                 Err(e) => {
@@ -227,57 +323,70 @@ pub fn run(
                 }
             },
             Ok(_) => {}
-            Err(TransportError::TerminationRequested) => break,
-            // Whatever the weights service reports, the actor keeps acting with the weights it
-            // has: counted, logged at most every few seconds, tried again at the next step.
+            Err(TransportError::TerminationRequested) => return ControlFlow::Break(()),
             Err(e) => {
                 let cause = if e.is_fatal() { "receive" } else { "transport" };
                 metrics.weights_rejected.with_label_values(&[cause]).inc();
-                if last_weights_warning.is_none_or(|t: Instant| t.elapsed() >= WARN_EVERY) {
-                    tracing::warn!(error = %e, version, "weights not received; acting on");
-                    last_weights_warning = Some(Instant::now());
+                if self
+                    .last_weights_warning
+                    .is_none_or(|t: Instant| t.elapsed() >= WARN_EVERY)
+                {
+                    tracing::warn!(error = %e, version = self.version, "weights not received; acting on");
+                    self.last_weights_warning = Some(Instant::now());
                 }
             }
         }
+        ControlFlow::Continue(())
+    }
 
-        rgb.clear();
-        targets.clear();
-        for e in venv.envs() {
-            rgb.extend_from_slice(&e.observation().rgb);
-            targets.push(e.observation().target);
+    /// Act: one batched forward pass over every env's observation.
+    fn act(&mut self) -> Result<ActOutput, ActorError> {
+        self.rgb.clear();
+        self.targets.clear();
+        for e in self.venv.envs() {
+            self.rgb.extend_from_slice(&e.observation().rgb);
+            self.targets.push(e.observation().target);
         }
-        let p_takeover = if setup.algo.eem {
-            schedule.probability()
+        self.p_takeover = if self.setup.algo.eem {
+            self.schedule.probability()
         } else {
             0.0
         };
-        metrics.takeover_probability.set(p_takeover);
+        self.metrics.takeover_probability.set(self.p_takeover);
         let t_inf = Instant::now();
-        let out = policy.act(&ObsBatch {
-            rgb: &rgb,
-            target: &targets,
+        let out = self.policy.act(&ObsBatch {
+            rgb: &self.rgb,
+            target: &self.targets,
         })?;
-        metrics
+        self.metrics
             .inference_seconds
             .observe(t_inf.elapsed().as_secs_f64());
+        Ok(out)
+    }
 
-        for (i, lane) in lanes.iter_mut().enumerate() {
-            // A full chunk gets V(s_{t+1}) now. Chunks span rising versions (each step records
-            // its own); only a version that went down (a resumed learner) closes one early.
+    /// Close chunks: a full chunk gets V(s_{t+1}) now, from this turn's `values`. Chunks span
+    /// rising versions (each step records its own); only a version that went down (a resumed
+    /// learner) closes one early, or any change with `cut_chunks_at_version_change`.
+    fn close_bootstrapped(&mut self, values: &[f32]) {
+        let version = self.version;
+        let cut_at_change = self.setup.actor.cut_chunks_at_version_change;
+        for (i, &value) in values.iter().enumerate().take(self.lanes.len()) {
+            let lane = &mut self.lanes[i];
             if lane.awaiting_bootstrap
                 || lane.chunker.version_went_down(version)
-                || (cfg.cut_chunks_at_version_change && lane.chunker.version_differs(version))
+                || (cut_at_change && lane.chunker.version_differs(version))
             {
                 lane.awaiting_bootstrap = false;
-                close_chunk(
-                    lane,
-                    out.value[i],
-                    &mut seq,
-                    &mut outbox,
-                    metrics,
-                    &mut summary,
-                );
+                self.close_chunk(i, value);
             }
+        }
+    }
+
+    /// Intervene: records the policy's choice in each lane's step, lets its supervisor take
+    /// over or not, and picks the action each env executes.
+    fn intervene(&mut self, out: &ActOutput) {
+        let metrics = self.metrics;
+        for (i, lane) in self.lanes.iter_mut().enumerate() {
             let choice = PolicyChoice {
                 raw: out.raw[i],
                 translation: out.action[i],
@@ -287,7 +396,7 @@ pub fn run(
                 value: out.value[i],
                 value_agent: out.value_agent[i],
             };
-            let env = &venv.envs()[i];
+            let env = &self.venv.envs()[i];
             let obs = env.observation();
             let privileged = env.privileged();
             fill_before(
@@ -307,36 +416,47 @@ pub fn run(
                 last,
                 target: env.target().vector,
             };
-            lane.supervisor.set_takeover_probability(p_takeover);
-            human[i] = lane.supervisor.intervene(&view);
+            lane.supervisor.set_takeover_probability(self.p_takeover);
+            self.human[i] = lane.supervisor.intervene(&view);
             let would = lane.supervisor.would_intervene_now();
             if would {
                 metrics.would_intervene_steps.inc();
                 lane.episode_would_intervene += 1;
             }
-            lane.shadow_onset = would && !lane.would_prev && human[i].is_none();
+            lane.shadow_onset = would && !lane.would_prev && self.human[i].is_none();
             lane.would_prev = would;
-            human_flags[i] = human[i].is_some();
-            actions[i] = human[i].unwrap_or_else(|| choice.action());
+            self.human_flags[i] = self.human[i].is_some();
+            self.actions[i] = self.human[i].unwrap_or_else(|| choice.action());
         }
+    }
 
+    /// Step: every env executes its action.
+    fn step(&mut self) -> Result<(), ActorError> {
         let t_env = Instant::now();
-        venv.step(&actions, &human_flags)?;
-        metrics
+        self.venv.step(&self.actions, &self.human_flags)?;
+        self.metrics
             .env_step_seconds
             .observe(t_env.elapsed().as_secs_f64());
-        steps_per_env += 1;
+        self.steps_per_env += 1;
+        Ok(())
+    }
 
+    /// Record: completes each lane's step with the outcome and pushes it into its chunk; a
+    /// terminated episode's chunk closes with bootstrap 0, a full one waits for the next turn's
+    /// value. Returns the truncated envs, whose chunks need V of their final observation.
+    fn record(&mut self) -> Vec<usize> {
+        let metrics = self.metrics;
         let mut truncated = Vec::new();
-        for (i, lane) in lanes.iter_mut().enumerate() {
-            let Some(step) = venv.last_step(i) else {
+        for i in 0..self.lanes.len() {
+            let Some(step) = self.venv.last_step(i) else {
                 continue;
             };
+            let lane = &mut self.lanes[i];
             lane.has_last = true;
-            let onset = lane.track.step(human_flags[i]);
+            let onset = lane.track.step(self.human_flags[i]);
             fill_after(
                 &mut lane.record,
-                human[i].as_ref(),
+                self.human[i].as_ref(),
                 onset,
                 lane.shadow_onset,
                 step,
@@ -345,114 +465,137 @@ pub fn run(
                 metrics.shadow_onsets.inc();
             }
             metrics.env_steps.inc();
-            summary.env_steps += 1;
+            self.summary.env_steps += 1;
             lane.episode_return += step.reward as f64;
             metrics.reward.inc_by(step.reward as f64);
             metrics
                 .progress_reward
                 .inc_by(step.info.progress_reward.max(0.0) as f64);
-            if human_flags[i] {
+            if self.human_flags[i] {
                 metrics.intervention_steps.inc();
                 lane.episode_interventions += 1;
                 if onset {
                     metrics.takeovers.inc();
                 }
             }
-            let full = lane.chunker.push(&lane.record, version);
-            if step.terminated {
-                close_chunk(lane, 0.0, &mut seq, &mut outbox, metrics, &mut summary);
-            } else if step.truncated {
+            let full = lane.chunker.push(&lane.record, self.version);
+            let (terminated, is_truncated) = (step.terminated, step.truncated);
+            if terminated {
+                self.close_chunk(i, 0.0);
+            } else if is_truncated {
                 truncated.push(i);
             } else if full {
-                lane.awaiting_bootstrap = true;
+                self.lanes[i].awaiting_bootstrap = true;
             }
         }
-        // Truncated episodes bootstrap from V of their final observation: one extra forward pass
-        // over just those envs, before they reset.
-        if !truncated.is_empty() {
-            rgb.clear();
-            targets.clear();
-            for &i in &truncated {
-                let o = venv.envs()[i].observation();
-                rgb.extend_from_slice(&o.rgb);
-                targets.push(o.target);
-            }
-            let v = policy.act_greedy(&ObsBatch {
-                rgb: &rgb,
-                target: &targets,
-            })?;
-            for (k, &i) in truncated.iter().enumerate() {
-                close_chunk(
-                    &mut lanes[i],
-                    v.value[k],
-                    &mut seq,
-                    &mut outbox,
-                    metrics,
-                    &mut summary,
-                );
-            }
-        }
+        let n = self.lanes.len();
         let progress: f64 = (0..n)
-            .filter_map(|i| venv.last_step(i))
+            .filter_map(|i| self.venv.last_step(i))
             .map(|s| s.info.progress)
             .sum();
         metrics.mean_progress.set(progress / n as f64);
-        // Episode ends: statistics, reset.
-        for (i, lane) in lanes.iter_mut().enumerate() {
-            let ended = venv
+        truncated
+    }
+
+    /// Close chunks: truncated episodes bootstrap from V of their final observation, one extra
+    /// forward pass over just those envs, before they reset.
+    fn close_truncated(&mut self, truncated: &[usize]) -> Result<(), ActorError> {
+        if truncated.is_empty() {
+            return Ok(());
+        }
+        self.rgb.clear();
+        self.targets.clear();
+        for &i in truncated {
+            let o = self.venv.envs()[i].observation();
+            self.rgb.extend_from_slice(&o.rgb);
+            self.targets.push(o.target);
+        }
+        let v = self.policy.act_greedy(&ObsBatch {
+            rgb: &self.rgb,
+            target: &self.targets,
+        })?;
+        for (k, &i) in truncated.iter().enumerate() {
+            self.close_chunk(i, v.value[k]);
+        }
+        Ok(())
+    }
+
+    /// Reset: an ended episode's statistics go out, and its env starts the next one.
+    fn reset_ended(&mut self) {
+        let cfg = &self.setup.actor;
+        for i in 0..self.lanes.len() {
+            let Some(step) = self
+                .venv
                 .last_step(i)
-                .is_some_and(|s| s.terminated || s.truncated);
-            if !ended {
+                .filter(|s| s.terminated || s.truncated)
+            else {
                 continue;
-            }
-            if let Some(step) = venv.last_step(i) {
-                record_episode(setup, i, lane, step, version, metrics, log.as_mut());
-            }
-            summary.episodes += 1;
-            lane.episode += 1;
-            lane.episode_return = 0.0;
-            lane.episode_interventions = 0;
-            lane.episode_would_intervene = 0;
-            lane.would_prev = false;
-            lane.has_last = false;
-            lane.track.reset();
-            lane.supervisor.on_reset();
-            let seed = episode_seed(cfg.seed, setup.actor_id, i as u32, lane.episode);
-            if let Some(env) = venv.env_mut(i) {
+            };
+            let lane = &mut self.lanes[i];
+            record_episode(
+                self.setup,
+                i,
+                lane,
+                step,
+                self.version,
+                self.metrics,
+                self.log.as_mut(),
+            );
+            self.summary.episodes += 1;
+            lane.next_episode();
+            let seed = episode_seed(cfg.seed, self.setup.actor_id, i as u32, lane.episode);
+            if let Some(env) = self.venv.env_mut(i) {
                 env.reset(seed);
             }
         }
+    }
 
-        // Send; a full outbox stops the envs until the replay server takes chunks again.
+    /// Send: a full outbox stops the envs until the replay server takes chunks again.
+    fn send(
+        &mut self,
+        publ: &mut Publisher<Chunk>,
+        transport: &Transport,
+    ) -> Result<(), TransportError> {
         let mut sink = PublisherSink {
-            publ: &mut publ,
-            metrics,
+            publ,
+            metrics: self.metrics,
         };
-        match drain(&mut outbox, &mut sink, transport) {
-            Err(TransportError::TerminationRequested) => break,
-            other => other?,
-        }
-        metrics.outbox_len.set(outbox.len() as i64);
+        drain(&mut self.outbox, &mut sink, transport)?;
+        self.metrics.outbox_len.set(self.outbox.len() as i64);
+        Ok(())
     }
 
-    // Last chance for what is queued; what cannot go within a few deadlines is reported.
-    let mut sink = PublisherSink {
-        publ: &mut publ,
-        metrics,
-    };
-    for _ in 0..5 {
-        if outbox.is_empty() {
-            break;
+    /// The last chance for what is queued: what cannot go within a few deadlines is reported.
+    fn finish(mut self, publ: &mut Publisher<Chunk>) -> ActorSummary {
+        let mut sink = PublisherSink {
+            publ,
+            metrics: self.metrics,
+        };
+        for _ in 0..5 {
+            if self.outbox.is_empty() {
+                break;
+            }
+            if self.outbox.flush(&mut sink).is_err() {
+                break;
+            }
         }
-        if outbox.flush(&mut sink).is_err() {
-            break;
+        self.summary.chunks_sent = self.metrics.chunks_sent.get();
+        self.summary.chunks_unsent = self.outbox.len() as u64
+            + self.lanes.iter().filter(|l| !l.chunker.is_empty()).count() as u64;
+        self.summary.last_version = self.version;
+        self.summary
+    }
+
+    /// Closes lane `i`'s chunk with `bootstrap` = V(s_{t+1}) and queues it.
+    fn close_chunk(&mut self, i: usize, bootstrap: f32) {
+        if let Some(chunk) = self.lanes[i].chunker.finish(bootstrap, self.seq) {
+            self.metrics.chunk_length.observe(chunk.header.len as f64);
+            self.seq += 1;
+            self.metrics.chunks_made.inc();
+            self.summary.chunks_made += 1;
+            self.outbox.push(chunk);
         }
     }
-    summary.chunks_sent = metrics.chunks_sent.get();
-    summary.chunks_unsent =
-        outbox.len() as u64 + lanes.iter().filter(|l| !l.chunker.is_empty()).count() as u64;
-    summary.last_version = version;
-    Ok(summary)
 }
 
 /// The supervisor rules of one env: the run-wide budget split evenly over every env of the run,
@@ -506,23 +649,6 @@ fn drain(
         outbox.flush(sink)?;
     }
     Ok(())
-}
-
-fn close_chunk(
-    lane: &mut Lane,
-    bootstrap: f32,
-    seq: &mut u64,
-    outbox: &mut Outbox,
-    metrics: &ActorMetrics,
-    summary: &mut ActorSummary,
-) {
-    if let Some(chunk) = lane.chunker.finish(bootstrap, *seq) {
-        metrics.chunk_length.observe(chunk.header.len as f64);
-        *seq += 1;
-        metrics.chunks_made.inc();
-        summary.chunks_made += 1;
-        outbox.push(chunk);
-    }
 }
 
 fn record_episode(

@@ -204,10 +204,64 @@ fn scrape_all(host: &str, procs: &[Managed]) -> Snapshot {
     snap
 }
 
-/// Starts the run, supervises it until its time is up or a signal arrives, and stops it.
+/// Starts the run, supervises it until its time is up or a signal arrives, and stops it. The
+/// steps, in order: the run folder, the plan, every binary's `--check`, Prometheus, start,
+/// supervise, stop, the outcome, then the evaluation or the learning bench.
 pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     let (table, launch, run_cfg) = effective_config(req)?;
     let host = run_cfg.metrics_host.clone();
+    let run = create_run_dir(&table, &launch, &run_cfg)?;
+    let actors = launch.actor_count();
+    let (mut specs, prometheus_port) = plan_processes(req, &launch, &run, &host, actors)?;
+    check_before_start(&specs, &run)?;
+    if launch.prometheus {
+        add_prometheus(&run, &host, &mut specs, prometheus_port)?;
+    }
+    let mut procs = start_all(specs, &host)?;
+    let watched = supervise(req, &launch, &run, &host, &mut procs)?;
+    stop_all(&mut procs, Duration::from_secs_f64(launch.stop_timeout_s));
+
+    let (start_time, start) = watched.start.unwrap_or((watched.t0, Snapshot::default()));
+    let mut outcome = RunOutcome {
+        run_dir: run.root.clone(),
+        wall_s: watched.end_time.duration_since(watched.t0).as_secs_f64(),
+        window_s: watched
+            .end_time
+            .duration_since(start_time)
+            .as_secs_f64()
+            .max(1e-9),
+        start,
+        end: watched.end,
+        actors,
+        restarts: procs
+            .iter()
+            .map(|m| (m.spec.name.clone(), m.restarts))
+            .collect(),
+        shm_leftovers: shm_leftovers(&run_cfg.run_id),
+        series: watched.series,
+        learning_bench: None,
+    };
+    if let Some(why) = watched.abort {
+        return Err(LaunchError::Aborted(why));
+    }
+    if req.learning_bench {
+        let v = learning_bench(req, &run, &outcome)?;
+        let path = run.learning_bench();
+        std::fs::write(&path, format!("{v:#}\n")).map_err(io(&path))?;
+        outcome.learning_bench = Some(v);
+    } else if req.eval && launch.eval_episodes > 0 {
+        evaluate(req, &run, &launch)?;
+    }
+    Ok(outcome)
+}
+
+/// The run folder with the effective config in it; refused when the folder exists or another
+/// launch holds the run id.
+fn create_run_dir(
+    table: &toml::Table,
+    launch: &LaunchConfig,
+    run_cfg: &RunConfig,
+) -> Result<RunDir, LaunchError> {
     let run = RunDir {
         root: Path::new(&launch.runs_dir).join(&run_cfg.run_id),
     };
@@ -227,18 +281,26 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
         Err(e) => tracing::warn!(error = %e, "could not list the run id's live processes"),
     }
     std::fs::create_dir_all(run.checkpoints()).map_err(io(&run.root))?;
-    let text = toml::to_string_pretty(&table)
+    let text = toml::to_string_pretty(table)
         .map_err(|e| LaunchError::Aborted(format!("cannot write the effective config: {e}")))?;
     std::fs::write(
         run.config(),
         format!("# Effective config of run {}\n{text}", run_cfg.run_id),
     )
     .map_err(io(&run.config()))?;
+    Ok(run)
+}
 
-    let actors = launch.actor_count();
+/// Every process of the run with its port, and the port kept for Prometheus.
+fn plan_processes(
+    req: &LaunchRequest,
+    launch: &LaunchConfig,
+    run: &RunDir,
+    host: &str,
+    actors: u32,
+) -> Result<(Vec<ProcSpec>, u16), LaunchError> {
     // Ports: replay, learner, prometheus, the actors, the evaluator.
-    let port_list =
-        ports::free_ports(&host, actors as usize + 4).map_err(io(Path::new("ports")))?;
+    let port_list = ports::free_ports(host, actors as usize + 4).map_err(io(Path::new("ports")))?;
     let clock = RunClock {
         started_unix_s: std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -248,13 +310,13 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
         actors,
     };
     let mut specs = vec![
-        plan::replay(&req.bin_dir, &run, port_list[0]),
-        plan::learner(&req.bin_dir, &run, port_list[1], req.resume.as_deref()),
+        plan::replay(&req.bin_dir, run, port_list[0]),
+        plan::learner(&req.bin_dir, run, port_list[1], req.resume.as_deref()),
     ];
     for i in 0..actors {
         specs.push(plan::actor(
             &req.bin_dir,
-            &run,
+            run,
             port_list[3 + i as usize],
             i,
             &clock,
@@ -263,15 +325,19 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     if launch.evaluator_enabled() {
         specs.push(plan::evaluator(
             &req.bin_dir,
-            &run,
+            run,
             port_list[3 + actors as usize],
             &clock,
             launch.eval_interval_s,
             launch.eval_episodes_during,
         ));
     }
-    // Every binary checks the config and the files it names before anything starts; a refusal
-    // leaves no run folder behind. One actor stands for all of them.
+    Ok((specs, port_list[2]))
+}
+
+/// Every binary checks the config and the files it names before anything starts; a refusal
+/// leaves no run folder behind. One actor stands for all of them.
+fn check_before_start(specs: &[ProcSpec], run: &RunDir) -> Result<(), LaunchError> {
     let to_check = specs
         .iter()
         .enumerate()
@@ -283,21 +349,30 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
             return Err(e);
         }
     }
-    if launch.prometheus {
-        match prometheus::find() {
-            Some(prog) => {
-                let cfg = run.root.join("prometheus.yml");
-                prometheus::write_config(&cfg, &host, &specs, 5).map_err(io(&cfg))?;
-                specs.push(prometheus::spec(prog, &run.root, &host, port_list[2]));
-                println!(
-                    "prometheus: http://{host}:{} (scraping every process)",
-                    port_list[2]
-                );
-            }
-            None => println!("prometheus: not installed; skipped (deploy/setup.sh installs it)"),
-        }
-    }
+    Ok(())
+}
 
+/// A Prometheus server scraping every process, where one is installed.
+fn add_prometheus(
+    run: &RunDir,
+    host: &str,
+    specs: &mut Vec<ProcSpec>,
+    port: u16,
+) -> Result<(), LaunchError> {
+    match prometheus::find() {
+        Some(prog) => {
+            let cfg = run.root.join("prometheus.yml");
+            prometheus::write_config(&cfg, host, specs, 5).map_err(io(&cfg))?;
+            specs.push(prometheus::spec(prog, &run.root, host, port));
+            println!("prometheus: http://{host}:{port} (scraping every process)");
+        }
+        None => println!("prometheus: not installed; skipped (deploy/setup.sh installs it)"),
+    }
+    Ok(())
+}
+
+/// Starts every process and prints its pid, metrics address and log.
+fn start_all(specs: Vec<ProcSpec>, host: &str) -> Result<Vec<Managed>, LaunchError> {
     let mut procs: Vec<Managed> = specs.into_iter().map(Managed::new).collect();
     for m in &mut procs {
         m.start()?;
@@ -310,16 +385,43 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
             );
         }
     }
+    Ok(procs)
+}
 
-    let backoff = Backoff {
-        initial_s: launch.restart_backoff_initial_s,
-        max_s: launch.restart_backoff_max_s,
-    };
+/// What supervising the run saw, from the start to the stop.
+struct Watched {
+    t0: Instant,
+    end_time: Instant,
+    /// The bench's first snapshot (after its warm-up), or the zero point at the start.
+    start: Option<(Instant, Snapshot)>,
+    end: Snapshot,
+    series: Vec<SeriesPoint>,
+    /// Why the run must stop with an error (a process that crashed too often).
+    abort: Option<String>,
+}
+
+/// What tending one process decided for the run.
+enum Tended {
+    Goes,
+    /// The learner exited cleanly (`learner.max_updates`): the run ends as if its time were up.
+    Finished,
+    Abort(String),
+}
+
+/// Supervises until the run's time is up, a signal arrives, the learner finishes or a process
+/// gives up; prints a progress line every `launch.progress_interval_s`.
+fn supervise(
+    req: &LaunchRequest,
+    launch: &LaunchConfig,
+    run: &RunDir,
+    host: &str,
+    procs: &mut [Managed],
+) -> Result<Watched, LaunchError> {
     let t0 = Instant::now();
     let mut next_progress = t0 + Duration::from_secs_f64(launch.progress_interval_s);
     // The bench measures after a warm-up of a quarter of the run (start-up, first weights).
     let warmup = Duration::from_secs_f64(launch.duration_s * 0.25);
-    let mut start_snap: Option<(Instant, Snapshot)> = if req.bench {
+    let mut start = if req.bench {
         None
     } else {
         Some((t0, Snapshot::default()))
@@ -328,65 +430,30 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     let mut series = vec![SeriesPoint::default()];
     let mut progress_log = JsonLines::create(&run.progress_log());
     let mut abort: Option<String> = None;
-
     let mut finished = false;
     while !signals::stop_requested() && abort.is_none() && !finished {
         let now = Instant::now();
         if launch.duration_s > 0.0 && now.duration_since(t0).as_secs_f64() >= launch.duration_s {
             break;
         }
-        for m in &mut procs {
-            if let Some(status) = m.poll_exit() {
-                // A learner that exits cleanly has finished (`learner.max_updates`): the run
-                // ends as if its time were up, and nothing is restarted.
-                if m.spec.role == Role::Learner && status.success() {
-                    println!("learner finished ({status}); the run ends");
+        for m in procs.iter_mut() {
+            match tend(m, now, req, launch, run)? {
+                Tended::Goes => {}
+                Tended::Finished => {
                     finished = true;
                     break;
                 }
-                let healthy = Duration::from_secs_f64(launch.restart_reset_after_s);
-                let delay = match m.schedule_restart(backoff, launch.max_restarts, healthy) {
-                    Ok(d) => d,
-                    // The evaluator only measures: giving up on it must not end the training.
-                    Err(e) if m.spec.role == Role::Evaluator => {
-                        println!("{e}; the run goes on without evaluation during training");
-                        continue;
-                    }
-                    Err(e) => {
-                        abort = Some(e.to_string());
-                        break;
-                    }
-                };
-                println!(
-                    "{} exited ({status}); restart {} in {:.1}s",
-                    m.spec.name,
-                    m.restarts,
-                    delay.as_secs_f64()
-                );
-            }
-            if m.restart_due(now) {
-                if m.spec.role == Role::Learner && run.latest_checkpoint().exists() {
-                    // A restarted learner continues from its newest checkpoint.
-                    m.spec = plan::learner(
-                        &req.bin_dir,
-                        &run,
-                        m.spec.metrics_port.unwrap_or(0),
-                        Some(&run.latest_checkpoint()),
-                    );
+                Tended::Abort(why) => {
+                    abort = Some(why);
+                    break;
                 }
-                m.start()?;
-                println!(
-                    "{:<10} pid {:>7}  restarted",
-                    m.spec.name,
-                    m.pid().unwrap_or(0)
-                );
             }
         }
-        if req.bench && start_snap.is_none() && now.duration_since(t0) >= warmup {
-            start_snap = Some((now, scrape_all(&host, &procs)));
+        if req.bench && start.is_none() && now.duration_since(t0) >= warmup {
+            start = Some((now, scrape_all(host, procs)));
         }
         if now >= next_progress {
-            let snap = scrape_all(&host, &procs);
+            let snap = scrape_all(host, procs);
             let t = now.duration_since(t0).as_secs_f64();
             println!("{}", snap.line(t, &last));
             progress_log.write(&snap.json(t, &last));
@@ -400,7 +467,7 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
         println!("signal {sig}: stopping the run");
     }
     let end_time = Instant::now();
-    let end = scrape_all(&host, &procs);
+    let end = scrape_all(host, procs);
     let end = if end == Snapshot::default() {
         last
     } else {
@@ -410,43 +477,78 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
         end_time.duration_since(t0).as_secs_f64(),
         &end,
     ));
+    Ok(Watched {
+        t0,
+        end_time,
+        start,
+        end,
+        series,
+        abort,
+    })
+}
 
-    // Orderly stop: learner (checkpoint), actors, replay (snapshot), prometheus.
+/// One process's turn: an exit is scheduled for a restart with back-off (or ends or aborts the
+/// run), and a restart that is due happens (a learner continues from its newest checkpoint).
+fn tend(
+    m: &mut Managed,
+    now: Instant,
+    req: &LaunchRequest,
+    launch: &LaunchConfig,
+    run: &RunDir,
+) -> Result<Tended, LaunchError> {
+    if let Some(status) = m.poll_exit() {
+        if m.spec.role == Role::Learner && status.success() {
+            println!("learner finished ({status}); the run ends");
+            return Ok(Tended::Finished);
+        }
+        let backoff = Backoff {
+            initial_s: launch.restart_backoff_initial_s,
+            max_s: launch.restart_backoff_max_s,
+        };
+        let healthy = Duration::from_secs_f64(launch.restart_reset_after_s);
+        let delay = match m.schedule_restart(backoff, launch.max_restarts, healthy) {
+            Ok(d) => d,
+            // The evaluator only measures: giving up on it must not end the training.
+            Err(e) if m.spec.role == Role::Evaluator => {
+                println!("{e}; the run goes on without evaluation during training");
+                return Ok(Tended::Goes);
+            }
+            Err(e) => return Ok(Tended::Abort(e.to_string())),
+        };
+        println!(
+            "{} exited ({status}); restart {} in {:.1}s",
+            m.spec.name,
+            m.restarts,
+            delay.as_secs_f64()
+        );
+    }
+    if m.restart_due(now) {
+        if m.spec.role == Role::Learner && run.latest_checkpoint().exists() {
+            m.spec = plan::learner(
+                &req.bin_dir,
+                run,
+                m.spec.metrics_port.unwrap_or(0),
+                Some(&run.latest_checkpoint()),
+            );
+        }
+        m.start()?;
+        println!(
+            "{:<10} pid {:>7}  restarted",
+            m.spec.name,
+            m.pid().unwrap_or(0)
+        );
+    }
+    Ok(Tended::Goes)
+}
+
+/// The orderly stop: evaluator, learner (checkpoint), actors, replay (snapshot), Prometheus.
+fn stop_all(procs: &mut [Managed], grace: Duration) {
     procs.sort_by_key(|m| stop_rank(m.spec.role));
-    let grace = Duration::from_secs_f64(launch.stop_timeout_s);
-    for m in &mut procs {
+    for m in procs.iter_mut() {
         if let Some(st) = m.stop(grace) {
             tracing::info!(name = %m.spec.name, status = %st, "stopped");
         }
     }
-    let (start_time, start) = start_snap.unwrap_or((t0, Snapshot::default()));
-    let mut outcome = RunOutcome {
-        run_dir: run.root.clone(),
-        wall_s: end_time.duration_since(t0).as_secs_f64(),
-        window_s: end_time.duration_since(start_time).as_secs_f64().max(1e-9),
-        start,
-        end,
-        actors,
-        restarts: procs
-            .iter()
-            .map(|m| (m.spec.name.clone(), m.restarts))
-            .collect(),
-        shm_leftovers: shm_leftovers(&run_cfg.run_id),
-        series,
-        learning_bench: None,
-    };
-    if let Some(why) = abort {
-        return Err(LaunchError::Aborted(why));
-    }
-    if req.learning_bench {
-        let v = learning_bench(req, &run, &outcome)?;
-        let path = run.learning_bench();
-        std::fs::write(&path, format!("{v:#}\n")).map_err(io(&path))?;
-        outcome.learning_bench = Some(v);
-    } else if req.eval && launch.eval_episodes > 0 {
-        evaluate(req, &run, &launch)?;
-    }
-    Ok(outcome)
 }
 
 /// Runs `hippo-actor --eval` on the newest checkpoint.

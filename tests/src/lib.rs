@@ -3,6 +3,7 @@
 //! * [`content`]: deterministic chunk contents, so a receiver can check every byte it got.
 //! * [`run`]: a whole run started through `hippo-launch`.
 //! * [`defaults`]: the documented `default.toml`, generated from the code's defaults.
+//! * [`bench_report`]: the benches' record and the section of `BENCHMARKS.md` written from it.
 //!
 //! Child processes, waits, ports, temporary folders and `/metrics` scrapes come from
 //! `hippo-testkit`, which every crate's process tests share.
@@ -17,5 +18,6 @@ pub fn unique_run_id(tag: &str) -> String {
     let id = format!("t{}-{}-{tag}", std::process::id(), n);
     id.chars().take(32).collect()
 }
+pub mod bench_report;
 pub mod defaults;
 pub mod run;
