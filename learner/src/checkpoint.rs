@@ -28,8 +28,8 @@ use crate::config::LearnerConfig;
 use crate::learner::{Counters, Learner};
 use crate::loss::LossConfig;
 use hippo_model::{
-    DecodeError, NamedArray, PolicyNet, RngState, assign_tensors, decode_checkpoint,
-    encode_checkpoint, json_diff, read_checkpoint_file, to_json_value, to_vec,
+    CheckpointReadError, DecodeError, NamedArray, PolicyNet, RngState, assign_tensors,
+    decode_checkpoint, encode_checkpoint, json_diff, read_checkpoint_file, to_json_value, to_vec,
 };
 use hippo_proto::config::AlgoConfig;
 
@@ -51,13 +51,15 @@ pub const OPERATIONAL_KEYS: &[&str] = &[
 
 #[derive(Debug, Error)]
 pub enum CheckpointError {
-    #[error("checkpoint {path}: {source}")]
-    Io {
+    #[error("cannot write checkpoint {path}: {source}")]
+    Write {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error("checkpoint {path} is corrupt or not a checkpoint: {source}")]
-    Decode { path: PathBuf, source: DecodeError },
+    /// The file could not be read or decoded: the reading errors are hippo-model's, which
+    /// actors and evaluators get from the same file.
+    #[error(transparent)]
+    Read(#[from] CheckpointReadError),
     #[error("checkpoint {path} was written for another architecture: {}", .diffs.join("; "))]
     Architecture { path: PathBuf, diffs: Vec<String> },
     #[error(
@@ -115,7 +117,7 @@ pub fn encode(learner: &Learner, config: &CheckpointConfig) -> Result<Vec<u8>, C
 /// Writes `bytes` to `path` atomically (`hippo_proto::private_file::write_atomic`: owner-only
 /// temporary, fsync, rename, fsync of the folder; the temporary is removed on failure).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
-    let io = |source| CheckpointError::Io {
+    let io = |source| CheckpointError::Write {
         path: path.to_path_buf(),
         source,
     };
@@ -136,7 +138,7 @@ pub fn save(
 /// Reads and checks a checkpoint file (checksum, container, format, header).
 pub fn load(path: &Path) -> Result<Checkpoint, CheckpointError> {
     // Bounded: a wrong path is refused before it is read whole (hippo-model's limit).
-    let bytes = read_checkpoint_file(path).map_err(|source| CheckpointError::Io {
+    let bytes = read_checkpoint_file(path).map_err(|source| CheckpointReadError::Io {
         path: path.into(),
         source,
     })?;
@@ -145,9 +147,11 @@ pub fn load(path: &Path) -> Result<Checkpoint, CheckpointError> {
 
 /// [`load`] from bytes; `path` only names the source in errors.
 pub fn decode(path: &Path, bytes: &[u8]) -> Result<Checkpoint, CheckpointError> {
-    let dec = |source| CheckpointError::Decode {
-        path: path.into(),
-        source,
+    let dec = |source| {
+        CheckpointError::Read(CheckpointReadError::Decode {
+            path: path.into(),
+            source,
+        })
     };
     let contents = decode_checkpoint(bytes).map_err(dec)?;
     let header: Header = serde_json::from_value(contents.header.clone())
@@ -231,10 +235,10 @@ impl Checkpoint {
                 path: self.path.clone(),
                 diffs,
             },
-            other => CheckpointError::Decode {
+            other => CheckpointError::Read(CheckpointReadError::Decode {
                 path: self.path.clone(),
                 source: other,
-            },
+            }),
         })?;
         learner.adam_mut().step = self.adam_step;
         learner.counters = self.counters;

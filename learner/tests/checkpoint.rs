@@ -7,7 +7,7 @@ use hippo_learner::LearnerConfig;
 use hippo_learner::{BatchInfo, Columns, Row, TrainBatch};
 use hippo_learner::{CheckpointConfig, CheckpointError, bit_equal, same_parameters};
 use hippo_learner::{Learner, PriorityParams};
-use hippo_model::DecodeError;
+use hippo_model::{CheckpointReadError, DecodeError};
 use hippo_model::{ModelConfig, set_threads};
 use hippo_proto::config::AlgoConfig;
 use rand::{Rng, SeedableRng};
@@ -206,16 +206,19 @@ fn corrupt_files_are_refused_with_the_reason() {
     assert!(
         matches!(
             e,
-            CheckpointError::Decode {
+            CheckpointError::Read(CheckpointReadError::Decode {
                 source: DecodeError::Checksum { .. },
                 ..
-            }
+            })
         ),
         "{e}"
     );
     assert!(e.to_string().contains("checksum"), "{e}");
     let e = hippo_learner::decode_checkpoint(&p, &bytes[..bytes.len() - 10]).unwrap_err();
-    assert!(matches!(e, CheckpointError::Decode { .. }), "{e}");
+    assert!(
+        matches!(e, CheckpointError::Read(CheckpointReadError::Decode { .. })),
+        "{e}"
+    );
     let e = hippo_learner::decode_checkpoint(&p, b"HIPPOCKP\x01\x00\x00\x00garbage").unwrap_err();
     assert!(
         e.to_string()
@@ -227,7 +230,10 @@ fn corrupt_files_are_refused_with_the_reason() {
     assert!(e.to_string().contains("format \"hippo-weights/2\""), "{e}");
     let e =
         hippo_learner::load_checkpoint(&tmp("missing").1.with_file_name("nope.hck")).unwrap_err();
-    assert!(matches!(e, CheckpointError::Io { .. }), "{e}");
+    assert!(
+        matches!(e, CheckpointError::Read(CheckpointReadError::Io { .. })),
+        "{e}"
+    );
 }
 
 #[test]
