@@ -100,6 +100,14 @@ pub struct SnapshotState {
     pub streams: Vec<Stream>,
 }
 
+/// The error of an I/O failure on the snapshot at `path`.
+fn io_at(path: &Path) -> impl Fn(std::io::Error) -> SnapshotError + Copy + '_ {
+    move |source| SnapshotError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
 /// Writes `state` and `records` (oldest first) atomically to `path`; returns the bytes written.
 pub fn write<'a>(
     path: &Path,
@@ -107,10 +115,7 @@ pub fn write<'a>(
     n_records: u64,
     records: impl Iterator<Item = (&'a SlotMeta, &'a StepRecord)>,
 ) -> Result<u64, SnapshotError> {
-    let io = |source| SnapshotError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
+    let io = io_at(path);
     // Owner-only, a unique name, never through a planted link, removed on any failure, synced
     // and renamed into place (`private_file::write_atomic`).
     hippo_proto::private_file::write_atomic(path, io, |file| {
@@ -125,10 +130,7 @@ fn write_into<'a>(
     n_records: u64,
     records: impl Iterator<Item = (&'a SlotMeta, &'a StepRecord)>,
 ) -> Result<u64, SnapshotError> {
-    let io = |source| SnapshotError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
+    let io = io_at(path);
     let mut w = CrcWriter {
         inner: BufWriter::with_capacity(1 << 20, &mut *file),
         crc: crc32fast::Hasher::new(),
@@ -199,10 +201,7 @@ impl SnapshotReader {
     /// the state. Records follow with [`next_record`](Self::next_record).
     pub fn open(path: &Path) -> Result<(SnapshotReader, SnapshotState), SnapshotError> {
         let p = || path.to_path_buf();
-        let io = |source| SnapshotError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
+        let io = io_at(path);
         let corrupt = |what: String| SnapshotError::Corrupt {
             path: path.to_path_buf(),
             what,

@@ -200,22 +200,28 @@ impl SumTree {
     /// Recomputes the ancestors of leaf block `block` and the root figures.
     #[inline(always)]
     fn propagate(&mut self, mut block: usize) {
-        let levels = self.sums.len();
-        for k in 1..levels {
-            let s = self.sums[k - 1][block].sum();
-            let (lo, hi) = if k == 1 {
-                leaf_min_max(&self.sums[0][block])
-            } else {
-                self.minmax[k - 1][block].min_max()
-            };
-            let (b, l) = (block / FANOUT, block % FANOUT);
-            self.sums[k][b].0[l] = s;
-            let mm = &mut self.minmax[k][b];
-            mm.min[l] = lo;
-            mm.max[l] = hi;
-            block = b;
+        for k in 1..self.sums.len() {
+            block = self.update_parent(k, block);
         }
         self.refresh_root();
+    }
+
+    /// Writes the sum, min and max of block `block` of level `k - 1` into its lane of the
+    /// parent at level `k`; returns the parent's block.
+    #[inline(always)]
+    fn update_parent(&mut self, k: usize, block: usize) -> usize {
+        let s = self.sums[k - 1][block].sum();
+        let (lo, hi) = if k == 1 {
+            leaf_min_max(&self.sums[0][block])
+        } else {
+            self.minmax[k - 1][block].min_max()
+        };
+        let (b, l) = (block / FANOUT, block % FANOUT);
+        self.sums[k][b].0[l] = s;
+        let mm = &mut self.minmax[k][b];
+        mm.min[l] = lo;
+        mm.max[l] = hi;
+        b
     }
 
     fn refresh_root(&mut self) {
@@ -240,16 +246,7 @@ impl SumTree {
             .count();
         for k in 1..self.sums.len() {
             for block in 0..self.sums[k - 1].len() {
-                let s = self.sums[k - 1][block].sum();
-                let (lo, hi) = if k == 1 {
-                    leaf_min_max(&self.sums[0][block])
-                } else {
-                    self.minmax[k - 1][block].min_max()
-                };
-                let (b, l) = (block / FANOUT, block % FANOUT);
-                self.sums[k][b].0[l] = s;
-                self.minmax[k][b].min[l] = lo;
-                self.minmax[k][b].max[l] = hi;
+                self.update_parent(k, block);
             }
         }
         self.refresh_root();
