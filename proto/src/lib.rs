@@ -9,11 +9,11 @@
 //! * [`config`]: the run config sections shared by several processes.
 
 pub mod config;
-pub mod error;
+mod error;
 pub mod metrics;
 pub mod private_file;
 pub mod transport;
-pub mod wire;
+mod wire;
 
 pub use error::WireError;
 pub use transport::boxed_zeroed;
