@@ -5,35 +5,33 @@ use serde::{Deserialize, Serialize};
 use hippo_model::PrecisionPref;
 use hippo_proto::config::ConfigError;
 
-/// The `[actor]` section. Every default is mirrored in `deploy/configs/default.toml`.
+/// The `[actor]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ActorConfig {
-    /// Environments stepped in lock-step by one actor (one batched forward pass per step). Default 4.
+    /// Environments stepped in lock-step by one actor (one batched forward pass per step).
     pub envs: u32,
-    /// libtorch intra-op threads for inference. Default 1.
+    /// libtorch intra-op threads for inference.
     pub torch_threads: u32,
-    /// rayon threads stepping the envs. Default 1 (actors are one process per core).
+    /// rayon threads stepping the envs; actors are already one process per core.
     pub sim_threads: u32,
-    /// Arithmetic of inference (acting, the evaluator, `--eval`): "f32", "bf16" or "auto"
-    /// (bf16 on a CPU with AMX-BF16 / AVX-512 BF16, else f32), as `learner.precision`.
-    /// Default "auto".
+    /// Arithmetic of inference (acting, the evaluator, `--eval`): "f32", "bf16" or "auto" (bf16 on
+    /// a CPU with AMX-BF16 / AVX-512 BF16, else f32), as `learner.precision`.
     pub precision: PrecisionPref,
     /// Chunks an actor keeps while the replay server cannot take them; when full, the actor stops
     /// stepping and waits (nothing is dropped). Small on purpose: a deep queue only ages the data
     /// past the learner's lag limit (with 8, and 8 more in the transport's buffer, two actors'
-    /// queues held more than 8 updates' worth of data and most of it arrived too old). Default 2.
+    /// queues held more than 8 updates' worth of data and most of it arrived too old).
     pub send_buffer_chunks: u32,
     /// How long one send may block on back-pressure before the actor goes on stepping, ms.
-    /// Default 200.
     pub send_deadline_ms: u64,
-    /// How long a starting actor waits for the learner's first weights, s. Default 300.
+    /// How long a starting actor waits for the learner's first weights, s.
     pub first_weights_timeout_s: f64,
-    /// Base seed; env i of actor a resets with seeds derived from (seed, a, i, episode). Default 1.
+    /// Base seed; env i of actor a resets with seeds derived from (seed, a, i, episode).
     pub seed: u64,
     /// Close a chunk whenever a new policy version arrives, so one chunk has one version (the old
-    /// behaviour, for ablations: chunks then shrink to about 64 / envs-in-the-run steps). Default
-    /// false: chunks span versions and every step records its own.
+    /// behaviour, for ablations: chunks then shrink to about 64 / envs-in-the-run steps). Without
+    /// it chunks span versions and every step records its own.
     pub cut_chunks_at_version_change: bool,
 }
 

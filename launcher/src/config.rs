@@ -4,43 +4,43 @@ use serde::{Deserialize, Serialize};
 
 use hippo_proto::config::ConfigError;
 
-/// The `[launch]` section. Every default is mirrored in `deploy/configs/default.toml`.
+/// The `[launch]` section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct LaunchConfig {
-    /// Actor processes; 0 picks one per CPU core. Default 0.
+    /// Actor processes; 0 picks one per CPU core.
     pub actors: u32,
-    /// Training time before an orderly stop, seconds; 0 runs until Ctrl-C. Default 900 (15 min).
+    /// Training time before an orderly stop, seconds; 0 runs until Ctrl-C.
     pub duration_s: f64,
-    /// Seconds between progress lines. Default 10.
+    /// Seconds between progress lines.
     pub progress_interval_s: f64,
-    /// First restart delay of a crashed process, seconds; doubles per crash. Default 1.
+    /// First restart delay of a crashed process, seconds; doubles per crash.
     pub restart_backoff_initial_s: f64,
-    /// Largest restart delay, seconds. Default 30.
+    /// Largest restart delay, seconds.
     pub restart_backoff_max_s: f64,
-    /// Crashes of one process in a row after which the run is stopped. Default 20.
+    /// Crashes of one process in a row after which the run is stopped.
     pub max_restarts: u32,
-    /// A process that ran this long before it crashed starts a fresh count of crashes in a
-    /// row, seconds. Default 60.
+    /// A process that ran this long before it crashed starts a fresh count of crashes in a row,
+    /// seconds.
     pub restart_reset_after_s: f64,
-    /// Grace period after SIGTERM before SIGKILL, seconds. Default 30.
+    /// Grace period after SIGTERM before SIGKILL, seconds.
     pub stop_timeout_s: f64,
-    /// Start a Prometheus server scraping every process when `prometheus` is on PATH. Default true.
+    /// Start a Prometheus server scraping every process when `prometheus` is on PATH.
     pub prometheus: bool,
     /// Colon the final evaluation runs on, by name: 1, 2, 3 (presets) or a bundled real colon
-    /// (`hippo-sim colons`). Default "3" (the paper's test colon). An integer is read as a
+    /// (`hippo-sim colons`); the default is the paper's test colon. An integer is read as a
     /// preset's name.
     #[serde(deserialize_with = "colon_name")]
     #[schemars(with = "String")]
     pub eval_colon: String,
-    /// Episodes of the final evaluation; 0 skips it. Default 3.
+    /// Episodes of the final evaluation; 0 skips it.
     pub eval_episodes: u32,
-    /// Seconds between the evaluator's rounds of the policy alone during training (no
-    /// supervisor, deterministic policy, colons 1 and 3); 0 starts no evaluator. Default 180.
+    /// Seconds between the evaluator's rounds of the policy alone during training (no supervisor,
+    /// deterministic policy, colons 1 and 3); 0 starts no evaluator.
     pub eval_interval_s: f64,
-    /// Episodes per colon in each of those rounds; 0 starts no evaluator. Default 1.
+    /// Episodes per colon in each of those rounds; 0 starts no evaluator.
     pub eval_episodes_during: u32,
-    /// Folder that holds one sub-folder per run. Default "runs".
+    /// Folder that holds one sub-folder per run.
     pub runs_dir: String,
 }
 

@@ -133,8 +133,8 @@ impl JsonLines {
 }
 
 /// Prioritized replay's importance exponent beta_IS should reach 1 at the end of the run, which
-/// only the launcher knows: when `learner.beta_is_anneal_s` is 0 (its default: "no duration
-/// given") and the run has a planned duration, the learner anneals over that duration.
+/// only the launcher knows: when `learner.beta_is_anneal_s` is 0 ("no duration given") and the
+/// run has a planned duration, the learner anneals over that duration.
 fn anneal_over_the_run(table: &mut toml::Table, launch: &LaunchConfig) {
     if launch.duration_s <= 0.0 {
         return;

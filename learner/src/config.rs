@@ -1,5 +1,6 @@
 //! `[learner]`: the learner's own section of the run config (the shared `[run]` and `[algo]` live
-//! in `hippo_proto::config`). Every default is documented on its field, with its unit.
+//! in `hippo_proto::config`). Each field's doc comment gives its meaning and unit; its default is
+//! written once, in `Default` (`deploy/configs/default.toml` shows it).
 
 use std::path::PathBuf;
 
@@ -25,120 +26,115 @@ pub struct LearnerConfigError {
 pub struct LearnerConfig {
     /// Network shape (`[learner.model]`), also broadcast to the actors with the weights.
     pub model: ModelConfig,
-    /// Where tensors live: "auto" (CUDA if present, else CPU), "cpu", "cuda". Default "auto".
+    /// Where tensors live: "auto" (CUDA if present, else CPU), "cpu", "cuda".
     pub device: DevicePref,
-    /// libtorch intra-op threads. Default 2 (this machine's cores).
+    /// libtorch intra-op threads, sized to this machine's cores.
     pub threads: usize,
-    /// Arithmetic of the network's convolutions and feature layer in training: "f32", "bf16"
-    /// (f32 master weights and optimiser, f32 heads and loss; see `model::precision`) or "auto"
-    /// (bf16 on a CPU with AMX-BF16 / AVX-512 BF16 or on CUDA, else f32). Default "auto".
+    /// Arithmetic of the network's convolutions and feature layer in training: "f32", "bf16" (f32
+    /// master weights and optimiser, f32 heads and loss; see `model::precision`) or "auto" (bf16 on
+    /// a CPU with AMX-BF16 / AVX-512 BF16 or on CUDA, else f32).
     pub precision: PrecisionPref,
-    /// Seed of the parameter initialisation and of the learner's RNG stream. Default 0.
+    /// Seed of the parameter initialisation and of the learner's RNG stream.
     pub seed: u64,
-    /// Transitions per minibatch, 1..=256 (`hippo_proto::MAX_BATCH`). Default 256.
+    /// Transitions per minibatch, 1..=256 (`hippo_proto::MAX_BATCH`).
     pub batch_size: u32,
-    /// Adam learning rate. Default 3e-4.
+    /// Adam learning rate.
     pub lr: f64,
-    /// Adam beta1. Default 0.9.
+    /// Adam beta1.
     pub adam_beta1: f64,
-    /// Adam beta2. Default 0.999.
+    /// Adam beta2.
     pub adam_beta2: f64,
-    /// Adam epsilon. Default 1e-5.
+    /// Adam epsilon.
     pub adam_eps: f64,
-    /// Global gradient L2-norm clip; <= 0 disables. Default 0.5.
+    /// Global gradient L2-norm clip; <= 0 disables.
     pub max_grad_norm: f64,
-    /// PPO clip epsilon of the ratio pi_theta / pi_b. Default 0.2.
+    /// PPO clip epsilon of the ratio pi_theta / pi_b.
     pub clip_eps: f64,
     /// Dual-clip bound of the ratio for negative advantages (the truncated importance weight
-    /// against stale data, see `loss`); must be > 1 + clip_eps. Default 3.0.
+    /// against stale data, see `loss`); must be > 1 + clip_eps.
     pub ratio_cap: f64,
-    /// Value clipping around the behaviour value V_b (value units); <= 0 disables. Default 0.2.
+    /// Value clipping around the behaviour value V_b (value units); <= 0 disables.
     pub value_clip_eps: f64,
-    /// Value-loss coefficient c_v. Default 0.5.
+    /// Value-loss coefficient c_v.
     pub value_coef: f64,
-    /// Entropy-bonus coefficient c_H. Default 0.01.
+    /// Entropy-bonus coefficient c_H.
     pub entropy_coef: f64,
-    /// Normalise A^RL over the batch's agent steps. Default true.
+    /// Normalise A^RL over the batch's agent steps.
     pub normalize_advantages: bool,
-    /// BCS weight alpha in [0, 1] (paper eq. 4). Default 0.5.
+    /// BCS weight alpha in [0, 1] (paper eq. 4).
     pub bcs_alpha: f64,
-    /// KL imitation weight lambda (paper eq. 9). Default 0.1.
+    /// KL imitation weight lambda (paper eq. 9).
     pub kl_lambda: f64,
-    /// sigma_H of the human policy's Gaussian, pre-squash (atanh) units. Default 0.3.
+    /// sigma_H of the human policy's Gaussian, pre-squash (atanh) units.
     pub human_sigma: f64,
-    /// Label smoothing of the human bend distribution, in (0, 1]. Default 0.1.
+    /// Label smoothing of the human bend distribution, in (0, 1].
     pub bend_smoothing: f64,
     /// Human translations are clamped to +-this before atanh (|a| = 1 has no pre-image).
-    /// Default 0.995 (atanh = 2.99).
     pub human_action_clamp: f64,
-    /// Floor of omega's denominator sum |A^H| (return units). Default 1e-6.
+    /// Floor of omega's denominator sum |A^H| (return units).
     pub omega_eps: f64,
-    /// Weight c_aux of the auxiliary axis-offset regression (our addition, not the paper's):
-    /// a head on the CNN features regresses where the tip sits in the lumen, seen from the
-    /// camera (`StepRecord::axis_offset`, a privileged label the sim knows and the policy never
-    /// sees), so that the encoder learns how close the walls are, not only where the lumen
-    /// ahead is. Measured in 15-minute learning benches (ARCHITECTURE.md, "Auxiliary axis
-    /// offset"): 0.25 gave S 0.774 against 0.757 without, within the evaluation's noise; 1.0
-    /// broke learning (0/3 on colon 3). Default 0.0 (off) until a gain is shown beyond noise.
-    /// 0 turns it off.
+    /// Weight c_aux of the auxiliary axis-offset regression (our addition, not the paper's): a head
+    /// on the CNN features regresses where the tip sits in the lumen, seen from the camera
+    /// (`StepRecord::axis_offset`, a privileged label the sim knows and the policy never sees), so
+    /// that the encoder learns how close the walls are, not only where the lumen ahead is. Measured
+    /// in 15-minute learning benches (ARCHITECTURE.md, "Auxiliary axis offset"): 0.25 gave S 0.774
+    /// against 0.757 without, within the evaluation's noise; 1.0 broke learning (0/3 on colon 3).
+    /// Left off until a gain is shown beyond noise. 0 turns it off.
     pub aux_offset_coef: f64,
     /// Count the translation's log-probability only on agent steps where it acted (sampled bend
-    /// "none", no safety override) and the human's translation only on human steps without a
-    /// bend; false counts them on every row, as before (for ablations). Default true.
+    /// "none", no safety override) and the human's translation only on human steps without a bend;
+    /// false counts them on every row, as before (for ablations).
     pub mask_unacted_translation: bool,
-    /// Demonstration rows appended to every batch from the learner's memory of human steps
-    /// (`demo`: kept after the replay has evicted them, drawn uniformly; they count in BCS and
-    /// KL only), 0..=256. The replay evicts data past `max_policy_lag`, demonstrations included,
-    /// so without them imitation stops with the supervisor. Measured (ARCHITECTURE.md,
-    /// "Demonstration memory"): colon 3 S 0.916 and ATE 2.3 mm against 0.757 and 5.2 mm
-    /// without. 0 turns it off (the paper's data flow with our lag eviction). Default 32.
+    /// Demonstration rows appended to every batch from the learner's memory of human steps (`demo`:
+    /// kept after the replay has evicted them, drawn uniformly; they count in BCS and KL only),
+    /// 0..=256. The replay evicts data past `max_policy_lag`, demonstrations included, so without
+    /// them imitation stops with the supervisor. Measured (ARCHITECTURE.md, "Demonstration
+    /// memory"): colon 3 S 0.916 and ATE 2.3 mm against 0.757 and 5.2 mm without. 0 turns it off
+    /// (the paper's data flow with our lag eviction).
     pub demo_rows: u32,
     /// Human steps the demonstration memory holds (about 49 KB each; the oldest go first).
-    /// Default 4096 (about 200 MB).
     pub demo_capacity: u32,
-    /// Initial importance-sampling exponent beta_IS sent to the replay server. Default 0.4.
+    /// Initial importance-sampling exponent beta_IS sent to the replay server.
     pub beta_is_start: f32,
-    /// Updates over which beta_IS is annealed linearly to 1 (used when `beta_is_anneal_s` is 0;
-    /// 0 here means beta_IS = 1 from the start). Default 3000: about one default 15-minute run
-    /// (~3,300 updates), so the importance-sampling correction is complete by the run's end
-    /// rather than at 3 % of the way (the earlier 100,000).
+    /// Updates over which beta_IS is annealed linearly to 1 (used when `beta_is_anneal_s` is 0; 0
+    /// here means beta_IS = 1 from the start). Sized to about one run of the default
+    /// `launch.duration_s` (~3,300 updates), so the importance-sampling correction is complete by
+    /// the run's end rather than at 3 % of the way (the earlier 100,000).
     pub beta_is_anneal_updates: u64,
-    /// Seconds of wall time since the learner started over which beta_IS is annealed linearly to
-    /// 1; when > 0 it replaces `beta_is_anneal_updates`. The launcher sets it to the run's
-    /// planned duration, so beta_IS reaches 1 at the run's end whatever the update rate. A
-    /// resumed learner starts the clock again. Default 0.0 (use the update count).
+    /// Seconds of wall time since the learner started over which beta_IS is annealed linearly to 1;
+    /// when > 0 it replaces `beta_is_anneal_updates`. The launcher sets it to the run's planned
+    /// duration, so beta_IS reaches 1 at the run's end whatever the update rate. A resumed learner
+    /// starts the clock again. 0 uses the update count.
     pub beta_is_anneal_s: f64,
-    /// Exploration annealing: the translation's pre-squash standard deviation is capped at a
-    /// bound that falls from exp(`model.log_std_init`) at the start to this value at the end of
-    /// the run (the beta_IS horizon), geometrically. A policy trained with large noise learns to
-    /// rely on it: its mean action (the deterministic policy) drifted into the wall and parked
-    /// there while the sampled one got through. 0 turns the cap off. Default 0.2.
+    /// Exploration annealing: the translation's pre-squash standard deviation is capped at a bound
+    /// that falls from exp(`model.log_std_init`) at the start to this value at the end of the run
+    /// (the beta_IS horizon), geometrically. A policy trained with large noise learns to rely on
+    /// it: its mean action (the deterministic policy) drifted into the wall and parked there while
+    /// the sampled one got through. 0 turns the cap off.
     pub exploration_std_final: f64,
-    /// Learning-rate annealing: Adam's step size falls linearly from `lr` at the start to
-    /// `lr x lr_final_fraction` at the end of the run (the beta_IS horizon), as PPO baselines
-    /// anneal it. In (0, 1]; 1 keeps `lr` constant. Default 1.0.
+    /// Learning-rate annealing: Adam's step size falls linearly from `lr` at the start to `lr x
+    /// lr_final_fraction` at the end of the run (the beta_IS horizon), as PPO baselines anneal it.
+    /// In (0, 1]; 1 keeps `lr` constant.
     pub lr_final_fraction: f64,
-    /// Broadcast the weights every this many updates (and once at start). Default 1.
+    /// Broadcast the weights every this many updates (and once at start).
     pub broadcast_every: u64,
-    /// Write a checkpoint every this many updates (and on SIGTERM); 0: only on exit. Default 500.
+    /// Write a checkpoint every this many updates (and on SIGTERM); 0: only on exit.
     pub checkpoint_every: u64,
-    /// Checkpoint file (written atomically: `<path>.tmp`, fsync, rename). Default
-    /// "runs/learner/checkpoint.hck".
+    /// Checkpoint file (written atomically: `<path>.tmp`, fsync, rename).
     pub checkpoint_path: PathBuf,
-    /// Training log, one JSON object per update; appended. Default "runs/learner/train.jsonl".
+    /// Training log, one JSON object per update; appended.
     pub log_path: PathBuf,
-    /// How long to wait for the replay server's answer to one sample request, seconds. Must
-    /// exceed the replay's `sample_timeout_s` (1 s by default) so a `RateLimited` answer arrives
-    /// before the learner gives up on it. Default 5.0.
+    /// How long to wait for the replay server's answer to one sample request, seconds. Must exceed
+    /// the replay's `sample_timeout_s` so a `RateLimited` answer arrives before the learner gives
+    /// up on it.
     pub sample_timeout_s: f64,
     /// Stop with an error when no batch arrived for this long, seconds; 0 waits forever (logging
-    /// and counting every timeout). Default 0.
+    /// and counting every timeout).
     pub give_up_after_s: f64,
     /// Stop after this many updates in total (counting those before a resume); 0: no limit.
-    /// Default 0.
     pub max_updates: u64,
-    /// TCP port of the Prometheus `/metrics` endpoint on `run.metrics_host`; 0 disables it (as
-    /// in `[replay]`). Default 9103.
+    /// TCP port of the Prometheus `/metrics` endpoint on `run.metrics_host`; 0 disables it (as in
+    /// `[replay]`).
     pub metrics_port: u16,
 }
 

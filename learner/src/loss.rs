@@ -134,7 +134,7 @@ pub struct LossConfig {
 }
 
 impl Default for LossConfig {
-    /// The `[learner]` and `[algo]` defaults: each is written once, on its config field.
+    /// The `[learner]` and `[algo]` defaults: each is written once, in its config type's `Default`.
     fn default() -> Self {
         crate::config::LearnerConfig::default()
             .loss_config(&hippo_proto::config::AlgoConfig::default())

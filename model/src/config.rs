@@ -15,23 +15,23 @@ pub const CONV_LAYERS: [(i64, i64); 3] = [(8, 4), (4, 2), (3, 2)];
 #[serde(deny_unknown_fields, default)]
 pub struct ModelConfig {
     /// Side of the square RGB input, pixels. Must be `hippo_proto::OBS_SIDE` (128) for real runs;
-    /// tests use smaller images (at least 36 so the three convs have an output). Default 128.
+    /// tests use smaller images (at least 36 so the three convs have an output).
     pub obs_side: usize,
-    /// Output channels of the three conv layers. Default [32, 64, 64].
+    /// Output channels of the three conv layers.
     pub conv_channels: [i64; 3],
-    /// CNN feature width (paper: 128). Default 128.
+    /// CNN feature width (paper: 128).
     pub feature_dim: i64,
     /// Width of the shared ReLU layer on the 135-d state before the heads; 0 puts the heads
-    /// directly on the state. Default 128.
+    /// directly on the state.
     pub hidden_dim: i64,
     /// Initial value of the state-independent log standard deviation of the pre-tanh Gaussian
-    /// (natural log, dimensionless). Default -0.5 (sigma ~ 0.61).
+    /// (natural log, dimensionless).
     pub log_std_init: f32,
     /// Initial probability of the "no bend" code (the only one that translates), set through the
-    /// bend head's bias; the four bends share the rest. A bend persists (the wires hold it) and
-    /// is mode-exclusive with translation, so a uniform start (0.2) bends 80 % of the steps,
-    /// turns the camera into the wall within a few dozen steps and never advances: the
-    /// supervisor then holds control almost all the time. Must be in (0, 1). Default 0.8.
+    /// bend head's bias; the four bends share the rest. A bend persists (the wires hold it) and is
+    /// mode-exclusive with translation, so a uniform start (0.2) bends 80 % of the steps, turns the
+    /// camera into the wall within a few dozen steps and never advances: the supervisor then holds
+    /// control almost all the time. Must be in (0, 1).
     pub bend_none_prior: f64,
 }
 

@@ -5,8 +5,9 @@
 //! binary's own section (`[replay]`, `[learner]`, `[actor]`, `[sim]`) is defined in its crate. Each
 //! binary reads the sections it needs from the run file ([`RunFile`], from `hippo-config`);
 //! unknown sections and unknown keys inside a section are errors (a typo must not silently fall
-//! back to a default). Every default is documented on its field and
-//! mirrored, with the same value, in `deploy/configs/default.toml` (a test checks they agree).
+//! back to a default). Each default is written once, in its section's `Default`;
+//! `deploy/configs/default.toml` is generated from those and the fields' doc comments (a test
+//! checks it is up to date).
 
 use serde::{Deserialize, Serialize};
 
@@ -16,10 +17,10 @@ pub use hippo_config::{ConfigError, RunFile, RunFileArgs, check, off, parse_tabl
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
-    /// Prefixes every shared-memory resource of the run, so concurrent runs never meet.
-    /// Letters, digits, '-' and '_' only, at most 32 characters. Default "hippo".
+    /// Prefixes every shared-memory resource of the run, so concurrent runs never meet. Letters,
+    /// digits, '-' and '_' only, at most 32 characters.
     pub run_id: String,
-    /// Address the metrics servers bind to. Default "127.0.0.1".
+    /// Address the metrics servers bind to.
     pub metrics_host: String,
 }
 
@@ -56,7 +57,7 @@ impl RunConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum RpaMode {
-    /// Only on the intervention onset M_t = 1, M_{t-1} = 0 (eq. 3). Default.
+    /// Only on the intervention onset M_t = 1, M_{t-1} = 0 (eq. 3).
     Onset,
     /// On every intervened step (Algorithm 1's r' = r - 2.5 delta(M_t = 1)).
     EveryStep,
@@ -66,7 +67,7 @@ pub enum RpaMode {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum HumanAdvantageBaseline {
-    /// V^A, the agent-only value head. Default.
+    /// V^A, the agent-only value head.
     AgentValue,
     /// V, the critic of all steps (the paper's formula).
     Value,
@@ -77,47 +78,46 @@ pub enum HumanAdvantageBaseline {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct AlgoConfig {
-    /// EEM: let the supervisor take over (M_t = 1). Off: no interventions at all. Default true.
+    /// EEM: let the supervisor take over (M_t = 1). Off: no interventions at all.
     pub eem: bool,
-    /// RPA: add `rpa_lambda` to the reward on interventions. Default true.
+    /// RPA: add `rpa_lambda` to the reward on interventions.
     pub rpa: bool,
-    /// BCS: behaviour-cloning similarity term on human steps. Default true.
+    /// BCS: behaviour-cloning similarity term on human steps.
     pub bcs: bool,
-    /// PER: prioritized sampling (off: uniform, importance weights 1). Default true.
+    /// PER: prioritized sampling (off: uniform, importance weights 1).
     pub per: bool,
-    /// KL imitation towards the human policy on human steps. Default true.
+    /// KL imitation towards the human policy on human steps.
     pub kl: bool,
-    /// RPA penalty lambda (paper: -2.5). Default -2.5.
+    /// RPA penalty lambda (paper: -2.5).
     pub rpa_lambda: f32,
-    /// Where the RPA penalty is charged. Default onset.
+    /// Where the RPA penalty is charged.
     pub rpa_mode: RpaMode,
-    /// Also charge the RPA penalty where the supervisor *would* have started a takeover but was
-    /// not allowed to (the `SHADOW_ONSET` step flag): once the schedule has stopped the human,
-    /// the paper's only safety signal would otherwise stop with it. Needs `rpa`. Default true.
+    /// Also charge the RPA penalty where the supervisor *would* have started a takeover but was not
+    /// allowed to (the `SHADOW_ONSET` step flag): once the schedule has stopped the human, the
+    /// paper's only safety signal would otherwise stop with it. Needs `rpa`.
     pub rpa_shadow: bool,
-    /// Discount gamma. Default 0.99.
+    /// Discount gamma.
     pub gamma: f32,
-    /// GAE lambda. Default 0.95.
+    /// GAE lambda.
     pub gae_lambda: f32,
-    /// n of the n-step V_target (paper sec. 3.3). Default 5.
+    /// n of the n-step V_target (paper sec. 3.3).
     pub n_step: u32,
-    /// Priority exponent alpha in P(i) = rho_i^alpha / sum rho^alpha. Default 0.6.
+    /// Priority exponent alpha in P(i) = rho_i^alpha / sum rho^alpha.
     pub per_alpha: f32,
-    /// beta in rho_i: weight of the human-RL advantage gap. Default 1.0.
+    /// beta in rho_i: weight of the human-RL advantage gap.
     pub per_gap_beta: f32,
-    /// epsilon in rho_i, > 0. Default 0.01.
+    /// epsilon in rho_i, > 0.
     pub per_epsilon: f32,
     /// Data acted by a policy more than this many versions behind the newest weights the learner
     /// has published is evicted (with `learner.broadcast_every = 1`, behind the learner).
-    /// Default 8.
     pub max_policy_lag: u64,
-    /// Baseline of the human advantage A^H on human steps: "agent_value" (the agent-only value
-    /// head V^A: how much better the human did than the agent would have done) or "value" (the
-    /// paper's formula, the shared critic V; kept for ablations). Default "agent_value".
+    /// Baseline of the human advantage A^H on human steps: "agent_value" (the agent-only value head
+    /// V^A: how much better the human did than the agent would have done) or "value" (the paper's
+    /// formula, the shared critic V; kept for ablations).
     pub human_advantage_baseline: HumanAdvantageBaseline,
-    /// Return normalisation: the replay server divides rewards by a running standard deviation
-    /// of the discounted return before computing targets, so values stay of order 1 (see
-    /// `hippo_replay::normalize`). Default true.
+    /// Return normalisation: the replay server divides rewards by a running standard deviation of
+    /// the discounted return before computing targets, so values stay of order 1 (see
+    /// `hippo_replay::normalize`).
     pub normalize_returns: bool,
 }
 

@@ -21,49 +21,46 @@ pub struct ReplayConfigError {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct ReplayConfig {
-    /// Store capacity, in transitions (one `StepRecord`, ~49 KB, each). Default 32768 (about
-    /// 1.6 GB): with the default ratio and lag limits the learner rarely reaches data that old.
+    /// Store capacity, in transitions (one `StepRecord`, ~49 KB, each): sized so that with the
+    /// default ratio and lag limits the learner rarely reaches the oldest data.
     pub capacity_transitions: usize,
     /// Refuse to start when the store would need more than this fraction of the machine's
-    /// `MemAvailable` (/proc/meminfo). Default 0.8.
+    /// `MemAvailable` (/proc/meminfo).
     pub max_memory_fraction: f64,
-    /// Transitions stored before the first sample is served. Later samples need only a
-    /// non-empty store and the ratio: lag eviction shrinks the store in waves (a whole
-    /// generation per weights broadcast), and gating every sample on this size made the learner
-    /// stall whenever a wave dipped below it (at 256 a default run once fell into a limit cycle
-    /// of one update per 2 s). Default 128.
+    /// Transitions stored before the first sample is served. Later samples need only a non-empty
+    /// store and the ratio: lag eviction shrinks the store in waves (a whole generation per weights
+    /// broadcast), and gating every sample on this size made the learner stall whenever a wave
+    /// dipped below it (at 256 a default run once fell into a limit cycle of one update per 2 s).
     pub min_size_to_sample: usize,
     /// Samples drawn per inserted transition on average (Reverb's samples-per-insert; PPO's
     /// epochs). 0 disables the ratio: only `min_size_to_sample` gates sampling and inserts never
-    /// wait. Default 4.0.
+    /// wait.
     pub samples_per_insert: f64,
-    /// Tolerance of the ratio (Reverb's error buffer), in samples: how far the sample count may
-    /// run ahead of or behind `samples_per_insert` x inserts. Must be at least
-    /// (MAX_BATCH + CHUNK_LEN x samples_per_insert) / 2 = 160 at the default ratio, which makes a
-    /// deadlock of the two sides impossible (see `limiter`). Default 4096 (16 batches of 256).
+    /// Tolerance of the ratio (Reverb's error buffer), in samples: how far the sample count may run
+    /// ahead of or behind `samples_per_insert` x inserts. Must be at least (MAX_BATCH + CHUNK_LEN x
+    /// samples_per_insert) / 2 = 160 at the default ratio, which makes a deadlock of the two sides
+    /// impossible (see `limiter`).
     pub rate_tolerance_samples: f64,
     /// Longest time a sample request waits for the rate limiter before the learner gets
-    /// `BatchStatus::RateLimited`, seconds. Default 1.0.
+    /// `BatchStatus::RateLimited`, seconds.
     pub sample_timeout_s: f64,
     /// Longest time an insert waits while inserts are ahead of the ratio, seconds; then it is
     /// stored anyway and counted (`hippo_replay_rate_limiter_timeouts_total{side="insert"}`).
-    /// Default 2.0.
     pub insert_timeout_s: f64,
     /// Priority rho (before the exponent alpha) new data gets while the store is empty; after that
-    /// new data enters at the current maximum. Default 1.0.
+    /// new data enters at the current maximum.
     pub initial_priority: f32,
-    /// Seed of the sampler's RNG (stratified sampling). Default 0.
+    /// Seed of the sampler's RNG (stratified sampling).
     pub seed: u64,
     /// TCP port of the Prometheus `/metrics` endpoint on `run.metrics_host`; 0 disables it.
-    /// Default 9102.
     pub metrics_port: u16,
-    /// Snapshot file written on shutdown and loaded at start when present; `"off"`: none.
-    /// Default `"off"` (the launcher passes the run folder's `replay.snapshot`).
+    /// Snapshot file written on shutdown and loaded at start when present; `"off"`: none. The
+    /// launcher passes the run folder's `replay.snapshot`.
     #[schemars(with = "Option<PathBuf>")]
     #[serde(with = "hippo_proto::config::off")]
     pub snapshot_path: Option<PathBuf>,
     /// Actor incarnations tracked for duplicate / gap counting; the least recently seen is
-    /// forgotten beyond this (its later chunks count as a new incarnation). Default 4096.
+    /// forgotten beyond this (its later chunks count as a new incarnation).
     pub max_tracked_incarnations: usize,
 }
 

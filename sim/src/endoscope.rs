@@ -126,19 +126,19 @@ impl Action {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct EndoscopeConfig {
-    /// Translation speed at |v| = 1, m/s. Default 0.010 (the paper's 10 mm/s).
+    /// Translation speed at |v| = 1, m/s (paper: 10 mm/s).
     pub speed_m_per_s: f64,
-    /// Control period, s. Default 0.1 (the paper's 0.1 s).
+    /// Control period, s (paper: 0.1 s).
     pub dt_s: f64,
-    /// Bend increment per bend action, rad. Default 5°.
+    /// Bend increment per bend action, rad.
     pub bend_step_rad: f64,
-    /// Joint limit per axis, rad. Default 90°.
+    /// Joint limit per axis, rad.
     pub bend_limit_rad: f64,
-    /// Progressive reset per step once a limit was hit, rad. Default 5°.
+    /// Progressive reset per step once a limit was hit, rad.
     pub bend_reset_rad: f64,
-    /// Length of the bending section, m. Default 0.010: short, so that a bend sweeps the tip
-    /// by at most ~6.4 mm sideways (90°) in a lumen of 25-70 mm, and so that the tightest
-    /// follow-the-leader turning radius (10 mm / 90° = 6.4 mm) is below the tightest flexure.
+    /// Length of the bending section, m. Short, so that a bend sweeps the tip sideways by at most
+    /// about 0.64 of this length (at 90°), little in a lumen of 25-70 mm, and so that the tightest
+    /// follow-the-leader turning radius (this length / 90°) is below the tightest flexure.
     pub bending_section_length_m: f64,
 }
 

@@ -58,7 +58,7 @@ pub enum ColonSpec {
     Family {
         /// Family seed.
         seed: u64,
-        /// Tortuosity of the members. Default `mixed`.
+        /// Tortuosity of the members.
         #[serde(default)]
         complexity: FamilyComplexity,
     },
@@ -66,7 +66,7 @@ pub enum ColonSpec {
     Bundled {
         /// Name, e.g. `vhm`, `gca20`, `gca60`.
         name: String,
-        /// How the real surface is distended. Defaults: `InsufflationConfig`.
+        /// How the real surface is distended.
         #[serde(default)]
         insufflation: InsufflationConfig,
     },
@@ -74,7 +74,7 @@ pub enum ColonSpec {
     Gca {
         /// The model's folder.
         dir: PathBuf,
-        /// How the real surface is distended. Defaults: `InsufflationConfig`.
+        /// How the real surface is distended.
         #[serde(default)]
         insufflation: InsufflationConfig,
     },
@@ -88,7 +88,7 @@ pub enum ColonSpec {
         /// Landmarks JSON; without it the segments follow the typical lengths.
         #[serde(default)]
         landmarks: Option<PathBuf>,
-        /// How the real surface is distended. Defaults: `InsufflationConfig`.
+        /// How the real surface is distended.
         #[serde(default)]
         insufflation: InsufflationConfig,
     },
@@ -161,11 +161,11 @@ impl ColonSpec {
     }
 }
 
-/// Everything an env needs. Every default is documented on its field's type.
+/// Everything an env needs.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct EnvConfig {
-    /// The colon. Default preset 1.
+    /// The colon.
     pub colon: ColonSpec,
     /// Kinematics.
     pub endoscope: EndoscopeConfig,
@@ -189,12 +189,12 @@ pub struct EnvConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct StartConfig {
-    /// Largest lateral offset from the axis at reset, m. Default 0.002.
+    /// Largest lateral offset from the axis at reset, m.
     pub max_offset_m: f64,
-    /// Largest tilt of the view from the centreline tangent at reset, rad. Default 5°.
+    /// Largest tilt of the view from the centreline tangent at reset, rad.
     pub max_tilt_rad: f64,
-    /// The tip cannot be pulled back more than this behind the start arc length, m. Default
-    /// 0.008 (the start is 10 mm inside the anus; the tube is open there).
+    /// The tip cannot be pulled back more than this behind the start arc length, m: the start is 10
+    /// mm inside the anus, and the tube is open there.
     pub backstop_m: f64,
 }
 

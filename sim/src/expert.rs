@@ -25,20 +25,20 @@ use crate::metrics::EpisodeMetrics;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct ExpertConfig {
-    /// Look-ahead distance along the centreline, m. Default 0.02.
+    /// Look-ahead distance along the centreline, m.
     pub lookahead_m: f64,
-    /// Look-ahead used to re-aim the camera when the target is lost, m. Default 0.04.
+    /// Look-ahead used to re-aim the camera when the target is lost, m.
     pub aim_lookahead_m: f64,
-    /// A wire angle this far from the wanted one triggers a bend, rad. Default 4° (more than
-    /// half the 5° increment plus the tip sweep of one bend, so that it never dithers).
+    /// A wire angle this far from the wanted one triggers a bend, rad. More than half the bend
+    /// increment plus the tip sweep of one bend, so that the expert never dithers.
     pub bend_tolerance_rad: f64,
-    /// Largest bend the expert asks for, rad. Default 60°.
+    /// Largest bend the expert asks for, rad.
     pub max_bend_rad: f64,
-    /// Forward command (v_z). Default 1.0.
+    /// Forward command (v_z).
     pub forward: f32,
-    /// Lateral command per step length (1 mm) of offset from the centreline. Default 0.3.
+    /// Lateral command per step length (1 mm) of offset from the centreline.
     pub centering_gain: f64,
-    /// Largest lateral command. Default 0.5.
+    /// Largest lateral command.
     pub max_lateral: f32,
 }
 

@@ -32,18 +32,18 @@ pub const SEGMENTS: usize = 6;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct MetricsConfig {
-    /// Distance-violation threshold D on the tip clearance, m. Default 0.005 (paper: 5 mm).
+    /// Distance-violation threshold D on the tip clearance, m (paper: 5 mm).
     pub violation_distance_m: f64,
-    /// Force normaliser F_thr of the Security score, N. Default 1.0 = the largest force the
-    /// default physics can produce (250 N/m × 4 mm), so the force term lies in [0, γ].
+    /// Force normaliser F_thr of the Security score, N: the largest force the default physics can
+    /// produce (`stiffness_n_per_m` × `max_penetration_m`), so the force term lies in [0, γ].
     pub force_threshold_n: f64,
-    /// Weight α of the distance violations. Default 0.4 (paper).
+    /// Weight α of the distance violations, as in the paper.
     pub alpha: f64,
-    /// Weight β of the collisions. Default 0.5 (paper).
+    /// Weight β of the collisions, as in the paper.
     pub beta: f64,
-    /// Weight γ of the forces. Default 0.1 (paper).
+    /// Weight γ of the forces, as in the paper.
     pub gamma: f64,
-    /// Control period used by the jerk, s. Default 0.1 (the env overwrites it with its own dt).
+    /// Control period used by the jerk, s (the env overwrites it with its own dt).
     pub dt_s: f64,
 }
 

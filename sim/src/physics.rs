@@ -42,25 +42,26 @@ use crate::colon::Colon;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct PhysicsConfig {
-    /// Radius of the tip ball, m. Default 0.006 (12 mm endoscope).
+    /// Radius of the tip ball (the endoscope's distal end), m.
     pub tip_radius_m: f64,
-    /// Tissue stiffness k of `F = k · penetration`, N/m. Default 250.
+    /// Tissue stiffness k of `F = k · penetration`, N/m.
     pub stiffness_n_per_m: f64,
-    /// Largest penetration a move may cause, m. Default 0.004 (force ≤ 1 N with the default k).
+    /// Largest penetration a move may cause, m; chosen so that the force stays ≤ 1 N with the
+    /// default stiffness.
     pub max_penetration_m: f64,
-    /// Wall distances beyond this are reported as this value, m. Default 0.05.
+    /// Wall distances beyond this are reported as this value, m.
     pub distance_range_m: f64,
-    /// Within this of the ball's surface the wall distance comes from the mesh and rapier is
-    /// asked for contacts; beyond it, from the colon's analytic profile, m. Default 0.002.
+    /// Within this of the ball's surface the wall distance comes from the mesh and rapier is asked
+    /// for contacts; beyond it, from the colon's analytic profile, m.
     pub near_band_m: f64,
-    /// Bisection steps when a move has to be cut. Default 10 (1/1024 of a 1 mm step).
+    /// Bisection steps when a move has to be cut.
     pub clamp_iterations: u32,
     /// A move cut short by the wall goes on with its component into the wall removed: the tip
     /// slides along the mucosa instead of stopping dead. Without it a deterministic policy that
-    /// presses on the wall is at a fixed point (same frame, same action, no motion) for the rest
-    /// of the episode. Default true.
+    /// presses on the wall is at a fixed point (same frame, same action, no motion) for the rest of
+    /// the episode.
     pub slide_along_wall: bool,
-    /// rapier's `IntegrationParameters::length_unit`. Default 0.01 (metre-unit colon).
+    /// rapier's `IntegrationParameters::length_unit`, for a colon in metres.
     pub length_unit: f32,
 }
 

@@ -17,84 +17,82 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct RewardConfig {
-    /// Normalisation of the pixel distance, px. Default 64 (half the image width, paper).
+    /// Normalisation of the pixel distance, px: half the image width, as in the paper.
     pub d_max_px: f32,
-    /// Image centre p_c, px. Default (64, 64) (paper).
+    /// Image centre p_c, px, as in the paper.
     pub center_px: [f32; 2],
-    /// Reward while the target is lost (L = 0). Default -0.5 (paper).
+    /// Reward while the target is lost (L = 0), as in the paper.
     pub lost_reward: f32,
-    /// Terminal bonus on reaching the cecum end. Default +10 (paper).
+    /// Terminal bonus on reaching the cecum end, as in the paper.
     pub goal_reward: f32,
-    /// Terminal penalty on returning to the start without intervention. Default -10 (paper).
+    /// Terminal penalty on returning to the start without intervention, as in the paper.
     pub return_penalty: f32,
-    /// The goal is reached when the tip's arc length is within this of the centreline's end, m.
-    /// Default 0.04: the cecum is a blind sac; the detector's far part (depth > 30 mm) vanishes
-    /// about 30 mm before its end (the target is then lost and the safety override freezes the
-    /// tip), and 40 mm is still well inside the 60-80 mm cecum.
+    /// The goal is reached when the tip's arc length is within this of the centreline's end, m. The
+    /// cecum is a blind sac; the detector's far part (depth > 30 mm) vanishes about 30 mm before
+    /// its end (the target is then lost and the safety override freezes the tip), so the zone must
+    /// reach further back than that while staying well inside the 60-80 mm cecum.
     pub goal_zone_m: f64,
-    /// "Back at the start": arc length within this of the start, m. Default 0.01.
+    /// "Back at the start": arc length within this of the start, m.
     pub start_zone_m: f64,
-    /// The return-to-start rule is armed once the tip got this far beyond the start, m.
-    /// Default 0.03 (so the very first steps, which begin in the start zone, do not end it).
+    /// The return-to-start rule is armed once the tip got this far beyond the start, m, so that the
+    /// very first steps, which begin in the start zone, do not end it.
     pub start_arm_m: f64,
-    /// Episode time limit in steps (truncation). Default 6000 (600 s; the scripted expert needs
-    /// 1,440-1,560 steps on presets 1-3 and the real mesh).
+    /// Episode time limit in steps (truncation); the scripted expert needs 1,440-1,560 steps on
+    /// presets 1-3 and the real mesh.
     pub max_episode_steps: u32,
-    /// Optional perforation limit: a contact force above this terminates the episode, N.
-    /// Default `"off"`. The tip is never pushed deeper than the physics' penetration bound,
-    /// so the force cannot exceed `stiffness × max_penetration` anyway.
+    /// Optional perforation limit: a contact force above this terminates the episode, N; `"off"`:
+    /// none. The tip is never pushed deeper than the physics' penetration bound, so the force
+    /// cannot exceed `stiffness × max_penetration` anyway.
     #[schemars(with = "Option<f64>")]
     #[serde(with = "hippo_config::off")]
     pub perforation_force_n: Option<f64>,
     /// Reward units paid for a full traversal from the start arc length to the centreline's end,
-    /// paid per step for newly reached arc length (see [`progress_reward`]). Default 600.0: with
-    /// about 1 mm per step that is about 0.4 per forward millimetre on the presets (1.4-1.6 m),
-    /// the same order as the centring reward of eq. 1, so moving forward pays as much as staying
+    /// paid per step for newly reached arc length (see [`progress_reward`]). Sized so that with
+    /// about 1 mm per step it pays about 0.4 per forward millimetre on the presets (1.4-1.6 m), the
+    /// same order as the centring reward of eq. 1, so moving forward pays as much as staying
     /// centred. 0.0 gives the paper's exact eq. 1.
     pub progress_reward_total: f32,
-    /// Reward per step at contact with the wall, and the weight of the wall term inside the
-    /// safety distance (see [`wall_reward`] and `wall_penalty_graded`); <= 0. Default -1.0: as
-    /// much as the best eq. 1 reward, so that the
-    /// progress reward cannot be bought by sliding along the wall (the policy did, S ~ 0.5,
-    /// once interventions, and with them the paper's only safety signal, stopped). 0.0 turns it
-    /// off (the paper's reward).
+    /// Reward per step at contact with the wall, and the weight of the wall term inside the safety
+    /// distance (see [`wall_reward`] and `wall_penalty_graded`); <= 0. Sized to the best eq. 1
+    /// reward, so that the progress reward cannot be bought by sliding along the wall (the policy
+    /// did, S ~ 0.5, once interventions, and with them the paper's only safety signal, stopped).
+    /// 0.0 turns it off (the paper's reward).
     pub wall_penalty: f32,
-    /// Shape of the wall term inside the safety distance d: true pays
-    /// `wall_penalty x min(2, (d - clearance) / d)`, 0 at d, the full penalty at contact and up
-    /// to twice that while indenting the wall; false pays the flat `wall_penalty` (a cliff at d).
-    /// The flat term has no slope inside d, and the centring term is 0 at the wall, so a tip
-    /// sliding along the wall saw the same reward for every small move and never learned to
-    /// leave it (measured: clearance -2 to -4 mm for most of an evaluation episode). Default
-    /// true.
+    /// Shape of the wall term inside the safety distance d: true pays `wall_penalty x min(2, (d -
+    /// clearance) / d)`, 0 at d, the full penalty at contact and up to twice that while indenting
+    /// the wall; false pays the flat `wall_penalty` (a cliff at d). The flat term has no slope
+    /// inside d, and the centring term is 0 at the wall, so a tip sliding along the wall saw the
+    /// same reward for every small move and never learned to leave it (measured: clearance -2 to -4
+    /// mm for most of an evaluation episode).
     pub wall_penalty_graded: bool,
-    /// Safety distance D of the wall term: tip-surface-to-wall clearance, m. Default 0.005 (the
-    /// paper's violation distance of the Security score).
+    /// Safety distance D of the wall term: tip-surface-to-wall clearance, m; the paper's violation
+    /// distance of the Security score.
     pub wall_distance_m: f64,
     /// The distance is lowered to this fraction of the on-axis clearance where the lumen is
-    /// narrower than that (a fold of 10 mm radius leaves 4 mm around a 6 mm tip on its axis: no
-    /// one could keep 5 mm there), as the supervisor's wall trigger does. Default 0.5.
+    /// narrower than that (a fold of 10 mm radius leaves 4 mm around a 6 mm tip on its axis: no one
+    /// could keep 5 mm there), as the supervisor's wall trigger does.
     pub wall_distance_fraction: f64,
-    /// Reward per step for keeping the tip on the lumen's axis: `centring_reward x (1 - d / c)`,
-    /// d the tip's distance from the centreline, c the on-axis clearance (lumen radius minus
-    /// tip radius), clamped at 0 (see [`centring_reward`]). Eq. 1 centres the *target in the
-    /// image* (where the camera points), not the tip in the lumen; the wall term is a cliff at
-    /// the safety distance with no slope before it. This gives the slope: trained without it,
-    /// policies drove 8-12 mm off the axis (ATE) with the wall within 5 mm on ~80 % of the
-    /// steps (S ~ 0.6), against the expert's 0.4 mm and S 0.94-1.0. Default 0.5. 0 turns it off.
+    /// Reward per step for keeping the tip on the lumen's axis: `centring_reward x (1 - d / c)`, d
+    /// the tip's distance from the centreline, c the on-axis clearance (lumen radius minus tip
+    /// radius), clamped at 0 (see [`centring_reward`]). Eq. 1 centres the *target in the image*
+    /// (where the camera points), not the tip in the lumen; the wall term is a cliff at the safety
+    /// distance with no slope before it. This gives the slope: trained without it, policies drove
+    /// 8-12 mm off the axis (ATE) with the wall within 5 mm on ~80 % of the steps (S ~ 0.6),
+    /// against the expert's 0.4 mm and S 0.94-1.0. 0 turns it off.
     pub centring_reward: f32,
-    /// The paper's reward exactly (eq. 1 and the terminal terms): the progress and wall terms
-    /// pay 0 whatever their weights. One setting away from the default on purpose. Default
-    /// false (see ARCHITECTURE.md, "Reward": the paper's reward gives no reason to advance).
+    /// The paper's reward exactly (eq. 1 and the terminal terms): the progress and wall terms pay 0
+    /// whatever their weights. One switch on purpose; runs use ours because the paper's reward
+    /// gives no reason to advance (ARCHITECTURE.md, "Reward").
     pub paper: bool,
-    /// Cut the episode (truncation, as the time limit) after this many steps in which the
-    /// largest arc length reached did not grow by `stall_progress_m`; `"off"`: never. A tip
-    /// stuck against the wall used to spend the rest of its 6,000 steps there: four expert
-    /// traversals' worth of identical data and sim time. Default 600 (60 s; the expert never
-    /// needs more than a few dozen steps without progress).
+    /// Cut the episode (truncation, as the time limit) after this many steps in which the largest
+    /// arc length reached did not grow by `stall_progress_m`; `"off"`: never. A tip stuck against
+    /// the wall used to spend the rest of its 6,000 steps there: four expert traversals' worth of
+    /// identical data and sim time. The expert never needs more than a few dozen steps without
+    /// progress.
     #[schemars(with = "Option<u32>")]
     #[serde(with = "hippo_config::off")]
     pub stall_steps: Option<u32>,
-    /// Progress that resets the stall clock, m. Default 0.005.
+    /// Progress that resets the stall clock, m.
     pub stall_progress_m: f64,
 }
 

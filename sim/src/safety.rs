@@ -6,8 +6,8 @@
 //! a safe zone is reached. It applies to the agent's and the human's actions alike (Algorithm 1
 //! overrides `a_t` whoever chose it).
 //!
-//! What "frozen" means is [`FreezeMode`]: by default ([`FreezeMode::Insertion`], as Algorithm 1
-//! says) only the insertion component is clamped: the translation is in the camera frame with +z
+//! What "frozen" means is [`FreezeMode`]: with [`FreezeMode::Insertion`] (as Algorithm 1 says)
+//! only the insertion component is clamped: the translation is in the camera frame with +z
 //! the viewing (insertion) axis, so z is clamped to ≤ 0 and lateral and backward motion pass, and
 //! the agent can back off or look sideways to find the lumen again. [`FreezeMode::All`] zeroes
 //! the whole translation (the earlier behaviour). Retraction and `Hold` are unchanged by the
@@ -63,21 +63,21 @@ impl FreezeMode {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct SafetyConfig {
-    /// Apply the override at all. Default true.
+    /// Apply the override at all.
     pub enabled: bool,
-    /// Time lost before retracting, s. Default 5.0 (paper).
+    /// Time lost before retracting, s, as in the paper.
     pub lost_timeout_s: f64,
-    /// Positions kept in the trajectory buffer Q. Default 50 (paper).
+    /// Positions kept in the trajectory buffer Q, as in the paper.
     pub history_len: usize,
-    /// Minimum spacing of the positions kept in Q, m. Default 0.0005.
+    /// Minimum spacing of the positions kept in Q, m.
     pub history_spacing_m: f64,
-    /// Moving-average window of the path smoothing, points. Default 5.
+    /// Moving-average window of the path smoothing, points.
     pub smoothing_window: usize,
-    /// Retraction speed, m/s. Default 0.0005 (paper: ≤ 0.5 mm/s).
+    /// Retraction speed, m/s (paper: ≤ 0.5 mm/s).
     pub retract_speed_m_per_s: f64,
-    /// Safe zone: tip-surface-to-wall gap at which retraction stops, m. Default 0.010.
+    /// Safe zone: tip-surface-to-wall gap at which retraction stops, m.
     pub safe_clearance_m: f64,
-    /// What the freeze stops. Default [`FreezeMode::Insertion`] (Algorithm 1).
+    /// What the freeze stops (Algorithm 1 stops insertion).
     pub freeze: FreezeMode,
 }
 

@@ -82,61 +82,59 @@ impl Supervisor for NoSupervisor {
 #[serde(default, deny_unknown_fields)]
 pub struct SupervisorConfig {
     /// Stuck: the best arc length did not improve by `stuck_progress_m` for this many steps.
-    /// Default 100 (10 s).
     pub stuck_steps: u32,
-    /// Progress that counts as "not stuck", m. Default 0.005.
+    /// Progress that counts as "not stuck", m.
     pub stuck_progress_m: f64,
-    /// Take over when the clearance falls below this (D), m; `"off"` disables. Default 0.005.
+    /// Take over when the clearance falls below this (D), m; `"off"` disables.
     #[schemars(with = "Option<f64>")]
     #[serde(with = "hippo_config::off")]
     pub violation_distance_m: Option<f64>,
-    /// Take over after this many consecutive lost-target steps; `"off"` disables. Default 10
-    /// (1 s: before the safety override's 5 s retraction).
+    /// Take over after this many consecutive lost-target steps; `"off"` disables. Short enough to
+    /// act before the safety override's 5 s retraction.
     #[schemars(with = "Option<u32>")]
     #[serde(with = "hippo_config::off")]
     pub lost_steps: Option<u32>,
-    /// Take over on a collision (contact onset). Default true.
+    /// Take over on a collision (contact onset).
     pub on_collision: bool,
-    /// A takeover lasts at least this many steps. Default 20.
+    /// A takeover lasts at least this many steps.
     pub min_takeover_steps: u32,
-    /// ... and at most this many, safe or not. Default 200.
+    /// ... and at most this many, safe or not.
     pub max_takeover_steps: u32,
-    /// Total intervened steps over the supervisor's life; `"off"`: unlimited. Default 50,000.
-    /// (A caller that splits `run_budget_steps` over its envs sets this to each env's share.)
-    /// Once spent the supervisor stops acting; its shadow keeps counting.
+    /// Total intervened steps over the supervisor's life; `"off"`: unlimited. A caller that splits
+    /// `run_budget_steps` over its envs sets this to each env's share. Once spent the supervisor
+    /// stops acting; its shadow keeps counting.
     #[schemars(with = "Option<u64>")]
     #[serde(with = "hippo_config::off")]
     pub budget_steps: Option<u64>,
-    /// Active only during the first this many env steps it sees; `"off"`: always. Default
-    /// `"off"` (the learner's schedule decides; the paper intervened only early in training).
+    /// Active only during the first this many env steps it sees; `"off"`: always, leaving it to the
+    /// learner's schedule (the paper intervened only early in training).
     #[schemars(with = "Option<u64>")]
     #[serde(with = "hippo_config::off")]
     pub active_env_steps: Option<u64>,
-    /// Active only during the first this many episodes; `"off"`: always. Default `"off"`.
+    /// Active only during the first this many episodes; `"off"`: always.
     #[schemars(with = "Option<u64>")]
     #[serde(with = "hippo_config::off")]
     pub active_episodes: Option<u64>,
     /// The stand-in human's policy.
     pub expert: ExpertConfig,
     /// The wall trigger's distance is `min(D, wall_trigger_fraction × on-axis clearance)`, where
-    /// the on-axis clearance is the lumen radius at the tip's arc length minus the tip radius.
-    /// Default 0.5: in a narrow fold the tip must be off the axis by more than half of its room
-    /// before the supervisor calls it "too close"; where the lumen is wide (on-axis clearance
-    /// ≥ 2 D = 10 mm) D itself applies.
+    /// the on-axis clearance is the lumen radius at the tip's arc length minus the tip radius. In a
+    /// narrow fold the tip must then be off the axis by more than (1 - fraction) of its room before
+    /// the supervisor calls it "too close"; where the lumen is wide (on-axis clearance ≥ D /
+    /// fraction) D itself applies.
     pub wall_trigger_fraction: f64,
     /// Seed of the takeover coin (mixed with the supervisor's salt, see
-    /// [`ScriptedSupervisor::with_salt`]). Default 0.
+    /// [`ScriptedSupervisor::with_salt`]).
     pub seed: u64,
     /// Run-wide schedule of the takeover probability, computed by the caller with
-    /// [`takeover_probability`]. Default [`InterventionSchedule::Linear`].
+    /// [`takeover_probability`].
     pub schedule: InterventionSchedule,
-    /// [`InterventionSchedule::Linear`]: the takeover probability decays from 1 at the run start
-    /// to 0 at this fraction of the planned run length. Default 0.5 (the paper intervened only
-    /// early in training).
+    /// [`InterventionSchedule::Linear`]: the takeover probability decays from 1 at the run start to
+    /// 0 at this fraction of the planned run length, so that, as in the paper, the supervisor
+    /// intervenes only early in training.
     pub decay_end_fraction: f64,
     /// Run-wide cap of intervened steps, split evenly by the caller over all envs of the run (each
-    /// env's share becomes its supervisor's `budget_steps`); `"off"`: no run-wide cap. Default
-    /// 200,000.
+    /// env's share becomes its supervisor's `budget_steps`); `"off"`: no run-wide cap.
     #[schemars(with = "Option<u64>")]
     #[serde(with = "hippo_config::off")]
     pub run_budget_steps: Option<u64>,

@@ -3,7 +3,7 @@
 //! the 128 x 128 pixels; the navigation target p_target is the centroid of the farthest region.
 //!
 //! Choices (the paper does not give them):
-//! - Far part: pixels with depth > `far_depth_m` (default 2.5 cm), a fixed metric threshold.
+//! - Far part: pixels with depth > `far_depth_m`, a fixed metric threshold.
 //!   Nothing-hit pixels (`INFINITY`, the lumen beyond the render window) are far. A threshold
 //!   relative to the largest depth fails both ways: in a straight tube the largest depth is the
 //!   window end and the far part shrinks to a few pixels; facing a wall it still finds a "far"
@@ -11,8 +11,8 @@
 //!   radius 64 px x (r / far) / tan(55 deg), i.e. at least 5 % of the image while
 //!   far <= 2.77 r: with 2.5 cm that holds down to r = 9 mm (the narrowest procedural fold
 //!   ridge is about 10.5 mm; 3 cm lost the target on the axis of preset 2's sigmoid, which
-//!   stalled the scripted expert under the safety override). Facing a wall nearer than 2.5 cm,
-//!   nothing is far: lost.
+//!   stalled the scripted expert under the safety override). Facing a wall nearer than
+//!   `far_depth_m`, nothing is far: lost.
 //! - Farthest region: the region with the greatest mean depth (depths clamped to
 //!   `max_depth_m`), among regions of at least `min_region_px` pixels (specks through fold gaps
 //!   do not steer); if no region is that large, the largest region.
@@ -33,20 +33,20 @@ pub const TARGET_DIM: usize = 4;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct TargetConfig {
-    /// Pixels deeper than this form the "far part" of the depth map, m. Default 0.025 m.
+    /// Pixels deeper than this form the "far part" of the depth map, m.
     pub far_depth_m: f32,
-    /// Visibility: the largest far region must exceed this fraction of the image (paper: 5 %,
-    /// i.e. at least 820 of 16,384 pixels). Default 0.05.
+    /// Visibility: the largest far region must exceed this fraction of the image (paper: 5 %, i.e.
+    /// at least 820 of 16,384 pixels).
     pub visible_fraction: f32,
-    /// Depth clamp and the depth that maps to +1 in the target vector, m. Default 0.2 m.
+    /// Depth clamp and the depth that maps to +1 in the target vector, m.
     pub max_depth_m: f32,
-    /// Smallest region that can be "the farthest", pixels. Default 32.
+    /// Smallest region that can be "the farthest", pixels.
     pub min_region_px: u32,
-    /// Append the wall cue (where the room is, from the depth map's borders; see the
-    /// `wall_cue` module) to the policy's state vector; false gives the paper's state (the cue's
-    /// three entries are 0). Measured: no gain (ARCHITECTURE.md, "The wall cue"). Default false.
+    /// Append the wall cue (where the room is, from the depth map's borders; see the `wall_cue`
+    /// module) to the policy's state vector; false gives the paper's state (the cue's three entries
+    /// are 0). Measured: no gain (ARCHITECTURE.md, "The wall cue").
     pub wall_cue: bool,
-    /// Depth at which the wall cue's "near" entry reaches -1 (no wall near), m. Default 0.02.
+    /// Depth at which the wall cue's "near" entry reaches -1 (no wall near), m.
     pub wall_cue_range_m: f32,
 }
 

@@ -1,7 +1,8 @@
 //! The whole run config with every default, and `deploy/configs/default.toml` generated from it:
 //! the values are the code's `Default`s, the comments each field's doc comment (through
 //! `schemars`), so the file cannot drift from the code (`tests/configs.rs` compares them byte for
-//! byte).
+//! byte). Each default is written once, in its `Default`: a doc comment says what a key means and
+//! why it has its value, never the value itself (`no_doc_comment_states_a_default` checks).
 
 use hippo_proto::config::{ConfigError, RunFile};
 use serde::Serialize;
@@ -213,52 +214,186 @@ mod tests {
         assert!(!text.contains("[`"), "a rustdoc link leaked");
     }
 
-    /// The number a doc comment states as its default ("Default 0.5", "Default 50,000",
-    /// "Default 4°" or "Default 110 degrees" in radians), if it states one.
-    fn stated_default(doc: &str) -> Option<f64> {
-        let rest = doc.split("Default ").nth(1)?;
-        let rest = rest.strip_prefix(':').unwrap_or(rest).trim_start();
-        let end = rest
-            .find(|c: char| !(c.is_ascii_digit() || matches!(c, '.' | ',' | '_' | '-' | 'e')))
-            .unwrap_or(rest.len());
-        let number = rest[..end]
-            .trim_end_matches(['.', ','])
-            .replace([',', '_'], "");
-        let value: f64 = number.parse().ok()?;
-        let unit = rest[end..].trim_start();
-        let degrees = unit.starts_with('°') || unit.starts_with("degrees");
-        Some(if degrees { value.to_radians() } else { value })
+    /// The words of `doc` that state a default value, if any: "Default 0.5", "Default: 4",
+    /// "Default `\"off\"`", "Default onset.", "defaults to 3", "(default 110 degrees)",
+    /// "0 (default)", "the default (0.2)", "off by default", "is the default." Naming another
+    /// setting's default ("with the default stiffness", "the default ratio") does not count.
+    fn stated_default(doc: &str) -> Option<String> {
+        // ASCII lowercase keeps every byte offset of `doc`.
+        let lower = doc.to_ascii_lowercase();
+        let literal = |s: &str| {
+            let mut c = s.chars();
+            match c.next() {
+                Some(d) if d.is_ascii_digit() => true,
+                Some('+' | '-' | '.') => c.next().is_some_and(|d| d.is_ascii_digit()),
+                Some('"' | '\'') => true,
+                _ => false,
+            }
+        };
+        let value = |s: &str| {
+            let s = s.trim_start();
+            literal(s)
+                || s.starts_with(['`', '[', '('])
+                || ["true", "false", "off", "on", "none"].iter().any(|w| {
+                    s.strip_prefix(w)
+                        .is_some_and(|r| !r.starts_with(|c: char| c.is_alphanumeric()))
+                })
+        };
+        for (i, _) in lower.match_indices("default") {
+            let (before, rest) = (&lower[..i], &lower[i + "default".len()..]);
+            let word_before = before
+                .chars()
+                .next_back()
+                .is_some_and(|c| c.is_alphanumeric() || matches!(c, '_' | ':' | '`'));
+            if word_before {
+                continue; // `Default`, `T::default()`, "nondefault"
+            }
+            let states = if rest.starts_with("s to ") || rest.starts_with("s:") {
+                true
+            } else if rest.starts_with(|c: char| c.is_alphanumeric() || c == '_' || c == '`') {
+                false // "defaults", "default_filter"
+            } else {
+                before.trim_end().ends_with('(')
+                    || rest.trim_start().starts_with(')')
+                    || before.ends_with("by ")
+                    || (before.ends_with("the ")
+                        && (rest.is_empty() || rest.starts_with(['.', ',', ';'])))
+                    || rest.starts_with(':')
+                    || rest.strip_prefix(" is ").is_some_and(value)
+                    || rest.strip_prefix(" =").is_some_and(value)
+                    || (doc[i..].starts_with('D')
+                        && (rest.is_empty() || rest.starts_with(['.', ' '])))
+                    || rest
+                        .strip_prefix(" (")
+                        .or_else(|| rest.strip_prefix(' '))
+                        .is_some_and(literal)
+            };
+            if states {
+                // From two words before to two after (spaces are ASCII: char boundaries).
+                let start = doc[..i]
+                    .trim_end()
+                    .rfind(' ')
+                    .map_or(0, |s| doc[..s].trim_end().rfind(' ').map_or(0, |s| s + 1));
+                let words_after = doc[i..].split(' ').take(3).map(str::len).sum::<usize>();
+                let end = (i + words_after + 2).min(doc.len());
+                return Some(doc[start..end].trim().to_string());
+            }
+        }
+        None
     }
 
-    #[test]
-    fn every_default_a_doc_comment_states_is_the_value() {
-        // The doc comments still say each default in words (default.toml shows them): this
-        // keeps the two from drifting apart.
-        let text = documented_default_toml().unwrap();
-        let (mut doc, mut checked, mut wrong) = (String::new(), 0, Vec::new());
-        for line in text.lines() {
+    /// The keys of `text` (a run file) whose comment states a default, with the words that do.
+    fn keys_stating_a_default(text: &str) -> Vec<String> {
+        let (mut doc, mut section, mut found) = (String::new(), "", Vec::new());
+        // The header before the first section is about the file, not a key.
+        for line in text.lines().skip_while(|l| !l.starts_with('[')) {
             if let Some(c) = line.strip_prefix('#') {
                 doc.push_str(c);
                 doc.push(' ');
                 continue;
             }
-            if let Some((key, value)) = line.split_once(" = ")
-                && let (Some(stated), Ok(actual)) = (stated_default(&doc), value.parse::<f64>())
+            if line.starts_with('[') {
+                section = line.trim_matches(['[', ']']);
+            } else if let Some((key, _)) = line.split_once(" = ")
+                && let Some(words) = stated_default(&doc)
             {
-                checked += 1;
-                if (stated - actual).abs() > 1e-9 * actual.abs().max(1.0) {
-                    wrong.push(format!("{key}: the doc says {stated}, the code {actual}"));
-                }
+                found.push(format!("{section}.{key}: {words}"));
             }
             doc.clear();
         }
-        assert!(checked >= 100, "only {checked} stated defaults found");
-        assert!(wrong.is_empty(), "{wrong:#?}");
-        assert_eq!(stated_default("Default 50,000. (A caller"), Some(50_000.0));
-        assert_eq!(
-            stated_default("rad. Default 110 degrees."),
-            Some(110f64.to_radians())
+        found
+    }
+
+    /// Every doc comment of the schema (fields not in `default.toml` too: enum variants, the
+    /// fields of variants not taken by default), with where it sits, that states a default.
+    fn schema_docs_stating_a_default(node: &Value, at: &str, found: &mut Vec<String>) {
+        match node {
+            Value::Object(map) => {
+                for (k, v) in map {
+                    let here = format!("{at}/{k}");
+                    if k == "description"
+                        && let Some(words) = v.as_str().and_then(stated_default)
+                    {
+                        found.push(format!("{at}: {words}"));
+                    }
+                    schema_docs_stating_a_default(v, &here, found);
+                }
+            }
+            Value::Array(items) => {
+                for (i, v) in items.iter().enumerate() {
+                    schema_docs_stating_a_default(v, &format!("{at}/{i}"), found);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    #[test]
+    fn no_doc_comment_states_a_default() {
+        // Each default is written once, in its `Default` impl; default.toml shows it under the
+        // comment, so a comment that says it too would only drift from it.
+        let text = documented_default_toml().unwrap();
+        let keys = keys_stating_a_default(&text);
+        assert!(
+            keys.is_empty(),
+            "state their default in words:\n{}",
+            keys.join("\n")
         );
-        assert_eq!(stated_default("no default here"), None);
+        let mut docs = Vec::new();
+        let schema = schemars::schema_for!(FullConfig);
+        schema_docs_stating_a_default(schema.as_value(), "#", &mut docs);
+        assert!(
+            docs.is_empty(),
+            "state their default in words:\n{}",
+            docs.join("\n")
+        );
+
+        // What the check catches: the forms the comments used to have...
+        for doc in [
+            "Adam learning rate. Default 3e-4.",
+            "Default: 4",
+            "`\"off\"`: always. Default `\"off\"`.",
+            "bind to. Default \"127.0.0.1\".",
+            "Normalise A^RL. Default true.",
+            "Where the RPA penalty is charged. Default onset.",
+            "Total steps. Default 50,000. (A caller",
+            "rad. Default 110 degrees.",
+            "Field of view (default 110 degrees).",
+            "Microseconds. 0 (default) never spins",
+            "replay's `sample_timeout_s` (1 s by default)",
+            "Off by default.",
+            "The threads; defaults to 2.",
+            "Defaults: `InsufflationConfig`.",
+            "The tiny default (0.2) is the uniform start.",
+            "`deterministic` (the default): tanh(mean)",
+            "only on the onset (eq. 3). Default.",
+        ] {
+            assert!(stated_default(doc).is_some(), "missed: {doc}");
+        }
+        // ... and what it lets through: meanings of values and other settings' defaults.
+        for doc in [
+            "TCP port; 0 disables it.",
+            "`\"off\"` turns it off.",
+            "the force stays <= 1 N with the default stiffness",
+            "= 160 at the default ratio",
+            "about one run of the default `launch.duration_s`",
+            "the default is the paper's test colon",
+            "gives `T::default()`; see `Default`",
+            "`RUST_LOG` overrides `default_filter`",
+            "every section at its defaults",
+            "Every field has a default that suits a 2-core machine.",
+            "One setting away from the default on purpose.",
+        ] {
+            assert_eq!(stated_default(doc), None, "{doc}");
+        }
+        // The old default.toml fails it, key by key.
+        let old = "# header: every default\n\n[algo]\n# Discount gamma. Default 0.99.\n\
+                   gamma = 0.99\n# GAE lambda.\ngae_lambda = 0.95\n\n[transport]\n\
+                   # Microseconds. 0 (default) never\n# spins.\nreceive_spin_us = 0\n";
+        let keys: Vec<_> = keys_stating_a_default(old)
+            .iter()
+            .map(|k| k.split(':').next().unwrap().to_string())
+            .collect();
+        assert_eq!(keys, ["algo.gamma", "transport.receive_spin_us"]);
     }
 }

@@ -11,14 +11,13 @@ pub struct TransportOptions {
     /// How long a blocking `send` keeps trying before it gives up with
     /// [`TransportError::SendTimeout`](super::TransportError::SendTimeout): it covers both "no
     /// subscriber connected yet" (`Ok(0)`, retried) and back-pressure from a full subscriber
-    /// buffer. Milliseconds. Default 5000.
+    /// buffer. Milliseconds.
     pub send_deadline_ms: u64,
-    /// How often a port runs its maintenance (dead-node cleanup, scan for peers of another
-    /// protocol version) while it is being used. Milliseconds. Default 1000.
+    /// How often a port runs its maintenance (dead-node cleanup, scan for peers of another protocol
+    /// version) while it is being used. Milliseconds.
     pub maintenance_interval_ms: u64,
-    /// How long a blocking receive polls (yielding the core between polls) before it sleeps on
-    /// the event listener.
-    /// Microseconds. 0 (default) never spins: receivers sleep until notified, which costs a
+    /// How long a blocking receive polls (yielding the core between polls) before it sleeps on the
+    /// event listener. Microseconds. 0 never spins: receivers sleep until notified, which costs a
     /// wake-up (tens of microseconds) but no CPU. A few tens of microseconds buy sub-microsecond
     /// latency for request/reply traffic at the price of that much CPU per idle wait.
     pub receive_spin_us: u64,

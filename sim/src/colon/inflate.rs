@@ -55,35 +55,34 @@ use super::{Colon, ColonError, ColonSource};
 #[serde(default, deny_unknown_fields)]
 pub struct InsufflationConfig {
     /// Distended lumen radius per segment (rectum, sigmoid, descending, transverse, ascending,
-    /// cecum), m. Default 17.5, 14, 16, 20, 23.5, 28 mm: the distended adult diameters of
-    /// `SEGMENT_SPECS` (rectum 30-40, sigmoid 23-28 mm at its upper end, descending 28-34,
-    /// transverse 35-45, ascending 42-52, cecum 50-70 mm at its lower end).
+    /// cecum), m: the distended adult diameters of `SEGMENT_SPECS` (rectum 30-40, sigmoid 23-28 mm
+    /// at its upper end, descending 28-34, transverse 35-45, ascending 42-52, cecum 50-70 mm at its
+    /// lower end).
     pub target_radius_m: [f64; 6],
-    /// No stretch is narrower than this after insufflation, m. Default 0.012: the 6 mm tip
-    /// keeps 6 mm to the wall on the axis, more than the metrics' 5 mm limit.
+    /// No stretch is narrower than this after insufflation, m: enough for the 6 mm tip to keep more
+    /// than the metrics' 5 mm to the wall on the axis.
     pub min_radius_m: f64,
-    /// Length over which the target changes from one segment's to the next's, m. Default 0.04.
+    /// Length over which the target changes from one segment's to the next's, m.
     pub transition_m: f64,
-    /// Half width of the window the wall envelope (fold crests) is taken over, m. Default 0.015.
+    /// Half width of the window the wall envelope (fold crests) is taken over, m.
     pub fold_window_m: f64,
-    /// Deepest fold kept, as a fraction of the local target radius. Default 0.25.
+    /// Deepest fold kept, as a fraction of the local target radius.
     pub max_fold_depth: f64,
-    /// Half width of the final moving average of the radius, m. Default 0.004.
+    /// Half width of the final moving average of the radius, m.
     pub radius_smoothing_m: f64,
-    /// Rectum length from the anus where there is no rectosigmoid landmark, m. Default 0.13
-    /// (the middle of the usual 12-15 cm).
+    /// Rectum length from the anus where there is no rectosigmoid landmark, m: the middle of the
+    /// usual 12-15 cm.
     pub rectum_length_m: f64,
-    /// Curvature × radius the re-traced mid-line must not exceed. Default 0.6.
+    /// Curvature × radius the re-traced mid-line must not exceed.
     pub max_kappa_r: f64,
-    /// Look-ahead of the curvature-limited pursuit of the published mid-line, m. Default 0.02.
+    /// Look-ahead of the curvature-limited pursuit of the published mid-line, m.
     pub pursuit_look_ahead_m: f64,
-    /// Gap kept between the walls of stretches that lie against each other, m. Default 0.002.
+    /// Gap kept between the walls of stretches that lie against each other, m.
     pub limb_gap_m: f64,
-    /// Furthest the gas opens a tight bend (pushes its wall out beyond the distension) so that
-    /// the re-traced mid-line stays in the lumen, m. Past it the lumen is narrowed there
-    /// instead. Default 0.015.
+    /// Furthest the gas opens a tight bend (pushes its wall out beyond the distension) so that the
+    /// re-traced mid-line stays in the lumen, m. Past it the lumen is narrowed there instead.
     pub max_bend_opening_m: f64,
-    /// Tissue texture variant (`texture_variant`). Default 3 (procedural colons use others).
+    /// Tissue texture variant (`texture_variant`); procedural colons use the others.
     pub texture_variant: usize,
 }
 

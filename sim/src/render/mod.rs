@@ -36,24 +36,23 @@ pub const IMG_H: usize = 128;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(default, deny_unknown_fields)]
 pub struct CameraConfig {
-    /// Field of view across the image width (and height), rad. Default 110 degrees.
+    /// Field of view across the image width (and height), rad.
     pub fov_rad: f64,
-    /// Near clipping plane, m. Default 2e-5 (0.02 mm: 0.2 mm left holes with the camera 0.3 mm
-    /// from the wall, NOTES).
+    /// Near clipping plane, m: 0.2 mm left holes with the camera 0.3 mm from the wall (NOTES).
     pub near_m: f64,
-    /// Half-width of the arc-length window drawn around the camera, m. Default 0.45 m. Beyond
-    /// it nothing is drawn (depth `INFINITY`); symmetric so retroflexed views stay complete.
+    /// Half-width of the arc-length window drawn around the camera, m. Beyond it nothing is drawn
+    /// (depth `INFINITY`); symmetric so retroflexed views stay complete.
     pub window_m: f64,
-    /// Level-of-detail budget: largest geometric error of the simplified tube, px. Default 0.25.
+    /// Level-of-detail budget: largest geometric error of the simplified tube, px.
     pub lod_error_px: f64,
-    /// Distance at which a wall facing the tip is lit at full brightness, m. Default 0.02 m.
+    /// Distance at which a wall facing the tip is lit at full brightness, m.
     pub light_reference_m: f64,
-    /// Ambient light fraction (0..1). Default 0.02.
+    /// Ambient light fraction (0..1).
     pub ambient: f32,
-    /// Relative standard deviation of multiplicative depth noise (0: exact depth). Default 0.
-    /// Approximately Gaussian (Irwin-Hall sum of 4 uniforms), per pixel and frame.
+    /// Relative standard deviation of multiplicative depth noise (0: exact depth). Approximately
+    /// Gaussian (Irwin-Hall sum of 4 uniforms), per pixel and frame.
     pub depth_noise_rel: f32,
-    /// Seed of the depth noise. Default 0.
+    /// Seed of the depth noise.
     pub depth_noise_seed: u64,
 }
 
