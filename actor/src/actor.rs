@@ -154,7 +154,7 @@ pub fn run(
     transport: &Transport,
     metrics: &ActorMetrics,
 ) -> Result<ActorSummary, ActorError> {
-    let mut publ = transport.publisher_with::<Chunk>(
+    let mut publ = transport.port::<Publisher<Chunk>>(
         &spec::TRANSITIONS,
         &PortOptions {
             send_deadline: Some(Duration::from_millis(setup.actor.send_deadline_ms)),

@@ -21,7 +21,7 @@ use hippo_model::DriveState;
 use hippo_model::{ObsBatch, Policy};
 use hippo_sim::endoscope::Action;
 use hippo_sim::env::{Env, EnvConfig};
-use hippo_sim::metrics::EpisodeMetrics;
+use hippo_sim::metrics::{EpisodeMetrics, MetricsSummary};
 use hippo_sim::segment_table::segment_table;
 use serde::{Deserialize, Serialize};
 
@@ -79,62 +79,13 @@ pub struct EvalEpisode {
     pub metrics: EpisodeMetrics,
 }
 
-/// Whole-episode figures averaged over a report's episodes (0 when there are none).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct EvalSummary {
-    pub episodes: u32,
-    /// Episodes that reached the cecum.
-    pub successes: u32,
-    /// successes / episodes.
-    pub success_rate: f64,
-    /// Mean largest arc-length fraction reached, in [0, 1].
-    pub mean_progress: f64,
-    /// Mean whole-episode ATE, mm.
-    pub mean_ate_mm: f64,
-    /// Mean security coefficient S.
-    pub mean_security: f64,
-    /// Mean jerk index, mm/s^3.
-    pub mean_jerk_mm_s3: f64,
-    /// Contact onsets summed over the episodes.
-    pub collisions: u64,
-    /// Mean episode length, steps.
-    pub mean_length_steps: f64,
-}
-
-impl EvalSummary {
-    pub fn of(episodes: &[EvalEpisode]) -> EvalSummary {
-        let n = episodes.len();
-        if n == 0 {
-            return EvalSummary::default();
-        }
-        let mean = |f: &dyn Fn(&EpisodeMetrics) -> f64| {
-            episodes.iter().map(|e| f(&e.metrics)).sum::<f64>() / n as f64
-        };
-        let successes = episodes.iter().filter(|e| e.metrics.success).count() as u32;
-        EvalSummary {
-            episodes: n as u32,
-            successes,
-            success_rate: successes as f64 / n as f64,
-            mean_progress: mean(&|m| m.progress),
-            mean_ate_mm: mean(&|m| m.total.ate_m * 1e3),
-            mean_security: mean(&|m| m.total.security),
-            mean_jerk_mm_s3: mean(&|m| m.total.jerk_m_per_s3 * 1e3),
-            collisions: episodes
-                .iter()
-                .map(|e| e.metrics.total.collisions as u64)
-                .sum(),
-            mean_length_steps: mean(&|m| m.length_steps as f64),
-        }
-    }
-}
-
 /// One mode's evaluation on one colon.
 #[derive(Debug, Clone, Serialize)]
 pub struct EvalReport {
     pub colon: String,
     pub mode: EvalMode,
     pub episodes: Vec<EvalEpisode>,
-    pub summary: EvalSummary,
+    pub summary: MetricsSummary,
     /// A stop request (SIGTERM) ended the evaluation before all episodes ran.
     pub stopped: bool,
 }
@@ -229,7 +180,7 @@ pub fn evaluate_in(
     Ok(EvalReport {
         colon: colon.to_string(),
         mode,
-        summary: EvalSummary::of(&out),
+        summary: MetricsSummary::of(out.iter().map(|e| &e.metrics)),
         episodes: out,
         stopped,
     })
@@ -306,7 +257,7 @@ mod tests {
             ep(false, 0.0, 0.003, 0.7, 0),
             ep(true, 0.9, 0.003, 0.8, 0),
         ];
-        let s = EvalSummary::of(&eps);
+        let s = MetricsSummary::of(eps.iter().map(|e| &e.metrics));
         assert_eq!((s.episodes, s.successes, s.collisions), (4, 2, 4));
         assert_eq!(s.success_rate, 0.5);
         assert!((s.mean_progress - 0.6).abs() < 1e-12);
@@ -314,7 +265,7 @@ mod tests {
         assert!((s.mean_security - 0.725).abs() < 1e-12);
         assert!((s.mean_jerk_mm_s3 - 2.0).abs() < 1e-12);
         assert_eq!(s.mean_length_steps, 100.0);
-        assert_eq!(EvalSummary::of(&[]), EvalSummary::default());
+        assert_eq!(MetricsSummary::of([]), MetricsSummary::default());
     }
 
     #[test]

@@ -10,6 +10,7 @@
 
 use std::collections::BTreeMap;
 
+use hippo_sim::metrics::MetricsSummary;
 use serde::Deserialize;
 use serde_json::{Value, json};
 use thiserror::Error;
@@ -149,17 +150,6 @@ pub fn training_tail<'a>(lines: impl Iterator<Item = &'a str>, from_version: f64
     t
 }
 
-/// The summary of one mode's evaluation, as `hippo-actor --eval` writes it.
-#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
-pub struct ModeSummary {
-    pub episodes: u32,
-    pub successes: u32,
-    pub success_rate: f64,
-    pub mean_progress: f64,
-    pub mean_ate_mm: f64,
-    pub mean_security: f64,
-}
-
 #[derive(Deserialize)]
 struct ReportFile {
     reports: Vec<ReportEntry>,
@@ -168,11 +158,11 @@ struct ReportFile {
 #[derive(Deserialize)]
 struct ReportEntry {
     mode: String,
-    summary: ModeSummary,
+    summary: MetricsSummary,
 }
 
 /// The summaries of an evaluation file, by mode name.
-pub fn read_eval_file(text: &str) -> Result<BTreeMap<String, ModeSummary>, BenchError> {
+pub fn read_eval_file(text: &str) -> Result<BTreeMap<String, MetricsSummary>, BenchError> {
     let f: ReportFile = serde_json::from_str(text)?;
     Ok(f.reports.into_iter().map(|r| (r.mode, r.summary)).collect())
 }
@@ -184,7 +174,7 @@ pub struct LearningInputs {
     pub end: Snapshot,
     pub series: Vec<SeriesPoint>,
     /// Colon preset id -> (mode -> summary) of the final checkpoint's evaluation.
-    pub eval: BTreeMap<u8, BTreeMap<String, ModeSummary>>,
+    pub eval: BTreeMap<u8, BTreeMap<String, MetricsSummary>>,
     pub bench_episodes: u32,
     pub tail: TrainingTail,
 }

@@ -131,18 +131,14 @@ fn main() -> Result<()> {
     let e = &out.end;
     // Assisted training episodes are never reported as plain "success": the supervisor helped.
     println!(
-        "summary: {:.0}s, {} actors, {:.0} env steps, {:.0} updates (policy v{:.0}), {:.0} training episodes \
-         ({:.1}% reached the cecum, supervisor help included), {:.0} unassisted (success {:.1}%), \
+        "summary: {:.0}s, {} actors, {:.0} env steps, {:.0} updates (policy v{:.0}), training {}, \
          interventions {:.1}% of steps, would-intervene {:.1}% of steps; run folder {}",
         out.wall_s,
         out.actors,
         e.env_steps,
         e.updates,
         e.version,
-        e.episodes,
-        100.0 * e.assisted_success_rate(),
-        e.unassisted_episodes,
-        100.0 * e.unassisted_success_rate(),
+        e.episodes_text(),
         100.0 * e.intervention_fraction(),
         100.0 * e.would_intervene_fraction(),
         out.run_dir.display()

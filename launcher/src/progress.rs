@@ -163,6 +163,18 @@ impl Snapshot {
         rate(self.unassisted_successes, self.unassisted_episodes)
     }
 
+    /// The training episodes, assisted ones apart from the policy's own: `episodes N reached X%
+    /// with help | unassisted M success Y%`.
+    pub fn episodes_text(&self) -> String {
+        format!(
+            "episodes {:>4.0} reached {:>5.1}% with help | unassisted {:.0} success {:>5.1}%",
+            self.episodes,
+            100.0 * self.assisted_success_rate(),
+            self.unassisted_episodes,
+            100.0 * self.unassisted_success_rate(),
+        )
+    }
+
     /// Fraction of env steps under a takeover.
     pub fn intervention_fraction(&self) -> f64 {
         rate(self.intervention_steps, self.env_steps)
@@ -250,7 +262,7 @@ impl Snapshot {
         let progress = rate(self.progress_sum, self.actors);
         let mut line = format!(
             "[{:>6.0}s] env steps {:>8.0} | reward/step {:>6.3} | progress {:>5.1}% | updates {:>6.0} (v{:.0}) | \
-             samples {:>9.0} | episodes {:>4.0} reached {:>5.1}% with help | unassisted {:.0} success {:>5.1}% | \
+             samples {:>9.0} | {} | \
              interventions {:>5.1}% would-intervene {:>5.1}% of steps (interval)",
             elapsed_s,
             self.env_steps,
@@ -259,10 +271,7 @@ impl Snapshot {
             self.updates,
             self.version,
             self.samples,
-            self.episodes,
-            100.0 * self.assisted_success_rate(),
-            self.unassisted_episodes,
-            100.0 * self.unassisted_success_rate(),
+            self.episodes_text(),
             100.0 * rate(self.intervention_steps - prev.intervention_steps, steps),
             100.0
                 * rate(

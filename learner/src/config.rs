@@ -305,24 +305,8 @@ impl LearnerConfig {
     /// The loss configuration for these settings and the run's switches.
     pub fn loss_config(&self, algo: &AlgoConfig) -> LossConfig {
         LossConfig {
-            clip_eps: self.clip_eps,
-            ratio_cap: self.ratio_cap,
-            value_clip_eps: self.value_clip_eps,
-            value_coef: self.value_coef,
-            entropy_coef: self.entropy_coef,
-            normalize_advantages: self.normalize_advantages,
-            bcs_alpha: self.bcs_alpha,
-            kl_lambda: self.kl_lambda,
-            human_sigma: self.human_sigma,
-            bend_smoothing: self.bend_smoothing,
-            human_action_clamp: self.human_action_clamp,
-            omega_eps: self.omega_eps,
-            bcs: algo.bcs,
-            kl: algo.kl,
-            per: algo.per,
-            max_policy_lag: algo.max_policy_lag,
-            mask_unacted_translation: self.mask_unacted_translation,
-            aux_offset_coef: self.aux_offset_coef,
+            learner: self.clone(),
+            algo: algo.clone(),
         }
     }
 

@@ -16,7 +16,7 @@
 //! - **Auxiliary axis offset: every row, lag and importance weight ignored.** A supervised
 //!   regression of the privileged label `StepRecord::axis_offset` (where the tip sits in the
 //!   lumen, seen from the camera) from the shared features: a stale row's label is as true as a
-//!   fresh one's. Our addition, not the paper's (see `LossConfig::aux_offset_coef`).
+//!   fresh one's. Our addition, not the paper's (see `LearnerConfig::aux_offset_coef`).
 //!
 //! **The hybrid action.** Bends are mode-exclusive with translation: only bend code `BEND_NONE`
 //! translates. The PPO ratio therefore counts the translation's log-probability only on rows
@@ -88,57 +88,24 @@
 use tch::{Kind, Tensor};
 
 use crate::batch::TrainBatch;
+use crate::config::LearnerConfig;
 use hippo_model::PolicyOutput;
 use hippo_model::dist;
 use hippo_proto::NUM_BENDS;
+use hippo_proto::config::AlgoConfig;
 
 /// Floor of the norms in the BC translation cosine (a zero human translation gives cosine 0).
 const COSINE_EPS: f64 = 1e-8;
 
-/// Loss coefficients and switches. Built from `[learner]` and `[algo]`; see their docs.
-#[derive(Debug, Clone, PartialEq)]
+/// What the loss reads: its coefficients from `[learner]` (`clip_eps`, `ratio_cap`,
+/// `value_clip_eps`, `value_coef`, `entropy_coef`, `normalize_advantages`, `bcs_alpha`,
+/// `kl_lambda`, `human_sigma`, `bend_smoothing`, `human_action_clamp`, `omega_eps`,
+/// `mask_unacted_translation`, `aux_offset_coef`) and its switches from `[algo]` (`bcs`, `kl`,
+/// `per`, `max_policy_lag`). Their meanings, units and defaults are those config types' own.
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct LossConfig {
-    /// PPO clip epsilon.
-    pub clip_eps: f64,
-    /// Dual-clip bound of the ratio for negative advantages (> 1; `f64::INFINITY` disables).
-    pub ratio_cap: f64,
-    /// Value clipping around the behaviour value; <= 0 disables clipping.
-    pub value_clip_eps: f64,
-    pub value_coef: f64,
-    pub entropy_coef: f64,
-    /// Normalise advantages over the batch's agent steps.
-    pub normalize_advantages: bool,
-    /// BCS weight alpha.
-    pub bcs_alpha: f64,
-    /// KL imitation weight lambda.
-    pub kl_lambda: f64,
-    /// sigma_H of the human Gaussian, pre-squash units.
-    pub human_sigma: f64,
-    /// Label smoothing of the human bend distribution, in (0, 1].
-    pub bend_smoothing: f64,
-    /// Clamp of human actions before atanh, < 1.
-    pub human_action_clamp: f64,
-    /// Floor of the omega denominator sum |A^H|.
-    pub omega_eps: f64,
-    /// Switches: BCS and KL terms (gate them), PER (off: importance weights taken as 1).
-    pub bcs: bool,
-    pub kl: bool,
-    pub per: bool,
-    /// Samples with lag > this are dropped.
-    pub max_policy_lag: u64,
-    /// Count the translation's log-probability (PPO) and the human translation (BCS, KL) only
-    /// where the translation acted (module docs); false restores the unmasked form (ablation).
-    pub mask_unacted_translation: bool,
-    /// Weight c_aux of the auxiliary axis-offset regression; 0 turns it off.
-    pub aux_offset_coef: f64,
-}
-
-impl Default for LossConfig {
-    /// The `[learner]` and `[algo]` defaults: each is written once, in its config type's `Default`.
-    fn default() -> Self {
-        crate::config::LearnerConfig::default()
-            .loss_config(&hippo_proto::config::AlgoConfig::default())
-    }
+    pub learner: LearnerConfig,
+    pub algo: AlgoConfig,
 }
 
 /// The loss and everything the metrics report about it. Scalars are 0-d tensors; `total` keeps
@@ -237,14 +204,17 @@ fn scalar(t: &Tensor) -> f64 {
 
 /// Computes the loss of `out` (the network's forward pass on `batch.obs` / `batch.target`).
 pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> LossOutput {
-    let fresh = batch.lag.le(cfg.max_policy_lag as f64).to_kind(Kind::Float);
+    let fresh = batch
+        .lag
+        .le(cfg.algo.max_policy_lag as f64)
+        .to_kind(Kind::Float);
     // `keep`: the sampled rows within the lag limit (value, entropy, PPO); `imitate`: those plus
     // the demonstration rows (BCS, KL). The two row kinds are exclusive.
     let keep = &fresh * (batch.demo.ones_like() - &batch.demo);
     let imitate = &keep + &batch.demo;
     let human = &batch.intervened * &imitate;
     let agent: Tensor = (batch.intervened.ones_like() - &batch.intervened) * &keep;
-    let w = if cfg.per {
+    let w = if cfg.algo.per {
         batch.is_weight.shallow_clone()
     } else {
         batch.is_weight.ones_like()
@@ -255,7 +225,7 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
     let zero = || out.value.sum(Kind::Float) * 0.0;
     // Translation masks (module docs). `acted` is 0 on human rows by construction, and
     // `trans_valid` 0 on agent rows.
-    let (acted, trans_valid) = if cfg.mask_unacted_translation {
+    let (acted, trans_valid) = if cfg.learner.mask_unacted_translation {
         (
             batch.translation_acted.gt(0.5),
             batch
@@ -282,7 +252,7 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
     // exactly 0 and its gradient is exactly 0. The clamp only guards exp() against overflow.
     let log_ratio = ((&logp - &logp_b) * &agent).clamp(-20.0, 20.0);
     let ratio = log_ratio.exp();
-    let adv = if cfg.normalize_advantages && n_agent > 0.0 {
+    let adv = if cfg.learner.normalize_advantages && n_agent > 0.0 {
         let mean = (&batch.adv_rl * &agent).sum(Kind::Float) / n_agent;
         let var = ((&batch.adv_rl - &mean).square() * &agent).sum(Kind::Float) / n_agent;
         (&batch.adv_rl - mean) / (var.sqrt() + 1e-8)
@@ -291,13 +261,13 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
     };
     let adv = adv * &agent;
     let surr1 = &ratio * &adv;
-    let surr2 = ratio.clamp(1.0 - cfg.clip_eps, 1.0 + cfg.clip_eps) * &adv;
+    let surr2 = ratio.clamp(1.0 - cfg.learner.clip_eps, 1.0 + cfg.learner.clip_eps) * &adv;
     let clipped = surr1.minimum(&surr2);
-    let surrogate = if cfg.ratio_cap.is_finite() {
+    let surrogate = if cfg.learner.ratio_cap.is_finite() {
         let neg = adv.lt(0.0);
         clipped.where_self(
             &neg.logical_not(),
-            &clipped.maximum(&(&adv * cfg.ratio_cap)),
+            &clipped.maximum(&(&adv * cfg.learner.ratio_cap)),
         )
     } else {
         clipped
@@ -311,9 +281,10 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
     // --- value on all kept steps -----------------------------------------------------------
     let v = &out.value;
     let err = (v - &batch.ret).square();
-    let value_elem = if cfg.value_clip_eps > 0.0 {
+    let value_elem = if cfg.learner.value_clip_eps > 0.0 {
         let v_clip = &batch.behaviour_value
-            + (v - &batch.behaviour_value).clamp(-cfg.value_clip_eps, cfg.value_clip_eps);
+            + (v - &batch.behaviour_value)
+                .clamp(-cfg.learner.value_clip_eps, cfg.learner.value_clip_eps);
         err.maximum(&(v_clip - &batch.ret).square())
     } else {
         err
@@ -341,7 +312,7 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
     };
 
     // --- BCS on human steps -------------------------------------------------------------------
-    let bcs = if cfg.bcs && n_human > 0.0 {
+    let bcs = if cfg.algo.bcs && n_human > 0.0 {
         let trans = (out.mean.tanh() - &batch.human_translation)
             .square()
             .sum_dim_intlist(-1, false, Kind::Float);
@@ -353,14 +324,22 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
     };
 
     // --- KL imitation on human steps ---------------------------------------------------------
-    let (kl, omega_sum) = if cfg.kl && n_human > 0.0 {
-        let omega = omega(&batch.human_gap, &batch.adv_h, &human, cfg.omega_eps);
-        let mu_h = dist::atanh_clamped(&batch.human_translation, cfg.human_action_clamp);
-        let log_sh = out.log_std.full_like(cfg.human_sigma.ln());
+    let (kl, omega_sum) = if cfg.algo.kl && n_human > 0.0 {
+        let omega = omega(
+            &batch.human_gap,
+            &batch.adv_h,
+            &human,
+            cfg.learner.omega_eps,
+        );
+        let mu_h = dist::atanh_clamped(&batch.human_translation, cfg.learner.human_action_clamp);
+        let log_sh = out.log_std.full_like(cfg.learner.human_sigma.ln());
         let kl_g = dist::gaussian_kl(&out.mean, &out.log_std, &mu_h, &log_sh);
         let kl_g = kl_g.where_self(&trans_valid, &kl_g.zeros_like());
-        let log_q =
-            dist::smoothed_one_hot_log(&batch.human_bend, NUM_BENDS as i64, cfg.bend_smoothing);
+        let log_q = dist::smoothed_one_hot_log(
+            &batch.human_bend,
+            NUM_BENDS as i64,
+            cfg.learner.bend_smoothing,
+        );
         let kl_c = dist::categorical_kl(&out.logits, &log_q);
         let term = ((kl_g + kl_c) * &omega * &w * &human).sum(Kind::Float);
         (term, scalar(&omega.sum(Kind::Float)))
@@ -376,21 +355,27 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
         * 0.5;
 
     // Always in the graph (weight 0 gives the head an exact zero gradient, not a missing one).
-    let mut total = -&ppo + (&value + &value_agent) * cfg.value_coef - &entropy * cfg.entropy_coef
-        + &aux_offset * cfg.aux_offset_coef;
-    if cfg.bcs {
-        total -= &bcs * cfg.bcs_alpha;
+    let mut total = -&ppo + (&value + &value_agent) * cfg.learner.value_coef
+        - &entropy * cfg.learner.entropy_coef
+        + &aux_offset * cfg.learner.aux_offset_coef;
+    if cfg.algo.bcs {
+        total -= &bcs * cfg.learner.bcs_alpha;
     }
-    if cfg.kl {
-        total += &kl * cfg.kl_lambda;
+    if cfg.algo.kl {
+        total += &kl * cfg.learner.kl_lambda;
     }
 
     let stats = tch::no_grad(|| {
         let (approx_kl, clip_fraction, capped) = if n_agent > 0.0 {
             let k3 = ((&ratio - 1.0) - &log_ratio) * &agent;
-            let clip = (&ratio - 1.0).abs().gt(cfg.clip_eps).to_kind(Kind::Float) * &agent;
-            let cap =
-                (ratio.gt(cfg.ratio_cap).logical_and(&adv.lt(0.0))).to_kind(Kind::Float) * &agent;
+            let clip = (&ratio - 1.0)
+                .abs()
+                .gt(cfg.learner.clip_eps)
+                .to_kind(Kind::Float)
+                * &agent;
+            let cap = (ratio.gt(cfg.learner.ratio_cap).logical_and(&adv.lt(0.0)))
+                .to_kind(Kind::Float)
+                * &agent;
             (
                 scalar(&k3.sum(Kind::Float)) / n_agent,
                 scalar(&clip.sum(Kind::Float)) / n_agent,

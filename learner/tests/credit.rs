@@ -92,11 +92,12 @@ fn train(gae_lambda: f32, n_step: u32) -> Outcome {
         rpa: false,
         ..AlgoConfig::default()
     };
-    let loss = LossConfig {
-        bcs: false,
-        kl: false,
-        per: false,
-        ..LossConfig::default()
+    let loss = {
+        let mut c = LossConfig::default();
+        c.algo.bcs = false;
+        c.algo.kl = false;
+        c.algo.per = false;
+        c
     };
     let adam = AdamConfig {
         lr: 3e-3,

@@ -241,10 +241,9 @@ fn rows(r0: f64, r1: f64, a0: f64, a1: f64) -> Vec<Row> {
 }
 
 fn cfg() -> LossConfig {
-    LossConfig {
-        normalize_advantages: false,
-        ..LossConfig::default()
-    }
+    let mut c = LossConfig::default();
+    c.learner.normalize_advantages = false;
+    c
 }
 
 fn out() -> hippo_model::PolicyOutput {
@@ -263,9 +262,9 @@ fn kl_gauss(i: usize, human: [f64; 3], c: &LossConfig) -> f64 {
     let mut k = 0.0;
     for d in 0..3 {
         let mu_h = human[d]
-            .clamp(-c.human_action_clamp, c.human_action_clamp)
+            .clamp(-c.learner.human_action_clamp, c.learner.human_action_clamp)
             .atanh();
-        let (s1, s2) = (LOG_STD[d].exp(), c.human_sigma);
+        let (s1, s2) = (LOG_STD[d].exp(), c.learner.human_sigma);
         k += (s2 / s1).ln() + (s1 * s1 + (MEAN[i][d] - mu_h).powi(2)) / (2.0 * s2 * s2) - 0.5;
     }
     k
@@ -282,10 +281,10 @@ fn kl_h(i: usize, human: [f64; 3], bend: usize, c: &LossConfig) -> f64 {
     let lp = log_softmax(&LOGITS[i]);
     for (j, l) in lp.iter().enumerate() {
         let q = if j == bend {
-            1.0 - c.bend_smoothing
+            1.0 - c.learner.bend_smoothing
         } else {
             0.0
-        } + c.bend_smoothing / 5.0;
+        } + c.learner.bend_smoothing / 5.0;
         k += l.exp() * (l - q.ln());
     }
     k
@@ -338,9 +337,10 @@ fn every_term_matches_hand_computation() {
     assert_close!(l.stats.omega_sum, 1.0);
     assert_close!(l.stats.human_gap_mean, 1.5);
 
-    let total =
-        -ppo + c.value_coef * (value + value_agent) - c.entropy_coef * ent - c.bcs_alpha * bcs
-            + c.kl_lambda * kl;
+    let total = -ppo + c.learner.value_coef * (value + value_agent)
+        - c.learner.entropy_coef * ent
+        - c.learner.bcs_alpha * bcs
+        + c.learner.kl_lambda * kl;
     assert_close!(val(&l.total), total, 5e-5);
     assert_close!(l.stats.loss, total, 5e-5);
 
@@ -459,9 +459,10 @@ fn dual_clip_caps_the_ratio_for_negative_advantages() {
     let l = hi_ppo_loss(&out(), &b, &c);
     assert_close!(val(&l.terms.ppo), (W[0] * 0.5 + W[1] * -3.0) / 2.0);
     assert_close!(l.stats.ratio_capped_fraction, 0.5);
-    let no_cap = LossConfig {
-        ratio_cap: f64::INFINITY,
-        ..cfg()
+    let no_cap = {
+        let mut c = cfg();
+        c.learner.ratio_cap = f64::INFINITY;
+        c
     };
     let l = hi_ppo_loss(&out(), &b, &no_cap);
     assert_close!(val(&l.terms.ppo), (W[0] * 0.5 + W[1] * -5.0) / 2.0);
@@ -472,9 +473,10 @@ fn advantages_are_normalised_over_agent_steps_only() {
     // Agent advantages [3, 1]: mean 2, population std 1 -> [1, -1]. The human rows' A^RL (0.5)
     // must not enter the statistics: the result equals the un-normalised case with [1, -1].
     let (b, _) = batch_of(&rows(1.5, 0.5, 3.0, 1.0));
-    let norm = LossConfig {
-        normalize_advantages: true,
-        ..cfg()
+    let norm = {
+        let mut c = cfg();
+        c.learner.normalize_advantages = true;
+        c
     };
     let got = val(&hi_ppo_loss(&out(), &b, &norm).terms.ppo);
     let (b2, _) = batch_of(&rows(1.5, 0.5, 1.0, -1.0));
@@ -515,7 +517,12 @@ fn human_steps_contribute_nothing_to_the_ppo_term() {
 
 /// d total / d (human-row means) and d total / d (human translations).
 fn human_grads(bcs: bool, kl: bool) -> (Vec<f64>, Vec<f64>) {
-    let c = LossConfig { bcs, kl, ..cfg() };
+    let c = {
+        let mut c = cfg();
+        c.algo.bcs = bcs;
+        c.algo.kl = kl;
+        c
+    };
     let (mut b, _) = batch_of(&rows(1.0, 1.0, 1.0, -1.0));
     b.human_translation = b.human_translation.set_requires_grad(true);
     let o = out();
@@ -548,39 +555,30 @@ fn switching_a_term_off_makes_its_gradient_exactly_zero() {
     assert!(m.iter().any(|x| *x != 0.0) && h.iter().any(|x| *x != 0.0));
     // Off also means the term is reported as 0.
     let (b, _) = batch_of(&rows(1.0, 1.0, 1.0, -1.0));
-    let l = hi_ppo_loss(
-        &out(),
-        &b,
-        &LossConfig {
-            bcs: false,
-            kl: false,
-            ..cfg()
-        },
-    );
+    let l = hi_ppo_loss(&out(), &b, &{
+        let mut c = cfg();
+        c.algo.bcs = false;
+        c.algo.kl = false;
+        c
+    });
     assert_eq!((val(&l.terms.bcs), val(&l.terms.kl)), (0.0, 0.0));
     // Entropy coefficient 0: the log-std gradient is PPO's alone.
     let o = out();
-    let l0 = hi_ppo_loss(
-        &o,
-        &b,
-        &LossConfig {
-            bcs: false,
-            kl: false,
-            entropy_coef: 0.0,
-            ..cfg()
-        },
-    );
+    let l0 = hi_ppo_loss(&o, &b, &{
+        let mut c = cfg();
+        c.algo.bcs = false;
+        c.algo.kl = false;
+        c.learner.entropy_coef = 0.0;
+        c
+    });
     let g0 = Tensor::run_backward(&[&l0.total], &[&o.log_std], false, false);
     let o2 = out();
-    let lp = hi_ppo_loss(
-        &o2,
-        &b,
-        &LossConfig {
-            bcs: false,
-            kl: false,
-            ..cfg()
-        },
-    );
+    let lp = hi_ppo_loss(&o2, &b, &{
+        let mut c = cfg();
+        c.algo.bcs = false;
+        c.algo.kl = false;
+        c
+    });
     let gp = Tensor::run_backward(&[&(-&lp.terms.ppo)], &[&o2.log_std], false, false);
     assert_eq!(vals(&g0[0]), vals(&gp[0]));
 }
@@ -598,9 +596,9 @@ fn samples_past_the_lag_limit_are_dropped_from_every_term() {
         &VALUE_AGENT[..3],
     );
     let want = val(&hi_ppo_loss(&o_ref, &b_ref, &c).total);
-    r[3].lag = c.max_policy_lag + 1;
+    r[3].lag = c.algo.max_policy_lag + 1;
     let (b, info) = batch_of(&r);
-    assert_eq!(info.lags[3], c.max_policy_lag + 1);
+    assert_eq!(info.lags[3], c.algo.max_policy_lag + 1);
     let o = out();
     let l = hi_ppo_loss(&o, &b, &c);
     assert_eq!(l.stats.dropped_lag, 1);
@@ -610,7 +608,7 @@ fn samples_past_the_lag_limit_are_dropped_from_every_term() {
         assert!(vals(&t.get(3)).iter().all(|x| *x == 0.0));
     }
     // A lag exactly at the limit is kept.
-    r[3].lag = c.max_policy_lag;
+    r[3].lag = c.algo.max_policy_lag;
     let (b, _) = batch_of(&r);
     assert_eq!(hi_ppo_loss(&out(), &b, &c).stats.dropped_lag, 0);
 }
@@ -619,14 +617,11 @@ fn samples_past_the_lag_limit_are_dropped_from_every_term() {
 fn per_off_ignores_importance_weights() {
     let mut r = rows(1.2, 0.9, 1.0, -1.0);
     let (b, _) = batch_of(&r);
-    let off = val(&hi_ppo_loss(
-        &out(),
-        &b,
-        &LossConfig {
-            per: false,
-            ..cfg()
-        },
-    )
+    let off = val(&hi_ppo_loss(&out(), &b, &{
+        let mut c = cfg();
+        c.algo.per = false;
+        c
+    })
     .total);
     for x in &mut r {
         x.is_weight = 1.0;
@@ -726,14 +721,11 @@ fn the_auxiliary_offset_term_matches_hand_computation() {
         out.axis_offset = Tensor::from_slice(&flat)
             .view([4, 2])
             .set_requires_grad(true);
-        let l = hi_ppo_loss(
-            &out,
-            &b,
-            &LossConfig {
-                aux_offset_coef: coef,
-                ..cfg()
-            },
-        );
+        let l = hi_ppo_loss(&out, &b, &{
+            let mut c = cfg();
+            c.learner.aux_offset_coef = coef;
+            c
+        });
         let g = Tensor::run_backward(&[&l.total], &[&out.axis_offset], false, false);
         (l.stats, vals(&g[0]))
     };
@@ -775,7 +767,7 @@ fn demonstration_rows_count_in_the_imitation_terms_only() {
     for k in [2, 3] {
         let mut d = r[k];
         d.demo = true;
-        d.lag = c.max_policy_lag + 1000;
+        d.lag = c.algo.max_policy_lag + 1000;
         d.ret = 50.0;
         d.behaviour_value = -50.0;
         with_demos.push(d);

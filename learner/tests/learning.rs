@@ -96,12 +96,13 @@ fn zero_obs(n: usize) -> Tensor {
 fn ppo_raises_the_return_of_a_continuous_and_discrete_task() {
     set_threads(1);
     let cfg = ModelConfig::tiny();
-    let loss = LossConfig {
-        bcs: false,
-        kl: false,
-        per: false,
-        entropy_coef: 0.0,
-        ..Default::default()
+    let loss = {
+        let mut c = LossConfig::default();
+        c.algo.bcs = false;
+        c.algo.kl = false;
+        c.algo.per = false;
+        c.learner.entropy_coef = 0.0;
+        c
     };
     let mut l = learner(loss, 3e-3, 1);
     let mut actor = Policy::new(&cfg, Device::Cpu, 0, 2).unwrap();
@@ -223,11 +224,12 @@ fn imitate(loss: LossConfig, updates: usize) -> (Eval, Learner) {
 
 #[test]
 fn behaviour_cloning_matches_the_expert() {
-    let loss = LossConfig {
-        bcs: true,
-        kl: false,
-        bcs_alpha: 1.0,
-        ..Default::default()
+    let loss = {
+        let mut c = LossConfig::default();
+        c.algo.bcs = true;
+        c.algo.kl = false;
+        c.learner.bcs_alpha = 1.0;
+        c
     };
     let (e, _) = imitate(loss, 800);
     eprintln!(
@@ -250,11 +252,12 @@ fn behaviour_cloning_matches_the_expert() {
 fn kl_imitation_pulls_towards_the_expert() {
     // With the KL term minimised (the stated intent of paper eq. 9, not its literal sign), the
     // policy converges on the expert: its mean on atanh(a*), its sigma on sigma_H.
-    let loss = LossConfig {
-        bcs: false,
-        kl: true,
-        kl_lambda: 1.0,
-        ..Default::default()
+    let loss = {
+        let mut c = LossConfig::default();
+        c.algo.bcs = false;
+        c.algo.kl = true;
+        c.learner.kl_lambda = 1.0;
+        c
     };
     let (e, l) = imitate(loss.clone(), 500);
     let log_std: Vec<f64> = {

@@ -60,10 +60,7 @@ fn chunk(k: u64, rng: &mut ChaCha8Rng) -> Box<Chunk> {
 #[test]
 fn trains_over_shared_memory_and_actors_receive_the_weights() {
     set_threads(1);
-    let run = RunConfig {
-        run_id: format!("lrn-tr-{}", std::process::id()),
-        ..Default::default()
-    };
+    let run = RunConfig::for_run(format!("lrn-tr-{}", std::process::id()));
     let d_guard = hippo_testkit::tempdir("learner-transport");
     let d = d_guard.path();
     let algo = AlgoConfig::default();

@@ -34,6 +34,14 @@ impl Default for RunConfig {
 }
 
 impl RunConfig {
+    /// The defaults with run id `run_id` (tools and tests that join one run).
+    pub fn for_run(run_id: impl Into<String>) -> RunConfig {
+        RunConfig {
+            run_id: run_id.into(),
+            ..Default::default()
+        }
+    }
+
     /// Checks the run id is usable as a resource-name prefix.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let ok = !self.run_id.is_empty()

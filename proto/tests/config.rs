@@ -116,10 +116,7 @@ fn out_of_range_values_are_refused() {
     ));
     AlgoConfig::plain_ppo().validate().unwrap();
     for id in ["", "a b", "dots.are.bad", &"x".repeat(33)] {
-        let r = RunConfig {
-            run_id: id.to_string(),
-            ..Default::default()
-        };
+        let r = RunConfig::for_run(id);
         assert!(
             matches!(
                 r.validate(),

@@ -4,7 +4,7 @@ use std::time::Duration;
 
 use hippo_proto::config::RunConfig;
 use hippo_proto::transport::{
-    self, PortOptions, Transport, TransportError, TransportMetrics, TransportOptions,
+    self, PortOptions, Publisher, Transport, TransportError, TransportMetrics, TransportOptions,
 };
 use hippo_proto::*;
 
@@ -13,10 +13,7 @@ fn run_id(tag: &str) -> String {
 }
 
 fn transport(run: &str, name: &str) -> Transport {
-    let run = RunConfig {
-        run_id: run.into(),
-        ..Default::default()
-    };
+    let run = RunConfig::for_run(run);
     Transport::new(
         &run,
         name,
@@ -122,7 +119,7 @@ fn send_without_subscriber_times_out_and_counts() {
             ..Default::default()
         };
         let mut publ = t
-            .publisher_with::<Chunk>(&transport::spec::TRANSITIONS, &opts)
+            .port::<Publisher<Chunk>>(&transport::spec::TRANSITIONS, &opts)
             .unwrap();
         let err = publ.send_with(|c| fill_chunk(c, 0)).unwrap_err();
         assert!(matches!(err, TransportError::SendTimeout { .. }), "{err}");
@@ -237,10 +234,7 @@ fn a_peer_of_another_protocol_version_is_refused_both_ways() {
     {
         let t = transport(&run, "v1");
         let _sub = t.subscriber::<Chunk>().unwrap();
-        let run_cfg = RunConfig {
-            run_id: run.clone(),
-            ..Default::default()
-        };
+        let run_cfg = RunConfig::for_run(run.clone());
         let alien = Transport::with_name_protocol(
             &run_cfg,
             "v999",

@@ -4,10 +4,16 @@
 //! over the sampling mass p = rho^alpha held in the tree.
 
 use hippo_proto::metrics::register;
+use prometheus::core::{Atomic, GenericCounterVec};
 use prometheus::{
     CounterVec, Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts,
     Registry,
 };
+
+/// Adds `n` to the counter of `family` labelled `label` (the families here have one label).
+pub(crate) fn add<P: Atomic>(family: &GenericCounterVec<P>, label: &str, n: P::T) {
+    family.with_label_values(&[label]).inc_by(n);
+}
 
 /// Every metric the server exports.
 pub struct Metrics {

@@ -25,7 +25,7 @@ use crate::actors::{ActorTracker, SeqVerdict};
 use crate::config::{ReplayConfig, ReplayConfigError};
 use crate::limiter::{LimiterState, RateLimiter};
 use crate::memory::{MemoryError, check_budget, mem_available_bytes};
-use crate::metrics::Metrics;
+use crate::metrics::{Metrics, add};
 use crate::normalize::ReturnScaler;
 use crate::pod::boxed_zeroed;
 use crate::snapshot::{self, SnapshotError, SnapshotReader, SnapshotState};
@@ -281,7 +281,7 @@ impl ReplayServer {
 
     fn reject(&self, inner: &mut Inner, cause: &str) {
         *inner.counts.rejected.entry(cause.to_string()).or_default() += 1;
-        self.metrics.rejected.with_label_values(&[cause]).inc();
+        add(&self.metrics.rejected, cause, 1);
     }
 
     /// Waits until `ready` holds, at most `timeout`.
@@ -295,7 +295,7 @@ impl ReplayServer {
         if ready(&g) {
             return (g, Waited::No);
         }
-        self.metrics.limiter_waits.with_label_values(&[side]).inc();
+        add(&self.metrics.limiter_waits, side, 1);
         let start = Instant::now();
         let deadline = start + timeout;
         let outcome = loop {
@@ -315,15 +315,13 @@ impl ReplayServer {
                 break Waited::Yes;
             }
         };
-        self.metrics
-            .limiter_wait_seconds
-            .with_label_values(&[side])
-            .inc_by(start.elapsed().as_secs_f64());
+        add(
+            &self.metrics.limiter_wait_seconds,
+            side,
+            start.elapsed().as_secs_f64(),
+        );
         if outcome == Waited::TimedOut {
-            self.metrics
-                .limiter_timeouts
-                .with_label_values(&[side])
-                .inc();
+            add(&self.metrics.limiter_timeouts, side, 1);
         }
         (g, outcome)
     }
@@ -400,10 +398,7 @@ impl ReplayServer {
         if self.lag_too_large(g.learner_version, h.policy_version) {
             g.counts.evicted_lag_at_insert += n as u64;
             g.counts.too_old_chunks += 1;
-            self.metrics
-                .evicted
-                .with_label_values(&["lag_at_insert"])
-                .inc_by(n as u64);
+            add(&self.metrics.evicted, "lag_at_insert", n as u64);
             return Ok(Inserted::TooOld { transitions: n });
         }
         let report = g.store.insert(&h, chunk.valid_steps(), &targets[..n], None);
@@ -434,14 +429,8 @@ impl ReplayServer {
         }
         self.metrics.inserted_chunks.inc();
         self.metrics.inserted_transitions.inc_by(n as u64);
-        self.metrics
-            .evicted
-            .with_label_values(&["fifo"])
-            .inc_by(report.fifo_evicted as u64);
-        self.metrics
-            .actor_chunks
-            .with_label_values(&[&h.actor_id.to_string()])
-            .inc();
+        add(&self.metrics.evicted, "fifo", report.fifo_evicted as u64);
+        add(&self.metrics.actor_chunks, &h.actor_id.to_string(), 1);
         self.refresh_gauges(inner);
         drop(g);
         self.cond.notify_all();
@@ -480,10 +469,7 @@ impl ReplayServer {
             inner.counts.evicted_lag += evicted as u64;
             inner.limit.size = inner.store.len();
             self.limiter.forgive_evicted(&mut inner.limit);
-            self.metrics
-                .evicted
-                .with_label_values(&["lag"])
-                .inc_by(evicted as u64);
+            add(&self.metrics.evicted, "lag", evicted as u64);
             self.refresh_gauges(inner);
         }
     }
@@ -491,10 +477,7 @@ impl ReplayServer {
     /// Writes and counts a `RateLimited` answer.
     fn rate_limited(&self, inner: &mut Inner, out: &mut SampledBatch) -> BatchStatus {
         inner.counts.batches_rate_limited += 1;
-        self.metrics
-            .batches
-            .with_label_values(&["rate_limited"])
-            .inc();
+        add(&self.metrics.batches, "rate_limited", 1);
         out.header.status = BatchStatus::RateLimited as u32;
         BatchStatus::RateLimited
     }
@@ -514,10 +497,7 @@ impl ReplayServer {
         if let Err(e) = req.validate() {
             self.reject(&mut g, e.cause());
             g.counts.batches_bad_request += 1;
-            self.metrics
-                .batches
-                .with_label_values(&["bad_request"])
-                .inc();
+            add(&self.metrics.batches, "bad_request", 1);
             out.header.status = BatchStatus::BadRequest as u32;
             out.header.replay_size = g.store.len() as u64;
             return BatchStatus::BadRequest;
@@ -556,7 +536,7 @@ impl ReplayServer {
         inner.counts.sampled_transitions += b as u64;
         inner.counts.batches_ok += 1;
         self.metrics.sampled_transitions.inc_by(b as u64);
-        self.metrics.batches.with_label_values(&["ok"]).inc();
+        add(&self.metrics.batches, "ok", 1);
         out.header.len = b as u32;
         drop(g);
         self.cond.notify_all();
@@ -580,14 +560,12 @@ impl ReplayServer {
         }
         g.counts.priority_updates_applied += report.applied as u64;
         g.counts.priority_updates_stale += report.stale as u64;
-        self.metrics
-            .priority_updates
-            .with_label_values(&["applied"])
-            .inc_by(report.applied as u64);
-        self.metrics
-            .priority_updates
-            .with_label_values(&["stale"])
-            .inc_by(report.stale as u64);
+        add(
+            &self.metrics.priority_updates,
+            "applied",
+            report.applied as u64,
+        );
+        add(&self.metrics.priority_updates, "stale", report.stale as u64);
         self.refresh_gauges(&g);
         Ok(report)
     }

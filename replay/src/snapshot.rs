@@ -115,62 +115,51 @@ pub fn write<'a>(
     n_records: u64,
     records: impl Iterator<Item = (&'a SlotMeta, &'a StepRecord)>,
 ) -> Result<u64, SnapshotError> {
-    let io = io_at(path);
     // Owner-only, a unique name, never through a planted link, removed on any failure, synced
     // and renamed into place (`private_file::write_atomic`).
-    hippo_proto::private_file::write_atomic(path, io, |file| {
-        write_into(file, path, state, n_records, records)
-    })
-}
-
-fn write_into<'a>(
-    file: &mut File,
-    path: &Path,
-    state: &SnapshotState,
-    n_records: u64,
-    records: impl Iterator<Item = (&'a SlotMeta, &'a StepRecord)>,
-) -> Result<u64, SnapshotError> {
-    let io = io_at(path);
-    let mut w = CrcWriter {
-        inner: BufWriter::with_capacity(1 << 20, &mut *file),
-        crc: crc32fast::Hasher::new(),
-        len: 0,
-    };
-    w.inner
-        .write_all(&[0u8; HEADER_BYTES as usize])
-        .map_err(io)?;
-    let json = serde_json::to_vec(state).map_err(|e| SnapshotError::Corrupt {
-        path: path.to_path_buf(),
-        what: format!("state: {e}"),
-    })?;
-    w.put(&(json.len() as u64).to_le_bytes()).map_err(io)?;
-    w.put(&json).map_err(io)?;
-    w.put(&n_records.to_le_bytes()).map_err(io)?;
-    let mut written = 0u64;
-    let mut buf = vec![0u8; RECORD_BYTES];
-    for (meta, step) in records {
-        encode_record(meta, step, &mut buf);
-        w.put(&buf).map_err(io)?;
-        written += 1;
-    }
-    if written != n_records {
-        return Err(SnapshotError::Corrupt {
+    hippo_proto::private_file::write_atomic(path, io_at(path), |file| {
+        let io = io_at(path);
+        let mut w = CrcWriter {
+            inner: BufWriter::with_capacity(1 << 20, &mut *file),
+            crc: crc32fast::Hasher::new(),
+            len: 0,
+        };
+        w.inner
+            .write_all(&[0u8; HEADER_BYTES as usize])
+            .map_err(io)?;
+        let json = serde_json::to_vec(state).map_err(|e| SnapshotError::Corrupt {
             path: path.to_path_buf(),
-            what: format!("writer produced {written} records, announced {n_records}"),
-        });
-    }
-    let (crc, len) = (w.crc.finalize(), w.len);
-    let file = w.inner.into_inner().map_err(|e| io(e.into_error()))?;
-    let mut header = Vec::with_capacity(HEADER_BYTES as usize);
-    header.extend_from_slice(&MAGIC);
-    header.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-    header.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
-    header.extend_from_slice(&len.to_le_bytes());
-    header.extend_from_slice(&crc.to_le_bytes());
-    header.extend_from_slice(&0u32.to_le_bytes());
-    file.seek(SeekFrom::Start(0)).map_err(io)?;
-    file.write_all(&header).map_err(io)?;
-    Ok(HEADER_BYTES + len)
+            what: format!("state: {e}"),
+        })?;
+        w.put(&(json.len() as u64).to_le_bytes()).map_err(io)?;
+        w.put(&json).map_err(io)?;
+        w.put(&n_records.to_le_bytes()).map_err(io)?;
+        let mut written = 0u64;
+        let mut buf = vec![0u8; RECORD_BYTES];
+        for (meta, step) in records {
+            encode_record(meta, step, &mut buf);
+            w.put(&buf).map_err(io)?;
+            written += 1;
+        }
+        if written != n_records {
+            return Err(SnapshotError::Corrupt {
+                path: path.to_path_buf(),
+                what: format!("writer produced {written} records, announced {n_records}"),
+            });
+        }
+        let (crc, len) = (w.crc.finalize(), w.len);
+        let file = w.inner.into_inner().map_err(|e| io(e.into_error()))?;
+        let mut header = Vec::with_capacity(HEADER_BYTES as usize);
+        header.extend_from_slice(&MAGIC);
+        header.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        header.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
+        header.extend_from_slice(&len.to_le_bytes());
+        header.extend_from_slice(&crc.to_le_bytes());
+        header.extend_from_slice(&0u32.to_le_bytes());
+        file.seek(SeekFrom::Start(0)).map_err(io)?;
+        file.write_all(&header).map_err(io)?;
+        Ok(HEADER_BYTES + len)
+    })
 }
 
 struct CrcWriter<W: Write> {

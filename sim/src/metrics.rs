@@ -216,6 +216,54 @@ pub struct EpisodeMetrics {
     pub length_steps: u32,
 }
 
+/// Whole-episode figures averaged over episodes (0 when there are none): an evaluation's
+/// summary, as `hippo-actor --eval` writes it and the launcher reads it.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MetricsSummary {
+    pub episodes: u32,
+    /// Episodes that reached the cecum.
+    pub successes: u32,
+    /// successes / episodes.
+    pub success_rate: f64,
+    /// Mean largest arc-length fraction reached, in [0, 1].
+    pub mean_progress: f64,
+    /// Mean whole-episode ATE, mm.
+    pub mean_ate_mm: f64,
+    /// Mean security coefficient S.
+    pub mean_security: f64,
+    /// Mean jerk index, mm/s^3.
+    pub mean_jerk_mm_s3: f64,
+    /// Contact onsets summed over the episodes.
+    pub collisions: u64,
+    /// Mean episode length, steps.
+    pub mean_length_steps: f64,
+}
+
+impl MetricsSummary {
+    pub fn of<'a>(episodes: impl IntoIterator<Item = &'a EpisodeMetrics>) -> MetricsSummary {
+        let episodes: Vec<&EpisodeMetrics> = episodes.into_iter().collect();
+        let n = episodes.len();
+        if n == 0 {
+            return MetricsSummary::default();
+        }
+        let mean = |f: &dyn Fn(&EpisodeMetrics) -> f64| {
+            episodes.iter().map(|m| f(m)).sum::<f64>() / n as f64
+        };
+        let successes = episodes.iter().filter(|m| m.success).count() as u32;
+        MetricsSummary {
+            episodes: n as u32,
+            successes,
+            success_rate: successes as f64 / n as f64,
+            mean_progress: mean(&|m| m.progress),
+            mean_ate_mm: mean(&|m| m.total.ate_m * 1e3),
+            mean_security: mean(&|m| m.total.security),
+            mean_jerk_mm_s3: mean(&|m| m.total.jerk_m_per_s3 * 1e3),
+            collisions: episodes.iter().map(|m| m.total.collisions as u64).sum(),
+            mean_length_steps: mean(&|m| m.length_steps as f64),
+        }
+    }
+}
+
 /// Accumulates an episode step by step without allocating.
 #[derive(Clone, Debug)]
 pub struct MetricsAccumulator {

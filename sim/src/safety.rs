@@ -176,55 +176,46 @@ impl SafetyOverride {
         camera_rot: &UnitQuaternion<f64>,
         in_safe_zone: bool,
     ) -> (Action, SafetyMode) {
-        let result = self.decide(action, visible, tip, camera_rot, in_safe_zone);
-        self.record(tip);
-        result
-    }
-
-    fn decide(
-        &mut self,
-        action: &Action,
-        visible: bool,
-        tip: &Point3<f64>,
-        camera_rot: &UnitQuaternion<f64>,
-        in_safe_zone: bool,
-    ) -> (Action, SafetyMode) {
-        if !self.cfg.enabled || visible {
-            self.lost_steps = 0;
-            self.cursor = None;
-            return (*action, SafetyMode::Normal);
-        }
-        self.lost_steps = self.lost_steps.saturating_add(1);
-        let frozen = Action {
-            translation: [0.0; 3],
-            bend: action.bend,
-        };
-        if self.lost_steps < self.timeout_steps {
-            let partial = Action {
-                translation: self.cfg.freeze.apply(action.translation),
+        let result = 'decide: {
+            if !self.cfg.enabled || visible {
+                self.lost_steps = 0;
+                self.cursor = None;
+                break 'decide (*action, SafetyMode::Normal);
+            }
+            self.lost_steps = self.lost_steps.saturating_add(1);
+            let frozen = Action {
+                translation: [0.0; 3],
                 bend: action.bend,
             };
-            return (partial, SafetyMode::Frozen);
-        }
-        if self.cursor.is_none() {
-            self.snapshot_path();
-        }
-        if in_safe_zone {
-            return (frozen, SafetyMode::Hold);
-        }
-        let Some(delta) = self.retract_delta(tip) else {
-            return (frozen, SafetyMode::Hold);
+            if self.lost_steps < self.timeout_steps {
+                let partial = Action {
+                    translation: self.cfg.freeze.apply(action.translation),
+                    bend: action.bend,
+                };
+                break 'decide (partial, SafetyMode::Frozen);
+            }
+            if self.cursor.is_none() {
+                self.snapshot_path();
+            }
+            if in_safe_zone {
+                break 'decide (frozen, SafetyMode::Hold);
+            }
+            let Some(delta) = self.retract_delta(tip) else {
+                break 'decide (frozen, SafetyMode::Hold);
+            };
+            if action.is_bend() {
+                // The bend is kept and locks the translation (mode exclusivity).
+                break 'decide (frozen, SafetyMode::Retracting);
+            }
+            let v = camera_rot.inverse() * (delta / self.step_length_m);
+            let executed = Action {
+                translation: [v.x as f32, v.y as f32, v.z as f32],
+                bend: action.bend,
+            };
+            (executed, SafetyMode::Retracting)
         };
-        if action.is_bend() {
-            // The bend is kept and locks the translation (mode exclusivity).
-            return (frozen, SafetyMode::Retracting);
-        }
-        let v = camera_rot.inverse() * (delta / self.step_length_m);
-        let executed = Action {
-            translation: [v.x as f32, v.y as f32, v.z as f32],
-            bend: action.bend,
-        };
-        (executed, SafetyMode::Retracting)
+        self.record(tip);
+        result
     }
 
     /// The world displacement of this retraction step, or `None` when the path is used up.

@@ -49,10 +49,7 @@ fn collect(dir: &Path, prefix: &str, found: &mut Vec<PathBuf>, depth: usize) {
 /// Removes what dead processes of run `run_id` left (a temporary node cleans up dead nodes);
 /// returns how many dead nodes were cleaned.
 pub fn cleanup_dead(run_id: &str) -> Result<u64, TransportError> {
-    let run = RunConfig {
-        run_id: run_id.to_string(),
-        ..Default::default()
-    };
+    let run = RunConfig::for_run(run_id);
     let metrics = super::TransportMetrics::unregistered()
         .map_err(|e| TransportError::ice("metrics", "cleanup", e))?;
     let t = Transport::new(&run, "cleanup", Default::default(), metrics)?;
@@ -63,10 +60,7 @@ pub fn cleanup_dead(run_id: &str) -> Result<u64, TransportError> {
 /// this one cannot check (iceoryx2's `Inaccessible`). Another launch on the same run id would
 /// exchange chunks and weights with them.
 pub fn live_nodes(run_id: &str) -> Result<usize, TransportError> {
-    let run = RunConfig {
-        run_id: run_id.to_string(),
-        ..Default::default()
-    };
+    let run = RunConfig::for_run(run_id);
     let config = naming::iceoryx_config(&run)?;
     let mut alive = 0;
     iceoryx2::node::Node::<super::Ipc>::list(&config, |state| {

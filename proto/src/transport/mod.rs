@@ -26,6 +26,7 @@
 
 mod backoff;
 mod context;
+mod endpoint;
 mod error;
 mod fair;
 mod leftovers;
@@ -41,6 +42,7 @@ mod wait;
 mod weights;
 
 pub use context::Transport;
+pub use endpoint::Port;
 pub use error::TransportError;
 pub use leftovers::{ALWAYS_KEPT_SUFFIX, cleanup_dead, leftovers, live_nodes};
 pub use message::{Message, Pod, boxed_zeroed};

@@ -108,19 +108,13 @@ mod tests {
     #[test]
     fn bad_run_ids_are_refused() {
         for id in ["", "has.dot", "has/slash", "x".repeat(33).as_str()] {
-            let run = RunConfig {
-                run_id: id.to_string(),
-                ..Default::default()
-            };
+            let run = RunConfig::for_run(id);
             assert!(
                 matches!(iceoryx_config(&run), Err(TransportError::BadRunId { .. })),
                 "{id:?}"
             );
         }
-        let ok = RunConfig {
-            run_id: "test-1_a".into(),
-            ..Default::default()
-        };
+        let ok = RunConfig::for_run("test-1_a");
         assert!(iceoryx_config(&ok).is_ok());
     }
 }

@@ -1,8 +1,6 @@
 //! Typed publisher: writes messages in place into shared memory, with back-pressure that gives
 //! up at a deadline and the start-up trap handled (`Ok(0)` means "not delivered": retry).
 
-use std::marker::PhantomData;
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::notifier::Notifier;
@@ -10,10 +8,9 @@ use iceoryx2::port::{BackpressureAction, BackpressureInfo, SendError};
 use iceoryx2::prelude::BackpressureStrategy;
 use prometheus::IntCounter;
 
-use super::context::{Inner, Maintenance};
+use super::endpoint::{Endpoint, Port, Side, Spec};
 use super::message::Message;
-use super::service::{Opened, open_typed};
-use super::spec::ServiceSpec;
+use super::service::open_typed;
 use super::{Ipc, Transport, TransportError, backoff};
 
 /// Per-port settings that differ from the transport's defaults.
@@ -30,45 +27,21 @@ pub struct Publisher<T: Message> {
     // Ports first: they must be dropped before the services they came from.
     port: iceoryx2::port::publisher::Publisher<Ipc, T, ()>,
     notifier: Notifier<Ipc>,
-    opened: Opened<T, ()>,
-    inner: Arc<Inner>,
+    end: Endpoint<T, ()>,
     deadline: Duration,
-    maintenance: Maintenance,
-    sent: IntCounter,
     retries: IntCounter,
-    spec: &'static ServiceSpec,
-    _t: PhantomData<T>,
+    spec: Spec,
 }
 
-impl Transport {
-    /// A publisher of `T` on its home service ([`Message::SERVICE`]).
-    pub fn publisher<T: Message>(&self) -> Result<Publisher<T>, TransportError> {
-        Publisher::create(self, T::SERVICE, &PortOptions::default())
-    }
-
-    /// A publisher of `T` on `spec` with per-port options.
-    pub fn publisher_with<T: Message>(
-        &self,
-        spec: &'static ServiceSpec,
-        options: &PortOptions,
-    ) -> Result<Publisher<T>, TransportError> {
-        Publisher::create(self, spec, options)
-    }
-}
-
-impl<T: Message> Publisher<T> {
-    fn create(
-        t: &Transport,
-        spec: &'static ServiceSpec,
-        options: &PortOptions,
-    ) -> Result<Self, TransportError> {
-        let inner = t.inner.clone();
-        let opened = open_typed::<T>(&inner, spec)?;
+impl<T: Message> Port for Publisher<T> {
+    fn open(t: &Transport, spec: Spec, options: &PortOptions) -> Result<Self, TransportError> {
+        let end = Endpoint::open(t, spec, Side::Send, open_typed::<T>)?;
         let deadline = options
             .send_deadline
-            .unwrap_or(inner.options.send_deadline());
-        let handler_inner = inner.clone();
-        let port = opened
+            .unwrap_or(end.inner.options.send_deadline());
+        let handler_inner = end.inner.clone();
+        let port = end
+            .opened
             .data
             .publisher_builder()
             .max_loaned_samples(spec.publisher_max_loaned)
@@ -84,28 +57,24 @@ impl<T: Message> Publisher<T> {
                 }
             })
             .create()
-            .map_err(|e| TransportError::ice("publisher create", &opened.name, e))?;
-        let notifier = opened.notifier()?;
-        let maintenance = Maintenance::new(spec, &inner);
-        let sent = inner.metrics.sent(spec.base);
-        let retries = inner.metrics.retries(spec.base);
+            .map_err(|e| TransportError::ice("publisher create", end.name(), e))?;
+        let notifier = end.opened.notifier()?;
+        let retries = end.inner.metrics.retries(spec.base);
         Ok(Publisher {
             port,
             notifier,
-            opened,
-            inner,
+            end,
             deadline,
-            maintenance,
-            sent,
             retries,
             spec,
-            _t: PhantomData,
         })
     }
+}
 
+impl<T: Message> Publisher<T> {
     /// The full service name (`hippo/v1/transitions`).
     pub fn service_name(&self) -> &str {
-        &self.opened.name
+        self.end.name()
     }
 
     /// Loans a message slot, lets `fill` write it in place, and sends it; returns the number
@@ -122,7 +91,7 @@ impl<T: Message> Publisher<T> {
     /// counted), [`TransportError::TerminationRequested`], or an iceoryx2 failure. The deadline
     /// applies to waiting for a connection and, separately, to each full subscriber queue.
     pub fn send_with(&mut self, mut fill: impl FnMut(&mut T)) -> Result<usize, TransportError> {
-        self.maintenance.tick(&self.inner);
+        self.end.tick();
         // The clock is read only once a send has to wait: the fast path stays clock-free.
         let mut waiting_since: Option<Instant> = None;
         let mut retry = 0u64;
@@ -130,7 +99,7 @@ impl<T: Message> Publisher<T> {
             let mut sample = self
                 .port
                 .loan_uninit()
-                .map_err(|e| TransportError::ice("loan", &self.opened.name, e))?;
+                .map_err(|e| TransportError::ice("loan", self.end.name(), e))?;
             // SAFETY: `T: Pod`, so every bit pattern is a valid `T`, and the slot holds bytes
             // that were zero-filled by the OS or written as a `T` before (see `Pod`).
             let payload: &mut T = unsafe { &mut *sample.payload_mut().as_mut_ptr() };
@@ -140,7 +109,7 @@ impl<T: Message> Publisher<T> {
             match sample.send() {
                 Ok(n) if n > 0 => {
                     self.notify();
-                    self.sent.inc();
+                    self.end.counted.inc();
                     return Ok(n);
                 }
                 Ok(_) => {
@@ -148,7 +117,7 @@ impl<T: Message> Publisher<T> {
                     // all). Wake it up so it connects, then retry with the same content.
                     self.notify();
                     self.retries.inc();
-                    if self.inner.termination_requested() {
+                    if self.end.termination_requested() {
                         return Err(TransportError::TerminationRequested);
                     }
                     let since = *waiting_since.get_or_insert_with(Instant::now);
@@ -157,19 +126,19 @@ impl<T: Message> Publisher<T> {
                     }
                     if retry % 256 == 255 {
                         // A consumer that died leaves a connection behind; clean it up.
-                        self.maintenance.run(&self.inner);
+                        self.end.run_maintenance();
                     }
                     backoff::pause(retry);
                     retry += 1;
                 }
                 Err(SendError::UnableToDeliver) => {
-                    if self.inner.termination_requested() {
+                    if self.end.termination_requested() {
                         return Err(TransportError::TerminationRequested);
                     }
                     let waited = waiting_since.map_or(self.deadline, |s| s.elapsed());
                     return Err(self.timed_out(waited.max(self.deadline), "backpressure"));
                 }
-                Err(e) => return Err(TransportError::ice("send", &self.opened.name, e)),
+                Err(e) => return Err(TransportError::ice("send", self.end.name(), e)),
             }
         }
     }
@@ -187,20 +156,20 @@ impl<T: Message> Publisher<T> {
     fn notify(&self) {
         // A failed wake-up only delays the subscriber until its next timed wake-up.
         if let Err(e) = self.notifier.notify() {
-            tracing::debug!("notify on {} failed: {e:?}", self.opened.name);
+            tracing::debug!("notify on {} failed: {e:?}", self.end.name());
         }
     }
 
     fn timed_out(&mut self, waited: Duration, why: &'static str) -> TransportError {
-        self.inner.metrics.timeout(self.spec.base, why);
+        self.end.inner.metrics.timeout(self.spec.base, why);
         // The usual cause is a dead consumer: remove it now so the next send sees the truth.
-        self.maintenance.run(&self.inner);
+        self.end.run_maintenance();
         tracing::debug!(
             "send on {} timed out after {waited:?} ({why})",
-            self.opened.name
+            self.end.name()
         );
         TransportError::SendTimeout {
-            service: self.opened.name.clone(),
+            service: self.end.name().to_string(),
             waited,
             why: if why == "no_subscriber" {
                 "no subscriber took it"

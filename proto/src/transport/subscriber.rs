@@ -3,20 +3,17 @@
 //! publishers (see [`super::fair`]).
 
 use std::ops::Deref;
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use iceoryx2::port::ReceiveError;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::sample::Sample;
-use prometheus::IntCounter;
 
-use super::context::{Inner, Maintenance};
+use super::endpoint::{Endpoint, Port, Side, Spec};
 use super::fair::FairQueue;
 use super::message::Message;
 use super::publisher::PortOptions;
-use super::service::{Opened, open_typed};
-use super::spec::ServiceSpec;
+use super::service::open_typed;
 use super::wait::Waitable;
 use super::{Ipc, Transport, TransportError};
 
@@ -31,18 +28,15 @@ const HARD_SPIN: Duration = Duration::from_micros(5);
 pub struct Subscriber<T: Message> {
     port: iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>,
     listener: Listener<Ipc>,
-    opened: Opened<T, ()>,
-    inner: Arc<Inner>,
-    maintenance: Maintenance,
-    delivered: IntCounter,
+    end: Endpoint<T, ()>,
     spin: Duration,
-    spec: &'static ServiceSpec,
+    spec: Spec,
     /// Validated messages taken from the connections, handed out by publisher in turn.
     staged: FairQueue<Received<T>>,
 }
 
 /// A received, validated message, still in shared memory (zero-copy). Dropping it returns the
-/// slot; hold at most [`ServiceSpec::subscriber_max_borrowed`] at once.
+/// slot; hold at most [`ServiceSpec::subscriber_max_borrowed`](super::ServiceSpec::subscriber_max_borrowed) at once.
 pub struct Received<T: Message> {
     sample: Sample<Ipc, T, ()>,
 }
@@ -61,51 +55,29 @@ impl<T: Message> Deref for Received<T> {
     }
 }
 
-impl Transport {
-    /// A subscriber of `T` on its home service ([`Message::SERVICE`]).
-    pub fn subscriber<T: Message>(&self) -> Result<Subscriber<T>, TransportError> {
-        Subscriber::create(self, T::SERVICE, &PortOptions::default())
-    }
-
-    /// A subscriber of `T` on `spec` with per-port options.
-    pub fn subscriber_with<T: Message>(
-        &self,
-        spec: &'static ServiceSpec,
-        options: &PortOptions,
-    ) -> Result<Subscriber<T>, TransportError> {
-        Subscriber::create(self, spec, options)
-    }
-}
-
-impl<T: Message> Subscriber<T> {
-    fn create(
-        t: &Transport,
-        spec: &'static ServiceSpec,
-        options: &PortOptions,
-    ) -> Result<Self, TransportError> {
-        let inner = t.inner.clone();
-        let opened = open_typed::<T>(&inner, spec)?;
-        let port = opened.subscriber(spec)?;
-        let listener = opened.listener()?;
-        let maintenance = Maintenance::new(spec, &inner);
-        let delivered = inner.metrics.delivered(spec.base);
-        let spin = options.receive_spin.unwrap_or(inner.options.receive_spin());
+impl<T: Message> Port for Subscriber<T> {
+    fn open(t: &Transport, spec: Spec, options: &PortOptions) -> Result<Self, TransportError> {
+        let end = Endpoint::open(t, spec, Side::Receive, open_typed::<T>)?;
+        let port = end.opened.subscriber(spec)?;
+        let listener = end.opened.listener()?;
+        let spin = options
+            .receive_spin
+            .unwrap_or(end.inner.options.receive_spin());
         Ok(Subscriber {
             port,
             listener,
-            opened,
-            inner,
-            maintenance,
-            delivered,
+            end,
             spin,
             spec,
             staged: FairQueue::default(),
         })
     }
+}
 
+impl<T: Message> Subscriber<T> {
     /// The full service name (`hippo/v1/transitions`).
     pub fn service_name(&self) -> &str {
-        &self.opened.name
+        self.end.name()
     }
 
     /// The next message if one is queued, publishers served in turn (the one served least
@@ -113,7 +85,7 @@ impl<T: Message> Subscriber<T> {
     /// in `hippo_rejected_total{service, cause}` and reported as [`TransportError::Rejected`]
     /// (not fatal: call again; messages already staged stay staged).
     pub fn try_receive(&mut self) -> Result<Option<Received<T>>, TransportError> {
-        self.maintenance.tick(&self.inner);
+        self.end.tick();
         // Stage what the connections hold now. iceoryx2 lends at most `subscriber_max_borrowed`
         // messages per connection (staged ones count), then skips that connection, and answers
         // `ExceedsMaxBorrows` once every connection with data is at its limit.
@@ -125,9 +97,9 @@ impl<T: Message> Subscriber<T> {
                         self.staged.push(r.origin(), r);
                     }
                     Err(cause) => {
-                        self.inner.metrics.reject(self.spec.base, cause.cause());
+                        self.end.inner.metrics.reject(self.spec.base, cause.cause());
                         return Err(TransportError::Rejected {
-                            service: self.opened.name.clone(),
+                            service: self.end.name().to_string(),
                             cause,
                         });
                     }
@@ -137,13 +109,13 @@ impl<T: Message> Subscriber<T> {
                     if !self.staged.is_empty() {
                         break;
                     }
-                    return Err(TransportError::ice("receive", &self.opened.name, e));
+                    return Err(TransportError::ice("receive", self.end.name(), e));
                 }
             }
         }
         let next = self.staged.pop();
         if next.is_some() {
-            self.delivered.inc();
+            self.end.counted.inc();
         }
         Ok(next)
     }
@@ -163,10 +135,10 @@ impl<T: Message> Subscriber<T> {
             return Ok(Some(msg));
         }
         loop {
-            if self.inner.termination_requested() {
+            if self.end.termination_requested() {
                 return Err(TransportError::TerminationRequested);
             }
-            self.maintenance.run_if_due(&self.inner);
+            self.end.run_if_due();
             let now = Instant::now();
             let left = match deadline {
                 Some(d) if d <= now => return Ok(None),
@@ -217,7 +189,7 @@ impl<T: Message> Subscriber<T> {
             Ok(_) => Ok(()),
             Err(e) => {
                 // An interrupted wait (a signal) is a wake-up like any other.
-                tracing::trace!("listener wait on {}: {e:?}", self.opened.name);
+                tracing::trace!("listener wait on {}: {e:?}", self.end.name());
                 Ok(())
             }
         }

@@ -16,10 +16,9 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::AllocationStrategy;
 use iceoryx2::sample::Sample;
-use prometheus::IntCounter;
 
-use super::context::{Inner, Maintenance};
-use super::service::{Opened, open_weights};
+use super::endpoint::{Endpoint, Side};
+use super::service::open_weights;
 use super::spec::{self, ServiceSpec};
 use super::subscriber::WAIT_SLICE;
 use super::wait::Waitable;
@@ -40,20 +39,14 @@ pub struct WeightsPublisher {
     refresher: Option<(Arc<AtomicBool>, JoinHandle<()>)>,
     port: Arc<WeightsPort>,
     notifier: Notifier<Ipc>,
-    opened: Opened<[u8], WeightsHeader>,
-    inner: Arc<Inner>,
-    maintenance: Maintenance,
-    sent: IntCounter,
+    end: Endpoint<[u8], WeightsHeader>,
 }
 
 /// Receives weights (an actor).
 pub struct WeightsSubscriber {
     port: iceoryx2::port::subscriber::Subscriber<Ipc, [u8], WeightsHeader>,
     listener: Listener<Ipc>,
-    opened: Opened<[u8], WeightsHeader>,
-    inner: Arc<Inner>,
-    maintenance: Maintenance,
-    delivered: IntCounter,
+    end: Endpoint<[u8], WeightsHeader>,
     last_version: Option<u64>,
 }
 
@@ -96,18 +89,18 @@ impl WeightsPublisher {
         spec: &'static ServiceSpec,
         initial_max_len: usize,
     ) -> Result<Self, TransportError> {
-        let inner = t.inner.clone();
-        let opened = open_weights(&inner, spec)?;
-        let port = opened
+        let end = Endpoint::open(t, spec, Side::Send, open_weights)?;
+        let port = end
+            .opened
             .data
             .publisher_builder()
             .initial_max_slice_len(initial_max_len.max(1))
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .max_loaned_samples(spec.publisher_max_loaned)
             .create()
-            .map_err(|e| TransportError::ice("publisher create", &opened.name, e))?;
+            .map_err(|e| TransportError::ice("publisher create", end.name(), e))?;
         let port = Arc::new(port);
-        let notifier = opened.notifier()?;
+        let notifier = end.opened.notifier()?;
         let stop = Arc::new(AtomicBool::new(false));
         let refresher = {
             let (stop, port) = (stop.clone(), port.clone());
@@ -121,18 +114,13 @@ impl WeightsPublisher {
                         std::thread::sleep(REFRESH_EVERY);
                     }
                 })
-                .map_err(|e| TransportError::ice("thread spawn", &opened.name, e))?
+                .map_err(|e| TransportError::ice("thread spawn", end.name(), e))?
         };
-        let maintenance = Maintenance::new(spec, &inner);
-        let sent = inner.metrics.sent(spec.base);
         Ok(WeightsPublisher {
             refresher: Some((stop, refresher)),
             port,
             notifier,
-            opened,
-            inner,
-            maintenance,
-            sent,
+            end,
         })
     }
 
@@ -177,16 +165,16 @@ impl WeightsPublisher {
     ) -> Result<usize, TransportError> {
         if len > MAX_WEIGHTS_BYTES {
             return Err(TransportError::TooLarge {
-                service: self.opened.name.clone(),
+                service: self.end.name().to_string(),
                 len,
                 max: MAX_WEIGHTS_BYTES,
             });
         }
-        self.maintenance.run_if_due(&self.inner);
+        self.end.run_if_due();
         let mut sample = self
             .port
             .loan_slice_uninit(len)
-            .map_err(|e| TransportError::ice("loan", &self.opened.name, e))?;
+            .map_err(|e| TransportError::ice("loan", self.end.name(), e))?;
         let bytes: &mut [u8] = {
             let raw = sample.payload_mut();
             // SAFETY: u8 has no invalid bit patterns and the shared memory is initialized (zero
@@ -199,11 +187,11 @@ impl WeightsPublisher {
         let sample = unsafe { sample.assume_init() };
         let n = sample
             .send()
-            .map_err(|e| TransportError::ice("send", &self.opened.name, e))?;
+            .map_err(|e| TransportError::ice("send", self.end.name(), e))?;
         if let Err(e) = self.notifier.notify() {
             tracing::debug!("weights notify: {e:?}");
         }
-        self.sent.inc();
+        self.end.counted.inc();
         Ok(n)
     }
 }
@@ -219,25 +207,20 @@ impl Drop for WeightsPublisher {
 
 impl WeightsSubscriber {
     fn create(t: &Transport, spec: &'static ServiceSpec) -> Result<Self, TransportError> {
-        let inner = t.inner.clone();
-        let opened = open_weights(&inner, spec)?;
+        let end = Endpoint::open(t, spec, Side::Receive, open_weights)?;
         // The slice service's builder is another type than the typed one (`Opened::subscriber`).
-        let port = opened
+        let port = end
+            .opened
             .data
             .subscriber_builder()
             .buffer_size(spec.subscriber_buffer)
             .create()
-            .map_err(|e| TransportError::ice("subscriber create", &opened.name, e))?;
-        let listener = opened.listener()?;
-        let maintenance = Maintenance::new(spec, &inner);
-        let delivered = inner.metrics.delivered(spec.base);
+            .map_err(|e| TransportError::ice("subscriber create", end.name(), e))?;
+        let listener = end.opened.listener()?;
         Ok(WeightsSubscriber {
             port,
             listener,
-            opened,
-            inner,
-            maintenance,
-            delivered,
+            end,
             last_version: None,
         })
     }
@@ -252,7 +235,7 @@ impl WeightsSubscriber {
     /// ones are counted and skipped; if nothing valid came but something was refused, the
     /// refusal is returned as [`TransportError::Rejected`].
     pub fn try_latest(&mut self) -> Result<Option<Weights>, TransportError> {
-        self.maintenance.run_if_due(&self.inner);
+        self.end.run_if_due();
         let mut newest: Option<Weights> = None;
         let mut refused: Option<WireError> = None;
         loop {
@@ -264,10 +247,10 @@ impl WeightsSubscriber {
                 // waits in the queue for the next call: never an error (an actor died of it
                 // twice in four 15-minute runs).
                 Err(ReceiveError::ExceedsMaxBorrows) => {
-                    self.inner.metrics.receive_deferred(spec::WEIGHTS.base);
+                    self.end.inner.metrics.receive_deferred(spec::WEIGHTS.base);
                     break;
                 }
-                Err(e) => return Err(TransportError::ice("receive", &self.opened.name, e)),
+                Err(e) => return Err(TransportError::ice("receive", self.end.name(), e)),
             };
             let header = *sample.user_header();
             let check = if header.len as usize > MAX_WEIGHTS_BYTES {
@@ -285,20 +268,23 @@ impl WeightsSubscriber {
                 }
                 Ok(()) => {}
                 Err(cause) => {
-                    self.inner.metrics.reject(spec::WEIGHTS.base, cause.cause());
-                    tracing::warn!("refused weights on {}: {cause}", self.opened.name);
+                    self.end
+                        .inner
+                        .metrics
+                        .reject(spec::WEIGHTS.base, cause.cause());
+                    tracing::warn!("refused weights on {}: {cause}", self.end.name());
                     refused = Some(cause);
                 }
             }
         }
         match (newest, refused) {
             (Some(w), _) => {
-                self.delivered.inc();
+                self.end.counted.inc();
                 self.last_version = Some(w.version());
                 Ok(Some(w))
             }
             (None, Some(cause)) => Err(TransportError::Rejected {
-                service: self.opened.name.clone(),
+                service: self.end.name().to_string(),
                 cause,
             }),
             (None, None) => Ok(None),
@@ -312,7 +298,7 @@ impl WeightsSubscriber {
             if let Some(w) = self.try_latest()? {
                 return Ok(Some(w));
             }
-            if self.inner.termination_requested() {
+            if self.end.termination_requested() {
                 return Err(TransportError::TerminationRequested);
             }
             let now = Instant::now();

@@ -168,89 +168,50 @@ fn layout(rng: &mut ChaCha8Rng, complexity: Complexity) -> [Vec<Piece>; 6] {
     let half = |a: Vector3<f64>, b: Vector3<f64>| (a.normalize() + b.normalize()).normalize();
     let r_tight = if complex { 0.03 } else { 0.05 };
 
+    let turn = |heading: Vector3<f64>, radius_m: f64| Piece::TurnTo { heading, radius_m };
+    // An extra twist in the sigmoid and wiggles along the long segments, on the complex colon.
+    let wiggles = |rng: &mut ChaCha8Rng,
+                   h: Vector3<f64>,
+                   amplitude_rad: std::ops::Range<f64>,
+                   radius_m: f64,
+                   out: &mut Vec<Piece>| {
+        if complex {
+            let a = rng.random_range(amplitude_rad);
+            wiggle(rng, h, a, radius_m, out);
+        }
+    };
+
     let rectum = vec![
         Piece::Straight(0.02),
-        Piece::TurnTo {
-            heading: Vector3::new(0.0, -0.35, 1.0),
-            radius_m: 0.08,
-        },
+        turn(Vector3::new(0.0, -0.35, 1.0), 0.08),
         Piece::Fill(1.0),
-        Piece::TurnTo {
-            heading: up,
-            radius_m: 0.08,
-        },
+        turn(up, 0.08),
     ];
     let mut sigmoid = vec![
-        Piece::TurnTo {
-            heading: sig_a,
-            radius_m: r_tight + 0.01,
-        },
+        turn(sig_a, r_tight + 0.01),
         Piece::Straight(0.03),
-        Piece::TurnTo {
-            heading: sig_b,
-            radius_m: r_tight,
-        },
+        turn(sig_b, r_tight),
         Piece::Fill(1.0),
-        Piece::TurnTo {
-            heading: sig_c,
-            radius_m: r_tight,
-        },
+        turn(sig_c, r_tight),
     ];
     let mut descending = Vec::new();
-    let mut transverse = vec![Piece::TurnTo {
-        heading: trans_a,
-        radius_m: 0.04,
-    }];
-    let mut ascending = vec![Piece::TurnTo {
-        heading: asc,
-        radius_m: 0.04,
-    }];
-    if complex {
-        // An extra twist in the sigmoid and wiggles along the long segments.
-        let a = rng.random_range(0.5..0.9);
-        wiggle(rng, sig_c, a, r_tight, &mut sigmoid);
-    }
+    let mut transverse = vec![turn(trans_a, 0.04)];
+    let mut ascending = vec![turn(asc, 0.04)];
+    wiggles(rng, sig_c, 0.5..0.9, r_tight, &mut sigmoid);
     sigmoid.push(Piece::Straight(0.02));
-    sigmoid.push(Piece::TurnTo {
-        heading: half(sig_c, desc),
-        radius_m: r_tight,
-    });
-    descending.push(Piece::TurnTo {
-        heading: desc,
-        radius_m: r_tight,
-    });
+    sigmoid.push(turn(half(sig_c, desc), r_tight));
+    descending.push(turn(desc, r_tight));
     descending.push(Piece::Fill(1.0));
-    if complex {
-        let a = rng.random_range(0.3..0.6);
-        wiggle(rng, desc, a, 0.05, &mut descending);
-    }
-    descending.push(Piece::TurnTo {
-        heading: half(desc, trans_a),
-        radius_m: 0.04,
-    });
+    wiggles(rng, desc, 0.3..0.6, 0.05, &mut descending);
+    descending.push(turn(half(desc, trans_a), 0.04));
     transverse.push(Piece::Fill(0.5));
-    if complex {
-        let a = rng.random_range(0.4..0.8);
-        wiggle(rng, trans_a, a, 0.045, &mut transverse);
-    }
-    transverse.push(Piece::TurnTo {
-        heading: trans_b,
-        radius_m: 0.06,
-    });
+    wiggles(rng, trans_a, 0.4..0.8, 0.045, &mut transverse);
+    transverse.push(turn(trans_b, 0.06));
     transverse.push(Piece::Fill(0.5));
-    transverse.push(Piece::TurnTo {
-        heading: half(trans_b, asc),
-        radius_m: 0.04,
-    });
+    transverse.push(turn(half(trans_b, asc), 0.04));
     ascending.push(Piece::Fill(1.0));
-    if complex {
-        let a = rng.random_range(0.2..0.4);
-        wiggle(rng, asc, a, 0.06, &mut ascending);
-    }
-    ascending.push(Piece::TurnTo {
-        heading: cec,
-        radius_m: 0.06,
-    });
+    wiggles(rng, asc, 0.2..0.4, 0.06, &mut ascending);
+    ascending.push(turn(cec, 0.06));
     let cecum = vec![Piece::Fill(1.0)];
     [rectum, sigmoid, descending, transverse, ascending, cecum]
 }

@@ -222,43 +222,27 @@ impl Renderer {
         rings::walk(colon, &view, ic, hi, 1, &mut self.fwd);
         rings::walk(colon, &view, ic, lo, -1, &mut self.bwd);
 
-        // Strips near to far, alternating ahead and behind (early z rejection).
+        // Strips near to far, alternating ahead and behind (early z rejection). Both walks start
+        // at ring `ic`: once a first strip has set that ring's texture base, the other side's
+        // copy takes it, so the two sides' textures meet without a seam.
         let (nf, nb) = (self.fwd.len(), self.bwd.len());
+        let (scratch, targets, stats) = (&mut self.scratch, &mut self.targets, &mut self.stats);
+        let mut strip = |a: &mut rings::Ring, b: &mut rings::Ring| {
+            rings::strip(colon, &view, scratch, targets, stats, cull, a, b)
+        };
         for k in 0..nf.max(nb) {
             if k + 1 < nf {
-                let (mut a, mut b) = (self.fwd[k], self.fwd[k + 1]);
-                rings::strip(
-                    colon,
-                    &view,
-                    &mut self.scratch,
-                    &mut self.targets,
-                    &mut self.stats,
-                    cull,
-                    &mut a,
-                    &mut b,
-                );
-                self.fwd[k] = a;
-                self.fwd[k + 1] = b;
+                let (near, far) = self.fwd.split_at_mut(k + 1);
+                strip(&mut near[k], &mut far[0]);
                 if k == 0 {
-                    self.bwd[0].vbase = a.vbase;
+                    self.bwd[0].vbase = near[0].vbase;
                 }
             }
             if k + 1 < nb {
-                let (mut a, mut b) = (self.bwd[k + 1], self.bwd[k]);
-                rings::strip(
-                    colon,
-                    &view,
-                    &mut self.scratch,
-                    &mut self.targets,
-                    &mut self.stats,
-                    cull,
-                    &mut a,
-                    &mut b,
-                );
-                self.bwd[k + 1] = a;
-                self.bwd[k] = b;
+                let (near, far) = self.bwd.split_at_mut(k + 1);
+                strip(&mut far[0], &mut near[k]);
                 if k == 0 && nf > 0 {
-                    self.fwd[0].vbase = b.vbase;
+                    self.fwd[0].vbase = near[0].vbase;
                 }
             }
         }

@@ -280,36 +280,14 @@ fn setup(t: &mut Targets, stats: &mut RasterStats, cull: bool, a: &Vert, b: &Ver
     let inv_area = (SUB * SUB) / area as f64;
     let iz = [v[0].iz as f64, v[1].iz as f64, v[2].iz as f64];
     let pz = plane(fx, fy, iz, inv_area);
-    let pu = plane(
-        fx,
-        fy,
-        [
-            v[0].u as f64 * iz[0],
-            v[1].u as f64 * iz[1],
-            v[2].u as f64 * iz[2],
-        ],
-        inv_area,
-    );
-    let pv = plane(
-        fx,
-        fy,
-        [
-            v[0].v as f64 * iz[0],
-            v[1].v as f64 * iz[1],
-            v[2].v as f64 * iz[2],
-        ],
-        inv_area,
-    );
-    let pl = plane(
-        fx,
-        fy,
-        [
-            v[0].l as f64 * iz[0],
-            v[1].l as f64 * iz[1],
-            v[2].l as f64 * iz[2],
-        ],
-        inv_area,
-    );
+    // u, v and light are interpolated perspective-correct: as attribute / z, like 1 / z itself.
+    let over_z = |a: fn(&Vert) -> f32| {
+        let a = [0, 1, 2].map(|k| a(v[k]) as f64 * iz[k]);
+        plane(fx, fy, a, inv_area)
+    };
+    let pu = over_z(|x| x.u);
+    let pv = over_z(|x| x.v);
+    let pl = over_z(|x| x.l);
 
     let planes = [pz, pu, pv, pl];
     let width = x1 - x0;

@@ -11,7 +11,7 @@ use clap::Parser;
 use hippo_proto::Chunk;
 use hippo_proto::config::RunConfig;
 use hippo_proto::transport::{
-    PortOptions, Transport, TransportError, TransportMetrics, TransportOptions, spec,
+    PortOptions, Publisher, Transport, TransportError, TransportMetrics, TransportOptions, spec,
 };
 use hippo_tests::content::{self, Corruption};
 use serde_json::json;
@@ -44,10 +44,7 @@ struct Args {
 fn main() -> Result<()> {
     hippo_config::init_logging("warn");
     let args = Args::parse();
-    let run = RunConfig {
-        run_id: args.run_id.clone(),
-        ..Default::default()
-    };
+    let run = RunConfig::for_run(args.run_id.clone());
     let t = Transport::with_name_protocol(
         &run,
         &format!("tp-publisher-{}", args.actor_id),
@@ -59,7 +56,7 @@ fn main() -> Result<()> {
         send_deadline: Some(Duration::from_millis(args.deadline_ms)),
         ..Default::default()
     };
-    let mut publ = match t.publisher_with::<Chunk>(&spec::TRANSITIONS, &opts) {
+    let mut publ = match t.port::<Publisher<Chunk>>(&spec::TRANSITIONS, &opts) {
         Ok(p) => p,
         Err(e @ TransportError::ProtocolMismatch { .. }) => {
             eprintln!("tp-publisher: refused: {e}");

@@ -98,10 +98,7 @@ impl Tally {
 fn main() -> Result<()> {
     hippo_config::init_logging("warn");
     let args = Args::parse();
-    let run = RunConfig {
-        run_id: args.run_id.clone(),
-        ..Default::default()
-    };
+    let run = RunConfig::for_run(args.run_id.clone());
     let registry = prometheus::Registry::new();
     let t = Transport::new(
         &run,

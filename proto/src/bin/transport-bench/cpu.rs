@@ -25,6 +25,16 @@ pub struct Throughput {
 }
 
 impl Throughput {
+    /// The subscriber's result line (`bytes`, `secs`) with the phase's CPU and timeouts.
+    pub fn of(result: &serde_json::Value, cpu: Duration, timeouts: u64) -> Throughput {
+        Throughput {
+            bytes: result["bytes"].as_u64().unwrap_or(0),
+            wall: Duration::from_secs_f64(result["secs"].as_f64().unwrap_or(f64::NAN)),
+            cpu,
+            timeouts,
+        }
+    }
+
     pub fn gb_per_s(&self) -> f64 {
         self.bytes as f64 / 1e9 / self.wall.as_secs_f64()
     }

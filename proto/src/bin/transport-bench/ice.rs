@@ -37,35 +37,22 @@ pub fn throughput(run_id: &str, mode: Mode) -> Result<Throughput> {
         ],
     )?;
     sub.line()?; // ready
-    let mut pubs = Vec::new();
-    for i in 0..PUBLISHERS {
-        pubs.push(ChildRole::spawn(
-            "ice-pub",
-            &[
-                "--run-id".into(),
-                run_id.into(),
-                "--actor".into(),
-                i.to_string(),
-                "--count".into(),
-                CHUNKS_PER_PUBLISHER.to_string(),
-                "--in-place".into(),
-                ((mode == Mode::InPlace) as u8).to_string(),
-            ],
-        )?);
-    }
+    let in_place = ((mode == Mode::InPlace) as u8).to_string();
+    let pubs = ChildRole::spawn_publishers(
+        "ice-pub",
+        &[
+            "--run-id".into(),
+            run_id.into(),
+            "--in-place".into(),
+            in_place,
+        ],
+    )?;
     let mut timeouts = 0;
-    for mut p in pubs {
-        timeouts += p.line()?["timeouts"].as_u64().unwrap_or(0);
-        p.wait()?;
+    for p in pubs {
+        timeouts += p.finish()?["timeouts"].as_u64().unwrap_or(0);
     }
-    let r = sub.line()?;
-    sub.wait()?;
-    Ok(Throughput {
-        bytes: r["bytes"].as_u64().unwrap_or(0),
-        wall: Duration::from_secs_f64(r["secs"].as_f64().unwrap_or(f64::NAN)),
-        cpu: children_cpu() - cpu0,
-        timeouts,
-    })
+    let r = sub.finish()?;
+    Ok(Throughput::of(&r, children_cpu() - cpu0, timeouts))
 }
 
 pub fn role_pub(args: &[String]) -> Result<()> {

@@ -5,7 +5,7 @@ use std::net::{TcpListener, TcpStream};
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow, bail};
-use hippo_proto::transport::{PortOptions, ServiceSpec};
+use hippo_proto::transport::{PortOptions, Publisher, ServiceSpec, Subscriber};
 use hippo_proto::{PROTOCOL_VERSION, SampleRequest};
 use serde_json::json;
 
@@ -68,8 +68,8 @@ fn spin_opts(spin: bool) -> PortOptions {
 
 pub fn iceoryx2(run_id: &str, spin: bool) -> Result<Latency> {
     let t = transport(run_id, "bench-ping")?;
-    let mut ping = t.publisher_with::<SampleRequest>(&PING, &PortOptions::default())?;
-    let mut pong = t.subscriber_with::<SampleRequest>(&PONG, &spin_opts(spin))?;
+    let mut ping = t.port::<Publisher<SampleRequest>>(&PING, &PortOptions::default())?;
+    let mut pong = t.port::<Subscriber<SampleRequest>>(&PONG, &spin_opts(spin))?;
     let mut child = ChildRole::spawn(
         "lat-pong",
         &[
@@ -104,8 +104,8 @@ pub fn role_pong(args: &[String]) -> Result<()> {
     let run_id = arg(args, "run-id")?;
     let spin = arg_u64(args, "spin")? == 1;
     let t = transport(&run_id, "bench-pong")?;
-    let mut ping = t.subscriber_with::<SampleRequest>(&PING, &spin_opts(spin))?;
-    let mut pong = t.publisher_with::<SampleRequest>(&PONG, &PortOptions::default())?;
+    let mut ping = t.port::<Subscriber<SampleRequest>>(&PING, &spin_opts(spin))?;
+    let mut pong = t.port::<Publisher<SampleRequest>>(&PONG, &PortOptions::default())?;
     println!("{}", json!({"ready": true}));
     loop {
         let id = ping

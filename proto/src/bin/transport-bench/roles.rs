@@ -61,6 +61,23 @@ impl ChildRole {
         Ok(ChildRole { child, out })
     }
 
+    /// The throughput phase's publishers: [`PUBLISHERS`](crate::PUBLISHERS) children of `role`,
+    /// each told its actor id, [`CHUNKS_PER_PUBLISHER`](crate::CHUNKS_PER_PUBLISHER) and `args`.
+    pub fn spawn_publishers(role: &str, args: &[String]) -> Result<Vec<ChildRole>> {
+        (0..crate::PUBLISHERS)
+            .map(|i| {
+                let mut all = vec![
+                    "--actor".to_string(),
+                    i.to_string(),
+                    "--count".to_string(),
+                    crate::CHUNKS_PER_PUBLISHER.to_string(),
+                ];
+                all.extend_from_slice(args);
+                ChildRole::spawn(role, &all)
+            })
+            .collect()
+    }
+
     /// The next JSON line the child prints.
     pub fn line(&mut self) -> Result<serde_json::Value> {
         let mut s = String::new();
@@ -68,6 +85,13 @@ impl ChildRole {
             bail!("child exited without a result line");
         }
         Ok(serde_json::from_str(&s)?)
+    }
+
+    /// The child's last JSON line (its result), once it has exited successfully.
+    pub fn finish(mut self) -> Result<serde_json::Value> {
+        let result = self.line()?;
+        self.wait()?;
+        Ok(result)
     }
 
     pub fn wait(mut self) -> Result<()> {
@@ -80,10 +104,7 @@ impl ChildRole {
 }
 
 pub fn transport(run_id: &str, name: &str) -> Result<Transport> {
-    let run = RunConfig {
-        run_id: run_id.to_string(),
-        ..Default::default()
-    };
+    let run = RunConfig::for_run(run_id);
     Ok(Transport::new(
         &run,
         name,

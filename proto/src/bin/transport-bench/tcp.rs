@@ -3,14 +3,14 @@
 
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::{Result, anyhow};
 use serde_json::json;
 
 use crate::cpu::{Throughput, children_cpu};
 use crate::roles::{ChildRole, Store, arg, arg_u64, chunk_bytes, prebuilt_chunk};
-use crate::{CHUNK_BYTES, CHUNKS_PER_PUBLISHER, PUBLISHERS};
+use crate::{CHUNK_BYTES, CHUNKS_PER_PUBLISHER};
 
 pub fn throughput() -> Result<Throughput> {
     let cpu0 = children_cpu();
@@ -23,32 +23,12 @@ pub fn throughput() -> Result<Throughput> {
         .as_str()
         .ok_or_else(|| anyhow!("no addr"))?
         .to_string();
-    let mut pubs = Vec::new();
-    for i in 0..PUBLISHERS {
-        pubs.push(ChildRole::spawn(
-            "tcp-pub",
-            &[
-                "--addr".into(),
-                addr.clone(),
-                "--actor".into(),
-                i.to_string(),
-                "--count".into(),
-                CHUNKS_PER_PUBLISHER.to_string(),
-            ],
-        )?);
+    let pubs = ChildRole::spawn_publishers("tcp-pub", &["--addr".into(), addr])?;
+    for p in pubs {
+        p.finish()?;
     }
-    for mut p in pubs {
-        p.line()?;
-        p.wait()?;
-    }
-    let r = sub.line()?;
-    sub.wait()?;
-    Ok(Throughput {
-        bytes: r["bytes"].as_u64().unwrap_or(0),
-        wall: Duration::from_secs_f64(r["secs"].as_f64().unwrap_or(f64::NAN)),
-        cpu: children_cpu() - cpu0,
-        timeouts: 0,
-    })
+    let r = sub.finish()?;
+    Ok(Throughput::of(&r, children_cpu() - cpu0, 0))
 }
 
 pub fn role_pub(args: &[String]) -> Result<()> {

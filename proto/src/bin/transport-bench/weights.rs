@@ -4,7 +4,7 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow, bail};
-use hippo_proto::transport::{PortOptions, ServiceSpec};
+use hippo_proto::transport::{PortOptions, Publisher, ServiceSpec, Subscriber};
 use hippo_proto::{PROTOCOL_VERSION, SampleRequest};
 use serde_json::json;
 
@@ -42,7 +42,7 @@ fn ack(version: u64) -> SampleRequest {
 
 pub fn broadcast(run_id: &str) -> Result<Broadcast> {
     let t = transport(run_id, "bench-learner")?;
-    let mut acks = t.subscriber_with::<SampleRequest>(&ACKS, &PortOptions::default())?;
+    let mut acks = t.port::<Subscriber<SampleRequest>>(&ACKS, &PortOptions::default())?;
     let mut wp = t.weights_publisher(WEIGHTS_BYTES)?;
     let mut children = Vec::new();
     for _ in 0..SUBSCRIBERS {
@@ -90,7 +90,7 @@ pub fn role_sub(args: &[String]) -> Result<()> {
     let run_id = arg(args, "run-id")?;
     let t = transport(&run_id, "bench-actor")?;
     let mut ws = t.weights_subscriber()?;
-    let mut acks = t.publisher_with::<SampleRequest>(&ACKS, &PortOptions::default())?;
+    let mut acks = t.port::<Publisher<SampleRequest>>(&ACKS, &PortOptions::default())?;
     let mut mine: Vec<u8> = Vec::with_capacity(WEIGHTS_BYTES);
     println!("{}", json!({"ready": true}));
     loop {
