@@ -24,7 +24,9 @@ if ! git -C "$root" diff --quiet HEAD -- . ':(exclude)benchmarks' ':(exclude)BEN
   commit="$commit+dirty"
 fi
 
-machine="$(nproc)-core $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')"
+# The matrix and vector units decide the learner's and the renderer's speed: name them.
+simd=$(grep -m1 '^flags' /proc/cpuinfo | tr ' ' '\n' | grep -x -E 'amx_bf16|avx512_bf16|avx2' | tr '\n' ' ' | sed 's/ $//' || true)
+machine="$(nproc)-core $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//') (${simd:-no avx2})"
 
 command_of() {
   case "$1" in
