@@ -245,7 +245,9 @@ fn faults_killed_processes_come_back_and_training_goes_on() {
     let _one_at_a_time = serial();
     let id = unique_run_id("fault");
     let mut run = LaunchedRun::start(&id, &["--duration-s", "0", "--no-eval"]);
-    run.wait_line(MIN, "learner start", |l| l.starts_with("learner "));
+    // The launcher prints one line per process as it starts them, actor1 last: its line means
+    // every port is known (waiting for the learner's raced the actors' lines).
+    run.wait_line(MIN, "actor1 start", |l| l.starts_with("actor1 "));
     let lport = run.metrics_port("learner").expect("learner port");
     let rport = run.metrics_port("replay").expect("replay port");
     let a0port = run.metrics_port("actor0").expect("actor0 port");
