@@ -541,7 +541,7 @@ fn tend(
     Ok(Tended::Goes)
 }
 
-/// The orderly stop: evaluator, learner (checkpoint), actors, replay (snapshot), Prometheus.
+/// The orderly stop: evaluator, learner (checkpoint), actors, replay, Prometheus.
 fn stop_all(procs: &mut [Managed], grace: Duration) {
     procs.sort_by_key(|m| stop_rank(m.spec.role));
     for m in procs.iter_mut() {

@@ -100,7 +100,10 @@ fn s(p: &Path) -> String {
     p.display().to_string()
 }
 
-/// The replay server.
+/// The replay server. Its snapshot path is where a replay that stopped on a failure leaves its
+/// contents and where the restarted one finds them; the run's final, requested stop writes none
+/// unless the run file sets `replay.snapshot_on_stop` (no later start would read it: runs start
+/// in new folders).
 pub fn replay(bin: &Path, run: &RunDir, port: u16) -> ProcSpec {
     ProcSpec {
         name: "replay".into(),

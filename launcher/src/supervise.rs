@@ -211,7 +211,7 @@ impl Managed {
 
 /// The order processes stop in: the evaluator first (it holds no data; stopping it frees its
 /// CPU for the others' orderly stop), the learner (it writes its checkpoint), then the actors,
-/// then the replay server (it writes its snapshot), then Prometheus.
+/// then the replay server (it stores what the actors sent last), then Prometheus.
 pub fn stop_rank(role: Role) -> u8 {
     match role {
         Role::Evaluator => 0,

@@ -11,6 +11,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::error::WireError;
+use crate::transport::spec::MAX_ACTORS;
 
 /// Bumped on any change of a layout or of the meaning of a field.
 pub const PROTOCOL_VERSION: u32 = 4;
@@ -38,6 +39,55 @@ pub const BEND_NONE: u8 = 4;
 pub const CHUNK_LEN: usize = 16;
 /// Largest minibatch the replay server returns in one message.
 pub const MAX_BATCH: usize = 256;
+
+// Magnitude limits. `validate` refuses finite but absurd values: one actor's reward of 1e30 made
+// every minibatch holding its rows overflow the learner's f32 loss (the batch was skipped and
+// the rows kept their top priority, so learning stopped). Each limit is far above what the
+// design produces and far below what overflows the arithmetic downstream.
+
+/// Largest |reward| of one step ([`StepRecord::reward`]). A step of the design earns at most a
+/// few tens: eq. 1's dense term in [-0.5, 1], the terminal +-10 (`sim.reward.goal_reward`,
+/// `return_penalty`), the graded wall term down to 2 x `wall_penalty` (-2), centring up to 0.5,
+/// and the progress term, which pays `progress_reward_total` (600) once over a whole colon, far
+/// less per step. 1e4 leaves an order of magnitude for retuned weights; the learner squares
+/// returns built from it in f32, which stays finite.
+pub const MAX_ABS_REWARD: f32 = 1e4;
+/// Largest |V| ([`StepRecord::value`], [`StepRecord::value_agent`],
+/// [`Chunk::bootstrap_value`]). A value estimates a discounted return: at most
+/// [`MAX_ABS_REWARD`] per step over an episode of `sim.reward.max_episode_steps` (6,000) steps
+/// even at gamma = 1, i.e. 6e7. Measured values stay below ~100 (below ~10 with return
+/// normalisation).
+pub const MAX_ABS_VALUE: f32 = 1e8;
+/// Largest |u| of the pre-squash translation sample ([`StepRecord::policy_translation_raw`]).
+/// tanh(u) is +-1 in f32 beyond |u| ~ 9, and a healthy policy's u stays within tens (a linear
+/// mean head, sigma <= e^2); 1e3 leaves room for a drifted mean. The learner squares
+/// (u - mean) / sigma with sigma >= e^-5: about 2e10 at this bound, finite in f32.
+pub const MAX_ABS_RAW_TRANSLATION: f32 = 1e3;
+/// Largest joint log-probability ([`StepRecord::policy_logp`]). The Gaussian density over the 3
+/// pre-squash dimensions is at most (2 pi)^-3/2 e^15 (sigma >= e^-5), a log of 12.3, and the
+/// bend's part is <= 0; 1e3 is generous.
+pub const MAX_LOG_PROB: f32 = 1e3;
+/// Smallest log-probability ([`StepRecord::policy_logp`], [`StepRecord::policy_logp_bend`]).
+/// The actor samples what it stores, so a real value is that of a likely draw: a Gaussian
+/// sample 8 sigma out costs 32 per dimension, a bend of probability 1e-20 costs 46. The learner
+/// clamps the log-ratio, so only f32 overflow of the difference matters; -1e4 is generous.
+pub const MIN_LOG_PROB: f32 = -1e4;
+/// Largest |target| of a sampled transition ([`SampledTransition`]: `adv_rl`, `adv_h`,
+/// `v_target`, `ret`, `reward_rpa`). The replay builds them from rewards within
+/// [`MAX_ABS_REWARD`] scaled by the return normaliser (at most 1e4, `1 / sqrt(1e-8)`) over at
+/// most [`CHUNK_LEN`] steps plus a bootstrap within [`MAX_ABS_VALUE`]: below 2e9. 1e12 keeps the
+/// squares of a whole batch (2.6e26) finite in f32.
+pub const MAX_ABS_TARGET: f32 = 1e12;
+/// Largest priority rho ([`PriorityItem::priority`]): |V - V_target| + beta x gap + eps, of
+/// values and targets within [`MAX_ABS_TARGET`]. One absurd priority would take every stratum of
+/// every minibatch.
+pub const MAX_PRIORITY: f32 = 1e12;
+/// Largest [`ChunkHeader::seq`]. An actor sends a few hundred chunks a second: 2^53 is about a
+/// million years at 100,000 a second, and `seq + 1` (the next expected) cannot overflow.
+pub const MAX_SEQ: u64 = 1 << 53;
+/// Largest [`ChunkHeader::first_step`]: an episode lasts at most `sim.reward.max_episode_steps`,
+/// a u32, so `first_step + i` (the replay's step index) cannot overflow.
+pub const MAX_FIRST_STEP: u64 = u32::MAX as u64;
 
 /// Per-step flag bits ([`StepRecord::flags`]).
 pub mod flags {
@@ -156,19 +206,34 @@ impl StepRecord {
         in_range("axis_offset", &self.axis_offset, -2.0, 2.0)?;
         in_range("exec_translation", &self.exec_translation, -1.0, 1.0)?;
         in_range("human_translation", &self.human_translation, -1.0, 1.0)?;
-        if self.policy_logp > 1e3 {
-            return Err(WireError::OutOfRange {
-                field: "policy_logp",
-                value: self.policy_logp as f64,
-            });
-        }
+        in_range(
+            "policy_translation_raw",
+            &self.policy_translation_raw,
+            -MAX_ABS_RAW_TRANSLATION,
+            MAX_ABS_RAW_TRANSLATION,
+        )?;
+        in_range(
+            "policy_logp",
+            &[self.policy_logp],
+            MIN_LOG_PROB,
+            MAX_LOG_PROB,
+        )?;
         // A categorical log-probability is <= 0; the slack admits f32 rounding of log-softmax.
-        if self.policy_logp_bend > 1e-3 {
-            return Err(WireError::OutOfRange {
-                field: "policy_logp_bend",
-                value: self.policy_logp_bend as f64,
-            });
-        }
+        in_range(
+            "policy_logp_bend",
+            &[self.policy_logp_bend],
+            MIN_LOG_PROB,
+            1e-3,
+        )?;
+        in_range("reward", &[self.reward], -MAX_ABS_REWARD, MAX_ABS_REWARD)?;
+        in_range(
+            "value",
+            &[self.value, self.value_agent],
+            -MAX_ABS_VALUE,
+            MAX_ABS_VALUE,
+        )?;
+        // `wall_distance_m` and `contact_force_n` are telemetry: only finiteness (and the sign
+        // of the force) matters, as no learning arithmetic reads them.
         if self.contact_force_n < 0.0 {
             return Err(WireError::OutOfRange {
                 field: "contact_force_n",
@@ -231,6 +296,34 @@ pub struct ChunkHeader {
     pub incarnation: u64,
 }
 
+impl ChunkHeader {
+    /// The identity fields receivers count with or label by (the protocol and the length are
+    /// [`Chunk::validate`]'s).
+    pub fn validate(&self) -> Result<(), WireError> {
+        // Receivers label metrics by actor id: ids beyond the run's limit would let a stray
+        // publisher create unbounded series (the actor binary refuses them at start too).
+        if self.actor_id as usize >= MAX_ACTORS {
+            return Err(WireError::OutOfRange {
+                field: "actor_id",
+                value: self.actor_id as f64,
+            });
+        }
+        if self.seq > MAX_SEQ {
+            return Err(WireError::OutOfRange {
+                field: "seq",
+                value: self.seq as f64,
+            });
+        }
+        if self.first_step > MAX_FIRST_STEP {
+            return Err(WireError::OutOfRange {
+                field: "first_step",
+                value: self.first_step as f64,
+            });
+        }
+        Ok(())
+    }
+}
+
 /// The unit actors send: up to [`CHUNK_LEN`] consecutive steps of one env.
 #[derive(Debug, Clone, Copy, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
@@ -262,11 +355,18 @@ impl Chunk {
                 max: CHUNK_LEN,
             });
         }
+        self.header.validate()?;
         if !self.bootstrap_value.is_finite() {
             return Err(WireError::NotFinite {
                 field: "bootstrap_value",
             });
         }
+        in_range(
+            "bootstrap_value",
+            &[self.bootstrap_value],
+            -MAX_ABS_VALUE,
+            MAX_ABS_VALUE,
+        )?;
         for (i, s) in self.steps[..len].iter().enumerate() {
             s.validate().map_err(|e| WireError::Step {
                 index: i,
@@ -500,10 +600,9 @@ impl SampledBatch {
                 index: i,
                 source: Box::new(e),
             })?;
-            finite(
-                "targets",
-                &[t.adv_rl, t.adv_h, t.v_target, t.ret, t.reward_rpa],
-            )?;
+            let targets = [t.adv_rl, t.adv_h, t.v_target, t.ret, t.reward_rpa];
+            finite("targets", &targets)?;
+            in_range("targets", &targets, -MAX_ABS_TARGET, MAX_ABS_TARGET)?;
             if !(t.is_weight > 0.0 && t.is_weight <= 1.0 + 1e-6) {
                 return Err(WireError::OutOfRange {
                     field: "is_weight",
@@ -554,7 +653,7 @@ impl PriorityUpdate {
             });
         }
         for it in self.valid_items() {
-            if !it.priority.is_finite() || it.priority <= 0.0 {
+            if !it.priority.is_finite() || it.priority <= 0.0 || it.priority > MAX_PRIORITY {
                 return Err(WireError::OutOfRange {
                     field: "priority",
                     value: it.priority as f64,

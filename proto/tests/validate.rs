@@ -493,3 +493,131 @@ fn priority_updates() {
         Err(WireError::ProtocolMismatch { .. })
     ));
 }
+
+#[test]
+fn absurd_magnitudes_are_refused_with_their_field() {
+    // One actor's reward of 1e30 overflowed every learner batch holding its rows.
+    let e = step_error(2, |s| s.reward = 1e30);
+    assert_eq!(
+        e,
+        WireError::OutOfRange {
+            field: "reward",
+            value: 1e30f32 as f64
+        }
+    );
+    assert_eq!(e.cause(), "out_of_range");
+    let mut c = good_chunk(4);
+    c.steps[2].reward = 1e30;
+    assert_eq!(c.validate().unwrap_err().cause(), "out_of_range");
+    for (field, f) in [
+        (
+            "reward",
+            (|s: &mut StepRecord| s.reward = -2.0 * MAX_ABS_REWARD) as fn(&mut StepRecord),
+        ),
+        ("value", |s| s.value = 2.0 * MAX_ABS_VALUE),
+        ("value", |s| s.value_agent = -2.0 * MAX_ABS_VALUE),
+        ("policy_translation_raw", |s| {
+            s.policy_translation_raw[1] = -2.0 * MAX_ABS_RAW_TRANSLATION
+        }),
+        ("policy_logp", |s| s.policy_logp = 2.0 * MIN_LOG_PROB),
+        ("policy_logp_bend", |s| {
+            s.policy_logp_bend = 2.0 * MIN_LOG_PROB
+        }),
+    ] {
+        let e = step_error(1, f);
+        assert!(
+            matches!(e, WireError::OutOfRange { field: got, .. } if got == field),
+            "{field}: {e:?}"
+        );
+    }
+    // The limits themselves are valid values.
+    let mut c = good_chunk(2);
+    c.steps[0].reward = -MAX_ABS_REWARD;
+    c.steps[1].reward = MAX_ABS_REWARD;
+    c.steps[0].value = MAX_ABS_VALUE;
+    c.steps[1].value_agent = -MAX_ABS_VALUE;
+    c.steps[0].policy_translation_raw = [MAX_ABS_RAW_TRANSLATION, -MAX_ABS_RAW_TRANSLATION, 0.0];
+    c.steps[1].policy_logp = MIN_LOG_PROB;
+    c.steps[0].policy_logp = MAX_LOG_PROB;
+    c.steps[1].policy_logp_bend = MIN_LOG_PROB;
+    c.bootstrap_value = -MAX_ABS_VALUE;
+    c.validate().unwrap();
+    c.bootstrap_value = 1e20;
+    assert_eq!(
+        c.validate(),
+        Err(WireError::OutOfRange {
+            field: "bootstrap_value",
+            value: 1e20f32 as f64
+        })
+    );
+}
+
+#[test]
+fn header_fields_receivers_count_and_label_by_are_bounded() {
+    let header_error = |f: fn(&mut ChunkHeader)| {
+        let mut c = good_chunk(3);
+        f(&mut c.header);
+        c.validate()
+    };
+    // Actor ids label metric series: only the run's actor slots exist.
+    assert_eq!(
+        header_error(|h| h.actor_id = transport::spec::MAX_ACTORS as u32),
+        Err(WireError::OutOfRange {
+            field: "actor_id",
+            value: transport::spec::MAX_ACTORS as f64
+        })
+    );
+    header_error(|h| h.actor_id = transport::spec::MAX_ACTORS as u32 - 1).unwrap();
+    // Receivers compute seq + 1 and first_step + i.
+    assert_eq!(
+        header_error(|h| h.seq = u64::MAX),
+        Err(WireError::OutOfRange {
+            field: "seq",
+            value: u64::MAX as f64
+        })
+    );
+    header_error(|h| h.seq = MAX_SEQ).unwrap();
+    assert_eq!(
+        header_error(|h| h.first_step = u64::MAX),
+        Err(WireError::OutOfRange {
+            field: "first_step",
+            value: u64::MAX as f64
+        })
+    );
+    header_error(|h| h.first_step = MAX_FIRST_STEP).unwrap();
+    assert_eq!(
+        header_error(|h| h.first_step = MAX_FIRST_STEP + 1)
+            .unwrap_err()
+            .cause(),
+        "out_of_range"
+    );
+}
+
+#[test]
+fn absurd_targets_and_priorities_are_refused() {
+    let mut b = good_batch(3);
+    b.items[1].v_target = MAX_ABS_TARGET;
+    b.items[2].adv_h = -MAX_ABS_TARGET;
+    b.validate().unwrap();
+    b.items[0].ret = 1e30;
+    assert_eq!(
+        b.validate(),
+        Err(WireError::OutOfRange {
+            field: "targets",
+            value: 1e30f32 as f64
+        })
+    );
+    let mut u: Box<PriorityUpdate> = boxed_zeroed();
+    u.protocol = PROTOCOL_VERSION;
+    u.len = 1;
+    u.items[0].priority = MAX_PRIORITY;
+    u.validate().unwrap();
+    u.items[0].priority = 1e30;
+    assert!(matches!(
+        u.validate(),
+        Err(WireError::OutOfRange {
+            field: "priority",
+            ..
+        })
+    ));
+}

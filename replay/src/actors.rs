@@ -12,8 +12,14 @@
 //!
 //! Missing seqs are remembered up to `MAX_MISSING` per stream (older ones then stay counted as
 //! lost and a very late arrival of one of them counts as a duplicate).
+//!
+//! `seq` comes from another process and a stream's state may come from a snapshot: the
+//! arithmetic on them is checked (`u64::MAX` has no successor: refused, nothing changes), and
+//! streams read from a snapshot are checked for the invariants the counting relies on.
 
 use std::collections::{BTreeSet, HashMap};
+
+use hippo_proto::MAX_SEQ;
 
 use serde::{Deserialize, Serialize};
 
@@ -27,6 +33,8 @@ pub enum SeqVerdict {
     Accept,
     /// Already seen: refuse it.
     Duplicate,
+    /// A seq with no successor (`u64::MAX`): refused, nothing recorded.
+    OutOfRange,
 }
 
 /// One actor incarnation's stream.
@@ -49,27 +57,62 @@ pub struct Stream {
 }
 
 impl Stream {
-    fn observe(&mut self, seq: u64) -> SeqVerdict {
+    /// `after` is `seq + 1`, computed (checked) by the caller.
+    fn observe(&mut self, seq: u64, after: u64) -> SeqVerdict {
         if seq == self.next_seq {
-            self.next_seq += 1;
+            self.next_seq = after;
         } else if seq > self.next_seq {
             let skipped = seq - self.next_seq;
-            self.missing += skipped;
+            self.missing = self.missing.saturating_add(skipped);
             // Remember only the newest MAX_MISSING holes.
             let from = seq.saturating_sub(MAX_MISSING as u64).max(self.next_seq);
             self.missing_set.extend(from..seq);
             while self.missing_set.len() > MAX_MISSING {
                 self.missing_set.pop_first();
             }
-            self.next_seq = seq + 1;
+            self.next_seq = after;
         } else if self.missing_set.remove(&seq) {
-            self.missing -= 1;
+            self.missing = self.missing.saturating_sub(1);
         } else {
-            self.duplicates += 1;
+            self.duplicates = self.duplicates.saturating_add(1);
             return SeqVerdict::Duplicate;
         }
-        self.accepted += 1;
+        self.accepted = self.accepted.saturating_add(1);
         SeqVerdict::Accept
+    }
+
+    /// Checks a stream read from a snapshot: a valid CRC says the bytes are the ones written,
+    /// not that they hold a stream this tracker could have built.
+    pub fn check(&self) -> Result<(), String> {
+        let who = format!("stream (actor {}, {:#x})", self.actor_id, self.incarnation);
+        if self.next_seq > MAX_SEQ + 1 {
+            return Err(format!(
+                "{who}: next seq {} beyond {MAX_SEQ}",
+                self.next_seq
+            ));
+        }
+        if self.missing_set.len() > MAX_MISSING {
+            return Err(format!(
+                "{who}: {} remembered holes, at most {MAX_MISSING}",
+                self.missing_set.len()
+            ));
+        }
+        // Every hole is a seq below the next expected one, and counted.
+        if self.missing > self.next_seq || (self.missing_set.len() as u64) > self.missing {
+            return Err(format!(
+                "{who}: {} missing ({} remembered) of {} seqs",
+                self.missing,
+                self.missing_set.len(),
+                self.next_seq
+            ));
+        }
+        if let Some(last) = self.missing_set.last().filter(|m| **m >= self.next_seq) {
+            return Err(format!(
+                "{who}: hole {last} at or after the next seq {}",
+                self.next_seq
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -101,7 +144,7 @@ impl ActorTracker {
         let mut t = ActorTracker::new(max_streams);
         for s in streams {
             t.tick = t.tick.max(s.last_seen);
-            t.missing_total += s.missing;
+            t.missing_total = t.missing_total.saturating_add(s.missing);
             t.streams.insert((s.actor_id, s.incarnation), s);
         }
         t
@@ -109,6 +152,10 @@ impl ActorTracker {
 
     /// Records `seq` of stream (actor_id, incarnation) and says whether to store the chunk.
     pub fn observe(&mut self, actor_id: u32, incarnation: u64, seq: u64) -> SeqVerdict {
+        // Refused before anything is touched (no stream is created or forgotten for it).
+        let Some(after) = seq.checked_add(1) else {
+            return SeqVerdict::OutOfRange;
+        };
         self.tick += 1;
         let tick = self.tick;
         if !self.streams.contains_key(&(actor_id, incarnation))
@@ -120,7 +167,7 @@ impl ActorTracker {
                 .min_by_key(|(_, s)| s.last_seen)
                 .map(|(k, _)| *k);
             if let Some(old) = oldest.and_then(|k| self.streams.remove(&k)) {
-                self.missing_total -= old.missing;
+                self.missing_total = self.missing_total.saturating_sub(old.missing);
                 self.forgotten += 1;
             }
         }
@@ -134,8 +181,11 @@ impl ActorTracker {
             });
         s.last_seen = tick;
         let before = s.missing;
-        let verdict = s.observe(seq);
-        self.missing_total = self.missing_total - before + s.missing;
+        let verdict = s.observe(seq, after);
+        self.missing_total = self
+            .missing_total
+            .saturating_sub(before)
+            .saturating_add(s.missing);
         verdict
     }
 
@@ -220,6 +270,62 @@ mod tests {
         assert_eq!(t.missing_total(), 6);
         t.observe(5, 1, 0); // forgets (3, 1) and its 4 missing
         assert_eq!(t.missing_total(), 2);
+    }
+
+    #[test]
+    fn a_seq_without_successor_is_refused_and_changes_nothing() {
+        let mut t = ActorTracker::new(1);
+        t.observe(1, 1, 0);
+        let before = t.clone();
+        // Neither a new stream (which would forget (1, 1)) nor the existing one is touched.
+        assert_eq!(t.observe(2, 1, u64::MAX), SeqVerdict::OutOfRange);
+        assert_eq!(t.observe(1, 1, u64::MAX), SeqVerdict::OutOfRange);
+        assert_eq!(t, before);
+        // The largest seq `validate` lets through still has a successor.
+        assert_eq!(t.observe(1, 1, MAX_SEQ), SeqVerdict::Accept);
+        let s = t.streams()[0];
+        assert_eq!((s.next_seq, s.missing), (MAX_SEQ + 1, MAX_SEQ - 1));
+        s.check().unwrap();
+    }
+
+    #[test]
+    fn streams_that_no_tracker_could_build_are_refused() {
+        let good = Stream {
+            actor_id: 1,
+            incarnation: 2,
+            next_seq: 10,
+            missing: 3,
+            missing_set: [4, 5].into_iter().collect(),
+            ..Default::default()
+        };
+        good.check().unwrap();
+        let bad = [
+            Stream {
+                next_seq: u64::MAX,
+                ..good.clone()
+            },
+            Stream {
+                missing: 1,
+                ..good.clone()
+            },
+            Stream {
+                missing: 11,
+                ..good.clone()
+            },
+            Stream {
+                missing_set: [4, 10].into_iter().collect(),
+                ..good.clone()
+            },
+            Stream {
+                next_seq: 1 << 20,
+                missing: 1 << 20,
+                missing_set: (0..MAX_MISSING as u64 + 1).collect(),
+                ..good.clone()
+            },
+        ];
+        for s in bad {
+            assert!(s.check().is_err(), "{s:?}");
+        }
     }
 
     #[test]

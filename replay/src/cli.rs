@@ -17,7 +17,8 @@ pub struct Args {
     /// Sets run.run_id.
     #[arg(long)]
     pub run_id: Option<String>,
-    /// Snapshot file: loaded at start when present, written on shutdown (replay.snapshot_path).
+    /// Snapshot file: loaded (and consumed) at start when present, written at a stop after a
+    /// failure, or at every stop with replay.snapshot_on_stop (replay.snapshot_path).
     #[arg(long)]
     pub snapshot: Option<PathBuf>,
     /// Sets replay.capacity_transitions.

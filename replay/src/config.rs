@@ -3,7 +3,7 @@
 //! The shared `[run]` and `[algo]` sections come from `hippo_proto::config`; the binary reads all
 //! three from the run file (`hippo_proto::config::RunFile`) and applies its flags on top.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use hippo_proto::{CHUNK_LEN, MAX_BATCH};
 use serde::{Deserialize, Serialize};
@@ -54,11 +54,17 @@ pub struct ReplayConfig {
     pub seed: u64,
     /// TCP port of the Prometheus `/metrics` endpoint on `run.metrics_host`; 0 disables it.
     pub metrics_port: u16,
-    /// Snapshot file written on shutdown and loaded at start when present; `"off"`: none. The
-    /// launcher passes the run folder's `replay.snapshot`.
+    /// Snapshot file; `"off"`: none. Loaded at start when present, then consumed (renamed to
+    /// `<path>.loaded`) so no later start loads it again. Written when the server stops after a
+    /// failure (a supervisor restarts it, and the new one loads it), and at a requested stop
+    /// only with `snapshot_on_stop`. The launcher passes the run folder's `replay.snapshot`.
     #[schemars(with = "Option<PathBuf>")]
     #[serde(with = "hippo_proto::config::off")]
     pub snapshot_path: Option<PathBuf>,
+    /// Write the snapshot at a requested stop (SIGTERM, SIGINT) too: for a stop that a later
+    /// start with the same `snapshot_path` will follow. The launcher's runs never do (each run
+    /// starts in a new folder), and the store is up to `capacity_transitions` x 49 KB of disk.
+    pub snapshot_on_stop: bool,
     /// Actor incarnations tracked for duplicate / gap counting; the least recently seen is
     /// forgotten beyond this (its later chunks count as a new incarnation).
     pub max_tracked_incarnations: usize,
@@ -78,6 +84,7 @@ impl Default for ReplayConfig {
             seed: 0,
             metrics_port: 9102,
             snapshot_path: None,
+            snapshot_on_stop: false,
             max_tracked_incarnations: 4096,
         }
     }
@@ -87,6 +94,14 @@ impl ReplayConfig {
     /// The smallest tolerance that keeps the limiter deadlock-free at ratio `spi`.
     pub fn min_tolerance(spi: f64) -> f64 {
         (MAX_BATCH as f64 + CHUNK_LEN as f64 * spi) / 2.0
+    }
+
+    /// The snapshot to write at shutdown: only where a later start reads it (see
+    /// `snapshot_path`). `failed`: the service stopped on an error, not on request.
+    pub fn snapshot_to_write(&self, failed: bool) -> Option<&Path> {
+        self.snapshot_path
+            .as_deref()
+            .filter(|_| failed || self.snapshot_on_stop)
     }
 
     /// Range checks that serde cannot express.
@@ -161,6 +176,27 @@ mod tests {
         // An empty section is all defaults.
         let empty: ReplayConfig = toml::from_str("").unwrap();
         assert_eq!(empty, c);
+    }
+
+    #[test]
+    fn the_snapshot_is_written_after_a_failure_and_on_request_only() {
+        let off = ReplayConfig::default();
+        assert_eq!(
+            (off.snapshot_to_write(true), off.snapshot_to_write(false)),
+            (None, None)
+        );
+        let path = PathBuf::from("/x/replay.snapshot");
+        let c = ReplayConfig {
+            snapshot_path: Some(path.clone()),
+            ..ReplayConfig::default()
+        };
+        assert_eq!(c.snapshot_to_write(true), Some(path.as_path()));
+        assert_eq!(c.snapshot_to_write(false), None);
+        let c = ReplayConfig {
+            snapshot_on_stop: true,
+            ..c
+        };
+        assert_eq!(c.snapshot_to_write(false), Some(path.as_path()));
     }
 
     #[test]

@@ -1,6 +1,8 @@
 //! hippo-replay: the replay server process (a thin shell over `hippo_replay`).
 //!
-//! Prints one JSON summary (exact counts, actor streams) as its last stdout line at shutdown.
+//! Prints one JSON summary (exact counts, actor streams) as its last stdout line at shutdown,
+//! also when writing the snapshot fails: the error is logged, the summary printed, and the exit
+//! status is non-zero.
 
 use std::sync::Arc;
 
@@ -30,11 +32,18 @@ fn main() -> Result<()> {
         return Ok(());
     }
     let server = Arc::new(ReplayServer::new(cfg.replay.clone(), cfg.algo.clone())?);
-    if let Some(path) = snapshot.as_deref().filter(|p| p.exists()) {
-        let n = server
-            .load_snapshot(path)
+    if let Some(path) = snapshot.as_deref() {
+        let restored = server
+            .restore_snapshot(path)
             .with_context(|| format!("loading snapshot {}", path.display()))?;
-        tracing::info!("loaded {n} transitions from {}", path.display());
+        if let Some(r) = restored {
+            tracing::info!(
+                "loaded {} transitions from {} (now {})",
+                r.transitions,
+                path.display(),
+                r.moved_to.display()
+            );
+        }
     }
     let registry = server.metrics().registry.clone();
     let transport = Transport::new(
@@ -43,6 +52,9 @@ fn main() -> Result<()> {
         cfg.transport.clone(),
         TransportMetrics::register(&registry)?,
     )?;
+    // iceoryx2 registers its SIGTERM handler on the first query of the flag: query it now so a
+    // stop from here on ends the server cleanly (summary, snapshot) rather than by the signal.
+    let _ = transport.termination_requested();
     let _metrics = match cfg.replay.metrics_port {
         0 => None,
         port => Some(MetricsServer::start(registry, &cfg.run.metrics_host, port)?),
@@ -51,17 +63,24 @@ fn main() -> Result<()> {
     tracing::info!(run_id = %cfg.run.run_id, "replay server running");
     let result = service.run_until_stopped();
     tracing::info!("shutting down");
-    if let Some(path) = snapshot.as_deref() {
-        let bytes = server
+    let written = match cfg.replay.snapshot_to_write(result.is_err()) {
+        Some(path) => server
             .write_snapshot(path)
-            .with_context(|| format!("writing snapshot {}", path.display()))?;
-        tracing::info!(
-            "snapshot of {} transitions ({bytes} bytes) written to {}",
-            server.len(),
-            path.display()
-        );
+            .map(|bytes| {
+                tracing::info!(
+                    "snapshot of {} transitions ({bytes} bytes) written to {}",
+                    server.len(),
+                    path.display()
+                )
+            })
+            .with_context(|| format!("writing snapshot {}", path.display())),
+        None => Ok(()),
+    };
+    if let Err(e) = &written {
+        tracing::error!("{e:#}");
     }
+    // The summary's counts stand whatever happened to the snapshot.
     println!("{}", serde_json::to_string(&server.summary())?);
     result?;
-    Ok(())
+    written
 }

@@ -38,12 +38,14 @@ pub struct Metrics {
     pub policy_lag: Histogram,
     /// Transitions evicted, by cause: fifo, lag, lag_at_insert.
     pub evicted: IntCounterVec,
-    /// Messages refused, by cause (`WireError::cause`, `duplicate`, `targets`). Named apart from
+    /// Messages refused, by cause (`WireError::cause`, `duplicate`, `targets`,
+    /// `implausible_version`). Named apart from
     /// the transport's `hippo_rejected_total{service, cause}` (same registry): this one also
     /// counts the server's own refusals (duplicates).
     pub rejected: IntCounterVec,
     pub batch_send_timeouts: IntCounter,
-    /// Chunks stored per actor id.
+    /// Chunks stored per actor id: at most `MAX_ACTORS` series, since `validate` refuses other
+    /// ids.
     pub actor_chunks: IntCounterVec,
     /// Seqs skipped by actor streams and not arrived (lost or not yet), all streams.
     pub missing_chunks: IntGauge,

@@ -6,7 +6,7 @@
 //! release the mutex (condition variable) and always end: at their timeout, or at `shutdown()`.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -31,6 +31,7 @@ use crate::pod::boxed_zeroed;
 use crate::snapshot::{self, SnapshotError, SnapshotReader, SnapshotState};
 use crate::store::{SampledInfo, Store, StoreError, UpdateVerdict};
 use crate::targets::{StepTargets, TargetError, chunk_targets, rpa_reward};
+use crate::versions::{self, ImplausibleVersion};
 
 /// The server could not start.
 #[derive(Debug, Error)]
@@ -60,6 +61,11 @@ pub enum InsertError {
     },
     #[error("chunk from actor {actor_id}: {source}")]
     Targets { actor_id: u32, source: TargetError },
+    #[error("chunk from actor {actor_id}: {source}")]
+    ImplausibleVersion {
+        actor_id: u32,
+        source: ImplausibleVersion,
+    },
 }
 
 impl InsertError {
@@ -68,6 +74,7 @@ impl InsertError {
             InsertError::Invalid { source, .. } => source.cause(),
             InsertError::Duplicate { .. } => "duplicate",
             InsertError::Targets { .. } => "targets",
+            InsertError::ImplausibleVersion { .. } => ImplausibleVersion::CAUSE,
         }
     }
 }
@@ -146,6 +153,15 @@ pub struct Summary {
     /// Rate limiter counters (transitions inserted and sampled, as the ratio counts them).
     pub limiter: LimiterState,
     pub streams: Vec<StreamSummary>,
+}
+
+/// A snapshot loaded at start ([`ReplayServer::restore_snapshot`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Restored {
+    /// Transitions loaded (after any FIFO eviction into a smaller store).
+    pub transitions: usize,
+    /// Where the consumed snapshot now is.
+    pub moved_to: PathBuf,
 }
 
 /// The result of one priority-update message.
@@ -341,6 +357,11 @@ impl ReplayServer {
         scale
     }
 
+    /// What claimed versions are judged against (`versions`).
+    fn version_anchor(&self, inner: &Inner) -> Option<u64> {
+        versions::anchor(inner.learner_version, inner.store.newest_version())
+    }
+
     fn lag_too_large(&self, learner_version: Option<u64>, policy_version: u64) -> bool {
         learner_version
             .is_some_and(|lv| lv.saturating_sub(policy_version) > self.algo.max_policy_lag)
@@ -367,6 +388,19 @@ impl ReplayServer {
         });
         let mut g = self.lock();
         g.counts.received_chunks += 1;
+        // Steps' versions never decrease inside a valid chunk: the last is the newest.
+        let newest = chunk
+            .valid_steps()
+            .last()
+            .map_or(h.policy_version, |s| s.policy_version.max(h.policy_version));
+        let checked = checked.and_then(|n| {
+            versions::check(self.version_anchor(&g), newest)
+                .map(|()| n)
+                .map_err(|source| InsertError::ImplausibleVersion {
+                    actor_id: h.actor_id,
+                    source,
+                })
+        });
         let n = match checked {
             Ok(n) => n,
             Err(e) => {
@@ -374,13 +408,24 @@ impl ReplayServer {
                 return Err(e);
             }
         };
-        if g.tracker.observe(h.actor_id, h.incarnation, h.seq) == SeqVerdict::Duplicate {
-            self.reject(&mut g, "duplicate");
-            return Err(InsertError::Duplicate {
+        let refused = match g.tracker.observe(h.actor_id, h.incarnation, h.seq) {
+            SeqVerdict::Accept => None,
+            SeqVerdict::Duplicate => Some(InsertError::Duplicate {
                 actor_id: h.actor_id,
                 incarnation: h.incarnation,
                 seq: h.seq,
-            });
+            }),
+            SeqVerdict::OutOfRange => Some(InsertError::Invalid {
+                actor_id: h.actor_id,
+                source: WireError::OutOfRange {
+                    field: "seq",
+                    value: h.seq as f64,
+                },
+            }),
+        };
+        if let Some(e) = refused {
+            self.reject(&mut g, e.cause());
+            return Err(e);
         }
         self.refresh_missing(&g);
         let timeout = Duration::from_secs_f64(self.cfg.insert_timeout_s);
@@ -494,8 +539,16 @@ impl ReplayServer {
             replay_size: 0,
         };
         let mut g = self.lock();
-        if let Err(e) = req.validate() {
-            self.reject(&mut g, e.cause());
+        // A version far ahead of everything seen would evict the whole store: refused, and the
+        // store and the believed version stay as they are.
+        let refused = req.validate().map_err(|e| e.cause()).and_then(|()| {
+            versions::check(self.version_anchor(&g), req.learner_version).map_err(|e| {
+                tracing::debug!(request_id = req.request_id, "refused: {e}");
+                ImplausibleVersion::CAUSE
+            })
+        });
+        if let Err(cause) = refused {
+            self.reject(&mut g, cause);
             g.counts.batches_bad_request += 1;
             add(&self.metrics.batches, "bad_request", 1);
             out.header.status = BatchStatus::BadRequest as u32;
@@ -646,6 +699,26 @@ impl ReplayServer {
             g.store.len() as u64,
             g.store.iter_oldest_first(),
         )
+    }
+
+    /// Loads the snapshot at `path` when there is one, then consumes it
+    /// (`<path>.loaded`, `snapshot::consume`), so that no later start loads the same, by then
+    /// stale, contents again. None when there is no file. A file that does not load is left
+    /// where it is (and the error says why).
+    pub fn restore_snapshot(&self, path: &Path) -> Result<Option<Restored>, SnapshotError> {
+        let present = path.try_exists().map_err(|source| SnapshotError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        if !present {
+            return Ok(None);
+        }
+        let transitions = self.load_snapshot(path)?;
+        let moved_to = snapshot::consume(path)?;
+        Ok(Some(Restored {
+            transitions,
+            moved_to,
+        }))
     }
 
     /// Loads a snapshot into an empty server; returns the transitions loaded. A snapshot with

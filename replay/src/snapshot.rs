@@ -6,18 +6,23 @@
 //! body:              state_len u64 | state (JSON, SnapshotState) | n_records u64 | records
 //! record:            SlotMeta fields (RECORD_META_BYTES) | StepRecord fields (STEP_BYTES)
 //! ```
-//! Records are oldest first. Writing goes to `<path>.tmp`, is fsynced and renamed over `path`, so
-//! a crash mid-write leaves the previous snapshot intact. Reading checks the magic, the versions,
-//! the length and the CRC-32 of the whole body before using a byte of it, then validates every
-//! step as if it came from an actor.
+//! Records are oldest first. Writing goes to a unique temporary beside `path`, is fsynced and
+//! renamed over `path`, so a crash mid-write leaves the previous snapshot intact. Reading checks
+//! the magic, the versions, the length and the CRC-32 of the whole body before using a byte of
+//! it, then the contents: the state's counters and actor streams (`SnapshotState::check`) and
+//! every step, validated as if it came from an actor. A valid CRC only says the bytes are the
+//! ones written; the checks after it refuse contents no server could have written.
+//!
+//! Lifecycle: a server that loaded a snapshot *consumes* it ([`consume`]: renamed to
+//! `<path>.loaded`), so a later start does not load the same, by then stale, contents again.
 
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use hippo_proto::{
-    AXIS_OFFSET_DIM, OBS_BYTES, PROTOCOL_VERSION, StepRecord, TARGET_DIM, TRANSLATION_DIM,
-    WireError,
+    AXIS_OFFSET_DIM, MAX_ABS_TARGET, MAX_PRIORITY, OBS_BYTES, PROTOCOL_VERSION, StepRecord,
+    TARGET_DIM, TRANSLATION_DIM, WireError,
 };
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -39,6 +44,12 @@ pub const STEP_BYTES: usize =
 const RECORD_BYTES: usize = RECORD_META_BYTES + STEP_BYTES;
 /// The JSON state is small; anything larger is corruption.
 const MAX_STATE_BYTES: u64 = 256 << 20;
+/// Largest generation or limiter count a snapshot may hold: 285 years at a million transitions a
+/// second, exact in the f64 the limiter computes with, and far from overflowing the `+= 1` of
+/// every later write.
+pub const MAX_COUNTER: u64 = 1 << 53;
+/// The suffix a consumed snapshot gets.
+pub const LOADED_SUFFIX: &str = ".loaded";
 
 #[derive(Debug, Error)]
 pub enum SnapshotError {
@@ -98,6 +109,45 @@ pub struct SnapshotState {
     pub limiter_sampled: u64,
     /// Actor streams, so chunks resent after a replay restart are still recognised.
     pub streams: Vec<Stream>,
+}
+
+impl SnapshotState {
+    /// Refuses a state this server could not have written (see the module docs).
+    pub fn check(&self) -> Result<(), String> {
+        for (what, v) in [
+            ("write counter", self.write_counter),
+            ("limiter inserted", self.limiter_inserted),
+            ("limiter sampled", self.limiter_sampled),
+        ] {
+            if v > MAX_COUNTER {
+                return Err(format!("{what} {v} beyond {MAX_COUNTER}"));
+            }
+        }
+        self.streams.iter().try_for_each(Stream::check)
+    }
+}
+
+/// Where [`consume`] moves the snapshot at `path`: `<path>.loaded`.
+pub fn loaded_path(path: &Path) -> PathBuf {
+    let mut name = path.as_os_str().to_os_string();
+    name.push(LOADED_SUFFIX);
+    PathBuf::from(name)
+}
+
+/// Marks the snapshot at `path` as loaded: renames it to [`loaded_path`] (replacing an earlier
+/// one) and syncs the folder, so neither a later start nor a crash brings the name back. Renamed
+/// rather than removed: the contents stay for inspection until the next load replaces them, and
+/// moving them back by hand reloads them. Returns the new path.
+pub fn consume(path: &Path) -> Result<PathBuf, SnapshotError> {
+    let io = io_at(path);
+    let to = loaded_path(path);
+    std::fs::rename(path, &to).map_err(io)?;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    File::open(&dir).and_then(|d| d.sync_all()).map_err(io)?;
+    Ok(to)
 }
 
 /// The error of an I/O failure on the snapshot at `path`.
@@ -270,6 +320,7 @@ impl SnapshotReader {
         r.read_exact(&mut json).map_err(io)?;
         let state: SnapshotState =
             serde_json::from_slice(&json).map_err(|e| corrupt(format!("state: {e}")))?;
+        state.check().map_err(|e| corrupt(format!("state: {e}")))?;
         r.read_exact(&mut b8).map_err(io)?;
         let n_records = u64::from_le_bytes(b8);
         let rest = body_len - 16 - state_len;
@@ -309,11 +360,20 @@ impl SnapshotReader {
             index,
             source,
         })?;
-        if !(meta.priority.is_finite() && meta.priority > 0.0) {
-            return Err(SnapshotError::Corrupt {
-                path: self.path.clone(),
-                what: format!("record {index} has priority {}", meta.priority),
-            });
+        let corrupt = |what: String| SnapshotError::Corrupt {
+            path: self.path.clone(),
+            what: format!("record {index} has {what}"),
+        };
+        if !(meta.priority.is_finite() && meta.priority > 0.0 && meta.priority <= MAX_PRIORITY) {
+            return Err(corrupt(format!("priority {}", meta.priority)));
+        }
+        // Served as they are in every minibatch: one bad target would get every batch holding
+        // it refused by the learner.
+        let t = &meta.targets;
+        for v in [t.reward_rpa, t.adv_rl, t.ret, t.v_target, t.adv_h] {
+            if !(v.is_finite() && v.abs() <= MAX_ABS_TARGET) {
+                return Err(corrupt(format!("target {v}")));
+            }
         }
         self.remaining -= 1;
         self.index += 1;

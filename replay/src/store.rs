@@ -162,6 +162,12 @@ impl Store {
         self.write_counter
     }
 
+    /// The newest policy version indexed (a chunk's oldest step's), if any; may name data
+    /// already overwritten, until the index is next pruned.
+    pub fn newest_version(&self) -> Option<u64> {
+        self.by_version.last_key_value().map(|(v, _)| *v)
+    }
+
     /// Sampling mass of priority `rho`.
     pub fn mass(&self, rho: f32) -> f64 {
         if self.per {
@@ -229,7 +235,9 @@ impl Store {
                 incarnation: header.incarnation,
                 seq: header.seq,
                 episode_id: header.episode_id,
-                step_in_episode: header.first_step + i as u64,
+                // `first_step` comes from another process (or a snapshot); `validate` bounds it
+                // far below overflow, and saturation keeps any other caller from wrapping.
+                step_in_episode: header.first_step.saturating_add(i as u64),
                 priority: entry_rho,
                 targets: targets[i],
                 live: true,

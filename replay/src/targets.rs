@@ -634,7 +634,9 @@ mod tests {
     #[test]
     fn overflowing_targets_refuse_the_chunk() {
         let c = chunk(&[step(3e38, 0.0, 0), step(3e38, 0.0, 0)], 3e38);
-        c.validate().unwrap();
+        // `validate` refuses such magnitudes now (`MAX_ABS_REWARD`); the targets still refuse
+        // what overflows on their own, whoever calls them.
+        assert_eq!(c.validate().unwrap_err().cause(), "out_of_range");
         let mut out = [StepTargets::default(); CHUNK_LEN];
         assert_eq!(
             chunk_targets(&c, &algo(), 1.0, &mut out),

@@ -1,7 +1,9 @@
 //! Real processes over the shared-memory transport: the `hippo-replay` server, two actor
 //! stand-ins and a learner stand-in (`replay-standin`). One actor is SIGKILLed mid-stream and
 //! restarted; every chunk of the survivors must be stored exactly once and the server's counts
-//! must match what was sent. Then the server restarts from its snapshot.
+//! must match what was sent. Then the server restarts from its snapshot. Also the snapshot's
+//! lifecycle: consumed by the start that loads it, written at a requested stop only on request,
+//! and a failed write still ends with the JSON summary.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
@@ -22,25 +24,38 @@ fn finish(p: &mut Proc, limit: Duration) -> (bool, String, String) {
     (status.success(), p.stdout().join("\n"), p.stderr())
 }
 
-fn server(run_id: &str, snapshot: &Path, metrics_port: u16) -> Proc {
+fn server(run_id: &str, snapshot: &Path, metrics_port: u16, extra: &[&str]) -> Proc {
     let port = metrics_port.to_string();
     Proc::spawn(
         "hippo-replay",
-        Command::new(SERVER).args([
-            "--run-id",
-            run_id,
-            "--capacity",
-            "2048",
-            "--min-size",
-            "64",
-            "--samples-per-insert",
-            "0",
-            "--metrics-port",
-            &port,
-            "--snapshot",
-            snapshot.to_str().unwrap(),
-        ]),
+        Command::new(SERVER)
+            .args([
+                "--run-id",
+                run_id,
+                "--capacity",
+                "2048",
+                "--min-size",
+                "64",
+                "--samples-per-insert",
+                "0",
+                "--metrics-port",
+                &port,
+                "--snapshot",
+                snapshot.to_str().unwrap(),
+            ])
+            .args(extra),
     )
+}
+
+/// Also at a requested stop (SIGTERM), not only after a failure.
+const ON_STOP: &[&str] = &["--set", "replay.snapshot_on_stop=true"];
+
+/// Waits until the server serves (its signal handling is installed by then), stops it with
+/// SIGTERM and returns (success, stdout, stderr).
+fn run_and_stop(p: &mut Proc, limit: Duration) -> (bool, String, String) {
+    p.find_stderr(limit, "replay server running");
+    p.signal(libc::SIGTERM);
+    finish(p, limit)
 }
 
 fn actor(run_id: &str, actor_id: u32, chunks: u64, rate_hz: f64, malformed_every: u64) -> Command {
@@ -82,7 +97,7 @@ fn actors_killed_and_restarted_every_survivor_chunk_stored_once() {
     let limit = Duration::from_secs(60);
 
     let port = free_port();
-    let mut srv = server(&run_id, &snap, port);
+    let mut srv = server(&run_id, &snap, port, ON_STOP);
     // Actor 1: 160 chunks, every 25th malformed (6 of them, all followed by good ones). Actor 2: paced, killed mid-stream.
     let mut a1 = Proc::spawn("actor 1", &mut actor(&run_id, 1, 160, 300.0, 25));
     let mut a2 = Proc::spawn("actor 2", &mut actor(&run_id, 2, 100_000, 200.0, 0));
@@ -259,10 +274,8 @@ fn actors_killed_and_restarted_every_survivor_chunk_stored_once() {
     assert_eq!(seqs(2, inc2), (0..killed_stored).collect());
 
     // A restart reloads the snapshot.
-    let mut srv = server(&run_id, &snap, 0);
-    std::thread::sleep(Duration::from_millis(500));
-    srv.signal(libc::SIGTERM);
-    let (oks, outs, errs) = finish(&mut srv, limit);
+    let mut srv = server(&run_id, &snap, 0, ON_STOP);
+    let (oks, outs, errs) = run_and_stop(&mut srv, limit);
     assert!(oks, "restarted server failed: {errs}");
     let sum2 = last_json(&outs);
     assert_eq!(
@@ -276,4 +289,84 @@ fn actors_killed_and_restarted_every_survivor_chunk_stored_once() {
     let _ = hippo_proto::transport::cleanup_dead(&run_id);
     let left = hippo_proto::transport::leftovers(&run_id);
     assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+/// The snapshot's lifecycle: a loaded snapshot is consumed, and a stop without
+/// `snapshot_on_stop` writes none, so a second start loads nothing.
+#[test]
+fn a_loaded_snapshot_is_consumed_and_a_requested_stop_writes_none() {
+    let run_id = format!("rpc{}", std::process::id());
+    let dir = tempdir("replay-consume");
+    let snap = dir.path().join("replay.snap");
+    let limit = Duration::from_secs(60);
+    let cfg = hippo_replay::ReplayConfig {
+        capacity_transitions: 2048,
+        metrics_port: 0,
+        ..hippo_replay::ReplayConfig::default()
+    };
+    let src =
+        hippo_replay::ReplayServer::with_store(cfg, hippo_proto::config::AlgoConfig::default())
+            .unwrap();
+    for seq in 0..3 {
+        let id = hippo_replay::testkit::ChunkId {
+            actor_id: 1,
+            incarnation: 5,
+            seq,
+        };
+        src.insert(&hippo_replay::testkit::chunk(id, 16, 0))
+            .unwrap();
+    }
+    src.write_snapshot(&snap).unwrap();
+    let loaded = hippo_replay::snapshot_loaded_path(&snap);
+
+    let mut first = server(&run_id, &snap, 0, &[]);
+    let (ok, out, err) = run_and_stop(&mut first, limit);
+    assert!(ok, "first start failed: {err}");
+    let sum = last_json(&out);
+    assert_eq!(sum["counts"]["snapshot_loaded_transitions"], 48);
+    assert_eq!(sum["size"], 48);
+    assert!(!snap.exists(), "the loaded snapshot is still in place");
+    assert!(loaded.exists());
+
+    let mut second = server(&run_id, &snap, 0, &[]);
+    let (ok, out, err) = run_and_stop(&mut second, limit);
+    assert!(ok, "second start failed: {err}");
+    let sum = last_json(&out);
+    assert_eq!(sum["counts"]["snapshot_loaded_transitions"], 0);
+    assert_eq!(sum["size"], 0);
+    assert!(
+        !snap.exists(),
+        "a requested stop wrote a snapshot nothing asked for"
+    );
+    let _ = hippo_proto::transport::cleanup_dead(&run_id);
+    assert!(hippo_proto::transport::leftovers(&run_id).is_empty());
+}
+
+/// A snapshot that cannot be written is an error, reported after the summary.
+#[test]
+fn the_summary_is_printed_when_the_snapshot_cannot_be_written() {
+    let run_id = format!("rpf{}", std::process::id());
+    let dir = tempdir("replay-unwritable");
+    let snap = dir.path().join("replay.snap");
+    let limit = Duration::from_secs(60);
+    let mut srv = server(&run_id, &snap, 0, ON_STOP);
+    srv.find_stderr(limit, "replay server running");
+    // Once the server runs, a folder takes the snapshot's name: the final rename must fail.
+    std::fs::create_dir(&snap).unwrap();
+    std::fs::write(snap.join("keep"), b"x").unwrap();
+    srv.signal(libc::SIGTERM);
+    let (ok, out, err) = finish(&mut srv, limit);
+    assert!(!ok, "a failed snapshot must fail the exit status");
+    let sum = last_json(&out);
+    assert_eq!(sum["counts"]["stored_chunks"], 0, "{sum}");
+    assert_eq!(sum["capacity"], 2048, "{sum}");
+    assert!(err.contains("writing snapshot"), "{err}");
+    // The temporary it wrote is gone.
+    let left: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(left, ["replay.snap"], "{left:?}");
+    let _ = hippo_proto::transport::cleanup_dead(&run_id);
+    assert!(hippo_proto::transport::leftovers(&run_id).is_empty());
 }

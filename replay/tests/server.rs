@@ -511,3 +511,106 @@ fn rpa_penalties_are_counted_where_they_are_charged() {
         assert!(text.contains(&line), "rpa = {rpa}: no {line:?}");
     }
 }
+
+#[test]
+fn absurd_wire_values_are_refused_counted_and_change_nothing() {
+    let s = ReplayServer::with_store(cfg(64), AlgoConfig::default()).unwrap();
+    s.insert(&chunk(id(1, 0), 4, 0)).unwrap();
+    // A finite but absurd reward: before the bound it was stored, and every batch holding it
+    // overflowed the learner's loss.
+    let mut bad = chunk(id(1, 1), 4, 0);
+    bad.steps[2].reward = 1e30;
+    let e = s.insert(&bad).unwrap_err();
+    assert_eq!(e.cause(), "out_of_range");
+    assert!(e.to_string().contains("reward"), "{e}");
+    // Integers receivers compute with: seq + 1, first_step + i.
+    let mut bad = chunk(id(1, 2), 4, 0);
+    bad.header.seq = u64::MAX;
+    assert_eq!(s.insert(&bad).unwrap_err().cause(), "out_of_range");
+    let mut bad = chunk(id(1, 3), 4, 0);
+    bad.header.first_step = u64::MAX;
+    assert_eq!(s.insert(&bad).unwrap_err().cause(), "out_of_range");
+    s.insert(&chunk(id(1, 4), 4, 0)).unwrap();
+    let c = s.counts();
+    assert_eq!((c.received_chunks, c.stored_chunks, s.len()), (5, 2, 8));
+    assert_eq!(
+        c.rejected.into_iter().collect::<Vec<_>>(),
+        vec![("out_of_range".to_string(), 3)]
+    );
+    let st = &s.summary().streams[0];
+    assert_eq!((st.accepted, st.missing, st.next_seq), (2, 3, 5));
+    let mut steps = Vec::new();
+    s.for_each_live(|m, _| steps.push(m.step_in_episode));
+    assert_eq!(steps, [0, 1, 2, 3, 0, 1, 2, 3]);
+}
+
+#[test]
+fn actor_ids_beyond_the_run_s_slots_create_no_metric_series() {
+    let s = ReplayServer::with_store(cfg(256), AlgoConfig::default()).unwrap();
+    let ids = 40u32;
+    let mut refused = 0;
+    for a in 0..ids {
+        match s.insert(&chunk(id(a, 0), 1, 0)) {
+            Ok(_) => {}
+            Err(e) => {
+                assert_eq!(e.cause(), "out_of_range", "actor {a}: {e}");
+                refused += 1;
+            }
+        }
+    }
+    let slots = hippo_proto::transport::spec::MAX_ACTORS as u32;
+    assert_eq!(refused, ids - slots);
+    let text = s.metrics().render();
+    let series: Vec<&str> = text
+        .lines()
+        .filter(|l| l.starts_with("hippo_replay_actor_inserted_chunks_total{"))
+        .collect();
+    assert_eq!(series.len(), slots as usize, "{series:?}");
+    let c = s.counts();
+    assert_eq!(c.stored_chunks, slots as u64);
+    assert_eq!(
+        c.rejected.get("out_of_range"),
+        Some(&((ids - slots) as u64))
+    );
+    assert_eq!(s.summary().streams.len(), slots as usize);
+}
+
+#[test]
+fn an_implausible_learner_version_is_refused_and_leaves_the_store_intact() {
+    let s = ReplayServer::with_store(cfg(64), AlgoConfig::default()).unwrap();
+    for seq in 0..4 {
+        s.insert(&chunk(id(1, seq), 4, 3)).unwrap();
+    }
+    let mut b = boxed_zeroed::<SampledBatch>();
+    assert_eq!(s.sample(&req(8, 4), &mut b), BatchStatus::Ok);
+    // Before the check this evicted all 16 transitions as lagging.
+    assert_eq!(s.sample(&req(8, u64::MAX), &mut b), BatchStatus::BadRequest);
+    assert_eq!(b.header.len, 0);
+    let anchor = 4;
+    let too_far = anchor + hippo_replay::MAX_VERSION_LEAD + 1;
+    assert_eq!(s.sample(&req(8, too_far), &mut b), BatchStatus::BadRequest);
+    let c = s.counts();
+    assert_eq!((s.len(), c.evicted_lag), (16, 0));
+    assert_eq!((c.batches_ok, c.batches_bad_request), (1, 2));
+    assert_eq!(c.rejected.get("implausible_version"), Some(&2));
+    assert_eq!(s.summary().learner_version, Some(4));
+    // A restarted learner may go back; nothing is evicted by that.
+    assert_eq!(s.sample(&req(8, 0), &mut b), BatchStatus::Ok);
+    assert_eq!(s.summary().learner_version, Some(0));
+    // A chunk claiming a version far ahead would make such a request plausible: refused too.
+    let e = s.insert(&chunk(id(1, 4), 4, u64::MAX)).unwrap_err();
+    assert_eq!(e.cause(), "implausible_version");
+    assert!(e.to_string().contains("implausible"), "{e}");
+    let c = s.counts();
+    assert_eq!((s.len(), c.stored_chunks, c.evicted_lag), (16, 4, 0));
+    assert_eq!(c.rejected.get("implausible_version"), Some(&3));
+    // Within the lead a version is believed, and lag eviction acts as before.
+    let lead = 3 + hippo_replay::MAX_VERSION_LEAD;
+    assert_eq!(s.sample(&req(8, lead), &mut b), BatchStatus::RateLimited);
+    assert_eq!((s.len(), s.counts().evicted_lag), (0, 16));
+    assert!(
+        s.metrics()
+            .render()
+            .contains("hippo_replay_rejected_total{cause=\"implausible_version\"} 3")
+    );
+}

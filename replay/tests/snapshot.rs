@@ -251,3 +251,121 @@ fn a_failed_write_leaves_nothing_behind() {
         .collect();
     assert!(left.is_empty(), "{left:?}");
 }
+
+/// Rewrites the header's body length and CRC-32 after the contents were edited, so the file
+/// passes every check that looks at bytes only.
+fn reseal(bytes: &mut [u8]) {
+    let body_len = (bytes.len() - 32) as u64;
+    bytes[16..24].copy_from_slice(&body_len.to_le_bytes());
+    let crc = crc32fast::hash(&bytes[32..]);
+    bytes[24..28].copy_from_slice(&crc.to_le_bytes());
+}
+
+/// The offset of the one occurrence of `needle` in `hay`.
+fn find_unique(hay: &[u8], needle: &[u8]) -> usize {
+    let at: Vec<usize> = hay
+        .windows(needle.len())
+        .enumerate()
+        .filter(|(_, w)| *w == needle)
+        .map(|(i, _)| i)
+        .collect();
+    assert_eq!(at.len(), 1, "{needle:?} found at {at:?}");
+    at[0]
+}
+
+#[test]
+fn a_valid_crc_over_an_invalid_step_is_refused() {
+    let (_dir, path) = tmp("crc-step");
+    let s = populated(128); // 50 transitions, records 0..50
+    const MARK: f32 = 0.123_456_79;
+    let mut c = chunk(id(5), 4, 4);
+    c.steps[1].reward = MARK;
+    s.insert(&c).unwrap();
+    s.write_snapshot(&path).unwrap();
+    let good = std::fs::read(&path).unwrap();
+    let at = find_unique(&good, &MARK.to_le_bytes());
+    for (value, field) in [(f32::NAN, "scalars"), (1e30, "reward")] {
+        let mut bad = good.clone();
+        bad[at..at + 4].copy_from_slice(&value.to_le_bytes());
+        reseal(&mut bad);
+        std::fs::write(&path, &bad).unwrap();
+        let e = expect_err(&path);
+        match &e {
+            SnapshotError::Record { index, source, .. } => {
+                assert_eq!(*index, 51, "{e}");
+                let named = match source {
+                    hippo_proto::WireError::NotFinite { field } => *field,
+                    hippo_proto::WireError::OutOfRange { field, .. } => *field,
+                    other => panic!("{other:?}"),
+                };
+                assert_eq!(named, field, "{e}");
+            }
+            other => panic!("expected a record error, got {other}"),
+        }
+        let msg = e.to_string();
+        assert!(
+            msg.contains("record 51 is invalid") && msg.contains(field),
+            "{msg}"
+        );
+    }
+    // The untouched bytes still load.
+    std::fs::write(&path, &good).unwrap();
+    let b = ReplayServer::with_store(cfg(128), AlgoConfig::default()).unwrap();
+    assert_eq!(b.load_snapshot(&path).unwrap(), 54);
+}
+
+#[test]
+fn a_valid_crc_over_an_impossible_state_is_refused() {
+    let (_dir, path) = tmp("crc-state");
+    populated(128).write_snapshot(&path).unwrap();
+    let good = std::fs::read(&path).unwrap();
+    let mut b8 = [0u8; 8];
+    b8.copy_from_slice(&good[32..40]);
+    let state_len = u64::from_le_bytes(b8) as usize;
+    let json = std::str::from_utf8(&good[40..40 + state_len]).unwrap();
+    let max = u64::MAX.to_string();
+    for (from, what) in [
+        // `seq + 1` of the stream's next chunk would overflow.
+        ("\"next_seq\":5", "next seq"),
+        // Every later write adds one to the generation.
+        ("\"write_counter\":50", "write counter"),
+    ] {
+        assert!(json.contains(from), "{json}");
+        let key = from.split(':').next().unwrap();
+        let edited = json.replace(from, &format!("{key}:{max}"));
+        let mut bad = good[..32].to_vec();
+        bad.extend_from_slice(&(edited.len() as u64).to_le_bytes());
+        bad.extend_from_slice(edited.as_bytes());
+        bad.extend_from_slice(&good[40 + state_len..]);
+        reseal(&mut bad);
+        std::fs::write(&path, &bad).unwrap();
+        let e = expect_err(&path);
+        assert!(matches!(e, SnapshotError::Corrupt { .. }), "{e}");
+        assert!(e.to_string().contains(what), "{e}");
+    }
+}
+
+#[test]
+fn a_restored_snapshot_is_consumed_so_no_later_start_loads_it_again() {
+    let (_dir, path) = tmp("consume");
+    let a = populated(128);
+    a.write_snapshot(&path).unwrap();
+    let fresh = || ReplayServer::with_store(cfg(128), AlgoConfig::default()).unwrap();
+    let b = fresh();
+    let r = b.restore_snapshot(&path).unwrap().unwrap();
+    assert_eq!(r.transitions, 50);
+    assert_eq!(r.moved_to, hippo_replay::snapshot_loaded_path(&path));
+    assert!(!path.exists() && r.moved_to.exists());
+    assert_eq!(contents(&b), contents(&a));
+    // The next start finds nothing to load.
+    let c = fresh();
+    assert_eq!(c.restore_snapshot(&path).unwrap(), None);
+    assert!(c.is_empty());
+    assert_eq!(c.counts().snapshot_loaded_transitions, 0);
+    // A file that does not load stays where it is, for its error to be looked into.
+    std::fs::write(&path, b"not a snapshot").unwrap();
+    let d = fresh();
+    let e = d.restore_snapshot(&path).unwrap_err();
+    assert!(matches!(e, SnapshotError::Length { .. }), "{e}");
+    assert!(path.exists() && d.is_empty());
+}
