@@ -22,7 +22,8 @@ fn main() -> Result<()> {
     if args.check {
         ReplayServer::check(&cfg.replay, &cfg.algo)?;
         if let Some(path) = snapshot.as_deref().filter(|p| p.exists()) {
-            // A snapshot that would not load must fail the check, not the start.
+            // A snapshot that would not load must fail the check, not the start. Loaded, not
+            // consumed: the check only reads, the start that follows loads it.
             let probe = ReplayServer::with_store(cfg.replay.clone(), cfg.algo.clone())?;
             probe
                 .load_snapshot(path)
