@@ -37,6 +37,10 @@ pub mod names {
     pub const LEARNER_WAIT_SECONDS: &str = "hippo_learner_wait_seconds_total";
     pub const LEARNER_LAG_SUM: &str = "hippo_learner_sample_lag_sum";
     pub const LEARNER_LAG_COUNT: &str = "hippo_learner_sample_lag_count";
+    /// Seconds without a batch once past `learner.starved_after_s`, else 0.
+    pub const LEARNER_STARVED_SECONDS: &str = "hippo_learner_starved_seconds";
+    /// 1 for the cause (label `cause`) of the learner's current starvation.
+    pub const LEARNER_STARVED: &str = "hippo_learner_starved";
     /// The evaluator's gauges, labelled {colon, mode}, of its last round.
     pub const EVAL_SUCCESS_RATE: &str = "hippo_eval_success_rate";
     pub const EVAL_PROGRESS: &str = "hippo_eval_progress";
@@ -90,6 +94,10 @@ pub struct Snapshot {
     pub eval_rounds: Option<f64>,
     /// The evaluator's last deterministic round, by colon name.
     pub eval: BTreeMap<String, EvalRound>,
+    /// Seconds the learner has been starved for (0: it is not).
+    pub learner_starved_s: f64,
+    /// Why, as the learner names it (its `hippo_learner_starved` label set to 1).
+    pub learner_starved_by: Option<String>,
 }
 
 fn rate(num: f64, den: f64) -> f64 {
@@ -101,6 +109,9 @@ impl Snapshot {
     pub fn add_samples(&mut self, samples: &[Sample]) {
         self.add(&scrape::totals(samples));
         for s in samples {
+            if s.name == names::LEARNER_STARVED && s.value > 0.0 {
+                self.learner_starved_by = s.label("cause").map(str::to_string);
+            }
             let field: fn(&mut EvalRound) -> &mut f64 = match s.name.as_str() {
                 names::EVAL_SUCCESS_RATE => |r| &mut r.success_rate,
                 names::EVAL_PROGRESS => |r| &mut r.progress,
@@ -145,6 +156,9 @@ impl Snapshot {
         self.learner_wait_s += get(names::LEARNER_WAIT_SECONDS);
         self.lag_sum += get(names::LEARNER_LAG_SUM);
         self.lag_count += get(names::LEARNER_LAG_COUNT);
+        self.learner_starved_s = self
+            .learner_starved_s
+            .max(get(names::LEARNER_STARVED_SECONDS));
         if let Some(v) = totals.get(names::ACTOR_POLICY_VERSION) {
             self.min_actor_version = Some(self.min_actor_version.map_or(*v, |m: f64| m.min(*v)));
         }
@@ -283,6 +297,15 @@ impl Snapshot {
             line.push_str(" | ");
             line.push_str(&e);
         }
+        if self.learner_starved_s > 0.0 {
+            line.push_str(&format!(
+                " | learner starved {:.0}s: {}",
+                self.learner_starved_s,
+                self.learner_starved_by
+                    .as_deref()
+                    .unwrap_or("cause unknown")
+            ));
+        }
         line
     }
 }
@@ -319,6 +342,27 @@ mod tests {
         assert_eq!(j["intervention_rate"], 0.1);
         assert_eq!(j["mean_chunk_length"], 13.0);
         assert_eq!(j["t_s"], 12.5);
+    }
+
+    #[test]
+    fn a_starved_learner_shows_on_the_progress_line_with_its_cause() {
+        let page = "# TYPE hippo_learner_starved gauge\n\
+            hippo_learner_starved{cause=\"lag_evicted\"} 0\n\
+            hippo_learner_starved{cause=\"too_old_chunks\"} 1\n\
+            # TYPE hippo_learner_starved_seconds gauge\n\
+            hippo_learner_starved_seconds 42.4\n";
+        let mut s = Snapshot::default();
+        s.add_samples(&crate::scrape::parse(page));
+        assert_eq!(s.learner_starved_s, 42.4);
+        assert_eq!(s.learner_starved_by.as_deref(), Some("too_old_chunks"));
+        let line = s.line(10.0, &Snapshot::default());
+        assert!(
+            line.ends_with(" | learner starved 42s: too_old_chunks"),
+            "{line}"
+        );
+        // Not starved: nothing on the line.
+        let fed = Snapshot::default().line(10.0, &Snapshot::default());
+        assert!(!fed.contains("starved"), "{fed}");
     }
 
     fn actor_totals(steps: f64, version: f64) -> BTreeMap<String, f64> {

@@ -53,6 +53,7 @@ pub fn resolve(file: &RunFile) -> Result<Resolved, AppError> {
     algo.validate()?;
     learner.validate()?;
     transport.validate()?;
+    learner.validate_with(&algo)?;
     Ok(Resolved {
         run,
         algo,
@@ -82,7 +83,7 @@ pub fn build_learner(
             r.learner.max_grad_norm,
         )?,
         Some(path) => {
-            let ck = checkpoint::load(path)?;
+            let ck = checkpoint::load_newest_good(path)?;
             let current = CheckpointConfig {
                 algo: r.algo.clone(),
                 learner: r.learner.clone(),
@@ -197,6 +198,26 @@ mod tests {
             let e = resolve(&file(text)).unwrap_err().to_string();
             assert!(e.contains(named), "{text}: {e}");
         }
+    }
+
+    #[test]
+    fn a_broadcast_cadence_beyond_the_lag_limit_is_refused_naming_both_keys() {
+        // The livelock: the defaults (max_policy_lag 8) with broadcast_every 16.
+        let mut f = RunFile::new();
+        f.set_spec("learner.broadcast_every=16").unwrap();
+        let e = resolve(&f).unwrap_err().to_string();
+        assert!(
+            e.contains("learner.broadcast_every = 16")
+                && e.contains("must be <= algo.max_policy_lag (8)"),
+            "{e}"
+        );
+        // At the limit, or with a wider limit, it runs.
+        let mut f = RunFile::new();
+        f.set_spec("learner.broadcast_every=8").unwrap();
+        resolve(&f).unwrap();
+        let mut f = file("[algo]\nmax_policy_lag = 16\n");
+        f.set_spec("learner.broadcast_every=16").unwrap();
+        resolve(&f).unwrap();
     }
 
     #[test]

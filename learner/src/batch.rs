@@ -8,6 +8,14 @@
 //! - `human_translation_valid`: a human step whose bend is `BEND_NONE`. On a human bend step the
 //!   stored human translation is a placeholder zero (`Action::bend`), not a demonstration.
 //! - `human_gap`: the human-RL gap of the step, [`human_gap`].
+//!
+//! **Bad rows.** A row with a value that is not finite or beyond [`ROW_VALUE_LIMIT`] is *bad*:
+//! its values are replaced by neutral ones and `TrainBatch::sound` is 0 there, so the loss gives
+//! it zero weight in every term and leaves it out of every normalisation and statistic, and the
+//! rest of the batch trains. Masking alone would not do: a mask multiplies, and 0 x NaN is NaN,
+//! so the bad values must not reach the arithmetic at all. One actor sending absurd values
+//! (reward 1e30: finite on the wire, an infinite squared error in the loss) used to make every
+//! batch that held its rows skip, and those rows kept the top priority, so learning stopped.
 
 use tch::{Device, Kind, Tensor};
 
@@ -23,6 +31,13 @@ use hippo_proto::{
 /// expected to get from s_t; the paper's second term, the agent's advantage of its own,
 /// unexecuted action at s_t, has expectation zero under its own policy and drops out.
 pub use hippo_replay_client::human_gap;
+
+/// The largest magnitude a row's value may have; beyond it the row is bad (module docs). Far
+/// beyond anything the run produces (returns are normalised to order 1; unnormalised, |r| <= ~12
+/// per step and gamma = 0.99 keep |G| below ~1,200; log-probabilities of a clamped log-std stay
+/// above ~-100), and small enough that every squared term of a batch of 512 rows, times the
+/// loss coefficients, stays far below f32's 3.4e38 (1e12 x 512 ~ 5e14), as do the gradients.
+pub const ROW_VALUE_LIMIT: f32 = 1e6;
 
 /// The learner's view of B sampled transitions. Every tensor has B rows.
 #[derive(Debug)]
@@ -77,6 +92,10 @@ pub struct TrainBatch {
     /// auxiliary regression only, whatever their lag. They come after the sampled rows, and
     /// [`BatchInfo`] describes the sampled rows only (no priority goes back for a demo row).
     pub demo: Tensor,
+    /// 1.0 on sound rows, 0.0 on bad ones (module docs), whose values in every other column are
+    /// neutral stand-ins; f32 [B]. Every term of the loss, every normalisation and every
+    /// statistic counts sound rows only.
+    pub sound: Tensor,
 }
 
 /// Host-side facts about a batch (the keys for the priority answer, lag statistics).
@@ -93,6 +112,16 @@ pub struct BatchInfo {
     pub demo: usize,
     /// Per item, what the priority formula needs besides the new value.
     pub prio: Vec<PriorityInputs>,
+    /// Per item, whether it is a bad row (module docs): not trained on, and sent back with a low
+    /// priority so the replay stops drawing it.
+    pub bad: Vec<bool>,
+}
+
+impl BatchInfo {
+    /// Bad sampled rows.
+    pub fn bad_rows(&self) -> usize {
+        self.bad.iter().filter(|b| **b).count()
+    }
 }
 
 /// The sampled-transition fields of rho_i (paper sec. 3.3).
@@ -148,37 +177,12 @@ impl TrainBatch {
         let mut cols = Columns::with_capacity(b);
         let tagged = items.iter().map(|it| (it, false));
         for (it, demo) in tagged.chain(demos.iter().map(|it| (it, true))) {
-            let s = &it.step;
-            rgb.extend_from_slice(&s.rgb);
+            rgb.extend_from_slice(&it.step.rgb);
             let (lag, future) = match learner_version.checked_sub(it.policy_version) {
                 Some(l) => (l, false),
                 None => (0, true),
             };
-            cols.push_keyed(
-                Row {
-                    target: s.target,
-                    axis_offset: s.axis_offset,
-                    policy_raw: s.policy_translation_raw,
-                    policy_bend: s.policy_bend,
-                    behaviour_logp: s.policy_logp,
-                    behaviour_logp_bend: s.policy_logp_bend,
-                    human_translation: s.human_translation,
-                    human_bend: s.human_bend,
-                    intervened: s.intervened(),
-                    safety_override: s.flags & flags::SAFETY_OVERRIDE != 0,
-                    adv_rl: it.adv_rl,
-                    adv_h: it.adv_h,
-                    v_target: it.v_target,
-                    ret: it.ret,
-                    is_weight: it.is_weight,
-                    behaviour_value: s.value,
-                    reward_rpa: it.reward_rpa,
-                    lag,
-                    demo,
-                },
-                it.key,
-                future,
-            )?;
+            cols.push_keyed(Row::of(it, lag, demo), it.key, future)?;
         }
         let obs = Tensor::f_from_slice(&rgb)?.f_view([
             b as i64,
@@ -220,6 +224,77 @@ pub struct Row {
     pub demo: bool,
 }
 
+impl Row {
+    /// The row of a sampled transition, `lag` versions behind the learner.
+    pub fn of(it: &SampledTransition, lag: u64, demo: bool) -> Row {
+        let s = &it.step;
+        Row {
+            target: s.target,
+            axis_offset: s.axis_offset,
+            policy_raw: s.policy_translation_raw,
+            policy_bend: s.policy_bend,
+            behaviour_logp: s.policy_logp,
+            behaviour_logp_bend: s.policy_logp_bend,
+            human_translation: s.human_translation,
+            human_bend: s.human_bend,
+            intervened: s.intervened(),
+            safety_override: s.flags & flags::SAFETY_OVERRIDE != 0,
+            adv_rl: it.adv_rl,
+            adv_h: it.adv_h,
+            v_target: it.v_target,
+            ret: it.ret,
+            is_weight: it.is_weight,
+            behaviour_value: s.value,
+            reward_rpa: it.reward_rpa,
+            lag,
+            demo,
+        }
+    }
+
+    /// Every value finite and within [`ROW_VALUE_LIMIT`] (the module docs' sound row).
+    pub fn is_sound(&self) -> bool {
+        let vectors = [
+            &self.target[..],
+            &self.axis_offset[..],
+            &self.policy_raw[..],
+            &self.human_translation[..],
+        ];
+        let scalars = [
+            self.behaviour_logp,
+            self.behaviour_logp_bend,
+            self.adv_rl,
+            self.adv_h,
+            self.v_target,
+            self.ret,
+            self.is_weight,
+            self.behaviour_value,
+            self.reward_rpa,
+        ];
+        let ok = |x: &f32| x.is_finite() && x.abs() <= ROW_VALUE_LIMIT;
+        vectors.iter().all(|v| v.iter().all(ok)) && scalars.iter().all(ok)
+    }
+
+    /// The stand-in of a bad row: every value 0, importance weight 1 (so the batch's smallest
+    /// weight is that of its sound rows); bends, flags, lag and the demo mark as they were.
+    fn neutral(self) -> Row {
+        Row {
+            policy_bend: self.policy_bend,
+            human_bend: self.human_bend,
+            intervened: self.intervened,
+            safety_override: self.safety_override,
+            lag: self.lag,
+            demo: self.demo,
+            is_weight: 1.0,
+            ..Row::default()
+        }
+    }
+}
+
+/// Whether a sampled transition makes a sound row ([`Row::is_sound`]).
+pub fn is_sound(it: &SampledTransition) -> bool {
+    Row::of(it, 0, false).is_sound()
+}
+
 /// Column-wise accumulation of [`Row`]s.
 #[derive(Debug, Default)]
 pub struct Columns {
@@ -244,6 +319,7 @@ pub struct Columns {
     reward_rpa: Vec<f32>,
     lag: Vec<f32>,
     demo: Vec<f32>,
+    sound: Vec<f32>,
     info: BatchInfo,
 }
 
@@ -264,13 +340,21 @@ impl Columns {
     }
 
     /// Appends a row; bends outside 0..NUM_BENDS are refused (they would index out of range).
-    /// `future` marks an item whose version was newer than the learner's (its lag is 0).
+    /// `future` marks an item whose version was newer than the learner's (its lag is 0). A bad
+    /// row (module docs) goes in as its neutral stand-in, marked in `sound` and `BatchInfo::bad`.
     pub fn push_keyed(
         &mut self,
         r: Row,
         key: TransitionKey,
         future: bool,
     ) -> Result<(), ModelError> {
+        let sound = r.is_sound();
+        if r.demo && !sound {
+            return Err(ModelError::Input(
+                "a demonstration row must be sound (the memory admits none other)".into(),
+            ));
+        }
+        let r = if sound { r } else { r.neutral() };
         if r.demo && !r.intervened {
             return Err(ModelError::Input(
                 "a demonstration row must be a human step".into(),
@@ -308,6 +392,7 @@ impl Columns {
         self.reward_rpa.push(r.reward_rpa);
         self.lag.push(r.lag as f32);
         self.demo.push(flag(r.demo));
+        self.sound.push(flag(sound));
         if r.demo {
             self.info.demo += 1;
             return Ok(());
@@ -322,6 +407,7 @@ impl Columns {
             adv_rl: r.adv_rl,
             intervened: r.intervened,
         });
+        self.info.bad.push(!sound);
         Ok(())
     }
 
@@ -378,6 +464,7 @@ impl Columns {
             reward_rpa: f(&self.reward_rpa, 1)?,
             lag: f(&self.lag, 1)?,
             demo: f(&self.demo, 1)?,
+            sound: f(&self.sound, 1)?,
         };
         Ok((batch, self.info))
     }

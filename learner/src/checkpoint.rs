@@ -10,8 +10,14 @@
 //! tensors: every parameter, and `adam_m/<name>` and `adam_v/<name>` for each parameter
 //! ```
 //!
-//! Written atomically: `<path>.tmp`, fsync, rename over `<path>`, fsync of the folder, so a crash
-//! leaves either the old or the new checkpoint, never a torn one. On load, the checksum catches
+//! Written atomically (`hippo_proto::private_file::write_atomic`: an owner-only temporary, fsync,
+//! rename over `<path>`, fsync of the folder), so a crash leaves either the old or the new
+//! checkpoint, never a torn one. The last good checkpoint is kept beside the newest: before a
+//! new one replaces `<path>`, the one there is read back, checked whole (checksum, container,
+//! format) and written atomically to [`previous_path`], so at every instant `<path>` exists and
+//! the previous file holds a checkpoint that could be read. A resume whose newest file cannot be
+//! read (a flipped bit, a truncation, a lost file) falls back to the previous one and logs why
+//! ([`load_newest_good`]). On load, the checksum catches
 //! corruption, and the stored config is compared with the one in force: a different architecture
 //! (`learner.model`) is always refused; other differing keys are refused unless explicitly
 //! allowed, except the operational keys in [`OPERATIONAL_KEYS`] (paths, ports, limits), which may
@@ -44,6 +50,7 @@ pub const OPERATIONAL_KEYS: &[&str] = &[
     "learner.device",
     "learner.sample_timeout_s",
     "learner.give_up_after_s",
+    "learner.starved_after_s",
     "learner.broadcast_every",
     // Set by the launcher from the run's planned duration; a resumed run plans its own.
     "learner.beta_is_anneal_s",
@@ -124,15 +131,50 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
     hippo_proto::private_file::write_atomic(path, io, |f| f.write_all(bytes).map_err(io))
 }
 
-/// Writes a checkpoint of `learner` to `path`; returns its size in bytes.
+/// The file that keeps the checkpoint before the newest `path`: `<stem>.previous.<ext>` in the
+/// same folder (`latest.ckpt` -> `latest.previous.ckpt`).
+pub fn previous_path(path: &Path) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let name = match path.extension() {
+        Some(ext) => format!("{stem}.previous.{}", ext.to_string_lossy()),
+        None => format!("{stem}.previous"),
+    };
+    path.with_file_name(name)
+}
+
+/// Writes a checkpoint of `learner` to `path`, keeping the one it replaces (if it reads back
+/// whole) at [`previous_path`]; returns the new file's size in bytes.
 pub fn save(
     path: &Path,
     learner: &Learner,
     config: &CheckpointConfig,
 ) -> Result<usize, CheckpointError> {
     let bytes = encode(learner, config)?;
+    keep_as_previous(path)?;
     write_atomic(path, &bytes)?;
     Ok(bytes.len())
+}
+
+/// Copies the checkpoint at `path` to [`previous_path`] when it reads back whole. One that does
+/// not is left where it is (the new checkpoint replaces it) and the previous file keeps the
+/// last good one: copying a damaged file over it would lose the only checkpoint left to resume.
+fn keep_as_previous(path: &Path) -> Result<(), CheckpointError> {
+    let old = match read_checkpoint_file(path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => {
+            tracing::warn!(path = %path.display(), "the newest checkpoint cannot be read ({e}); the previous one is kept");
+            return Ok(());
+        }
+    };
+    if let Err(e) = decode(path, &old) {
+        tracing::warn!(path = %path.display(), "the newest checkpoint is damaged ({e}); the previous one is kept");
+        return Ok(());
+    }
+    write_atomic(&previous_path(path), &old)
 }
 
 /// Reads and checks a checkpoint file (checksum, container, format, header).
@@ -143,6 +185,36 @@ pub fn load(path: &Path) -> Result<Checkpoint, CheckpointError> {
         source,
     })?;
     decode(path, &bytes)
+}
+
+/// [`load`] of `path`, or, when that file cannot be read (missing, checksum, container,
+/// format, truncation), of the previous checkpoint beside it ([`previous_path`]), with a
+/// warning naming why. Any other refusal (a config or architecture difference) is not a reason
+/// to go back: the previous file was written with the same settings. When neither reads, the
+/// newest file's error is returned (the previous one's is logged).
+pub fn load_newest_good(path: &Path) -> Result<Checkpoint, CheckpointError> {
+    let newest = match load(path) {
+        Err(CheckpointError::Read(e)) => e,
+        other => return other,
+    };
+    let prev = previous_path(path);
+    match load(&prev) {
+        Ok(ck) => {
+            tracing::warn!(
+                newest = %path.display(),
+                previous = %prev.display(),
+                version = ck.counters.updates,
+                "the newest checkpoint cannot be read ({newest}); resuming from the previous one"
+            );
+            Ok(ck)
+        }
+        Err(e) => {
+            if prev.exists() {
+                tracing::error!(previous = %prev.display(), "the previous checkpoint cannot be read either: {e}");
+            }
+            Err(CheckpointError::Read(newest))
+        }
+    }
 }
 
 /// [`load`] from bytes; `path` only names the source in errors.

@@ -10,7 +10,7 @@ use thiserror::Error;
 use crate::adam::AdamConfig;
 use crate::loss::LossConfig;
 use hippo_model::{DevicePref, ModelConfig, PrecisionPref};
-use hippo_proto::config::AlgoConfig;
+use hippo_proto::config::{AlgoConfig, ConfigError};
 
 #[derive(Debug, Error)]
 #[error("config value learner.{key} = {value}: {why}")]
@@ -131,6 +131,12 @@ pub struct LearnerConfig {
     /// Stop with an error when no batch arrived for this long, seconds; 0 waits forever (logging
     /// and counting every timeout).
     pub give_up_after_s: f64,
+    /// A learner that got no batch for this long, seconds, is *starved*: it logs why (the
+    /// replay's cause of its latest refusal: chunks dropped as too old, the store emptied by lag
+    /// eviction, below its minimum size, the sample ratio, or no answer) every 10 s and shows it
+    /// in `hippo_learner_starved{cause}` / `hippo_learner_starved_seconds` and in the next
+    /// training-log line (`starved_by`, `starved_s`). 0 turns this off.
+    pub starved_after_s: f64,
     /// Stop after this many updates in total (counting those before a resume); 0: no limit.
     pub max_updates: u64,
     /// TCP port of the Prometheus `/metrics` endpoint on `run.metrics_host`; 0 disables it (as in
@@ -179,6 +185,7 @@ impl Default for LearnerConfig {
             log_path: PathBuf::from("runs/learner/train.jsonl"),
             sample_timeout_s: 5.0,
             give_up_after_s: 0.0,
+            starved_after_s: 30.0,
             max_updates: 0,
             metrics_port: 9103,
         }
@@ -298,6 +305,32 @@ impl LearnerConfig {
         }
         if !(self.give_up_after_s >= 0.0 && self.give_up_after_s.is_finite()) {
             return bad("give_up_after_s", self.give_up_after_s, "must be >= 0");
+        }
+        if !(self.starved_after_s >= 0.0 && self.starved_after_s.is_finite()) {
+            return bad("starved_after_s", self.starved_after_s, "must be >= 0");
+        }
+        Ok(())
+    }
+
+    /// Settings each section accepts alone but under which the run cannot make progress,
+    /// across `[learner]` and `[algo]` (`--check` runs this, so the launcher refuses them before
+    /// a run starts).
+    pub fn validate_with(&self, algo: &AlgoConfig) -> Result<(), ConfigError> {
+        // Lags count from the published weights, so a broadcast ages every stored transition by
+        // `broadcast_every` versions at once: beyond the limit, each broadcast evicts the whole
+        // store and every chunk still on its way (acted by the previous weights) arrives too
+        // old (issue 13's run, 16 against 8: 9,644 of 9,760 chunks dropped as too old).
+        if self.broadcast_every > algo.max_policy_lag {
+            return Err(ConfigError::invalid(
+                "learner.broadcast_every",
+                self.broadcast_every,
+                format!(
+                    "must be <= algo.max_policy_lag ({}): every broadcast would age all stored data \
+                     past the lag limit, so the replay would evict its whole store and drop every \
+                     chunk in flight as too old at each broadcast",
+                    algo.max_policy_lag
+                ),
+            ));
         }
         Ok(())
     }

@@ -53,13 +53,14 @@ impl DemoMemory {
         self.rows.is_empty()
     }
 
-    /// Keeps the human steps of `items` not seen before.
+    /// Keeps the sound human steps of `items` not seen before (a bad row, `batch` module docs,
+    /// would be drawn into every later batch).
     pub fn observe(&mut self, items: &[SampledTransition]) {
         if self.capacity == 0 {
             return;
         }
         for it in items {
-            if !it.step.intervened() || self.keys.contains(&it.key) {
+            if !it.step.intervened() || self.keys.contains(&it.key) || !crate::batch::is_sound(it) {
                 continue;
             }
             if self.rows.len() == self.capacity

@@ -18,8 +18,13 @@ use hippo_model::{ModelConfig, PolicyNet, encode_weights};
 /// Counters that survive a resume.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Counters {
-    /// Updates applied (equals the policy version: every update makes a new version).
+    /// Updates applied (every update makes a new version; see `version_offset`).
     pub updates: u64,
+    /// The policy version minus `updates`: 0 for the first incarnation; a learner that resumes
+    /// (or restarts) where an earlier incarnation may have published more versions continues
+    /// above them ([`crate::versions`]), and the offset keeps that jump.
+    #[serde(default)]
+    pub version_offset: u64,
     /// Replay transitions trained on (kept and dropped; demonstration rows not counted).
     pub samples: u64,
     /// Of those, human-controlled (M_t = 1).
@@ -28,8 +33,13 @@ pub struct Counters {
     pub dropped_lag: u64,
     /// Claimed a policy version newer than the learner's (treated as lag 0).
     pub future_version: u64,
-    /// Batches whose loss or gradient was not finite: no step was taken.
+    /// Batches that took no step: their loss or gradient was not finite, or every sampled row
+    /// was bad (`batch` module docs).
     pub skipped_nonfinite: u64,
+    /// Bad sampled rows (a value not finite or beyond `ROW_VALUE_LIMIT`): dropped from their
+    /// batch, which trained on the rest.
+    #[serde(default)]
+    pub dropped_bad: u64,
     /// Demonstration rows trained on ([`crate::demo`]).
     #[serde(default)]
     pub demo_samples: u64,
@@ -49,7 +59,8 @@ pub struct UpdateReport {
     pub stats: LossStats,
     /// Global gradient norm before clipping.
     pub grad_norm: f64,
-    /// rho_i for each batch item (paper sec. 3.3) from the value head *before* this update.
+    /// rho_i for each sampled item (paper sec. 3.3) from the value head *before* this update; a
+    /// bad row gets [`Learner::bad_row_priority`].
     #[serde(skip)]
     pub priorities: Vec<f32>,
     pub lag_mean: f64,
@@ -59,8 +70,10 @@ pub struct UpdateReport {
     /// (uniform sampling), below 1 with it on (where the priorities differ).
     pub is_weight_min: f64,
     pub batch: usize,
-    /// The loss or the gradient norm was NaN / infinite: the parameters were left unchanged, the
-    /// version did not move, and `priorities` is empty.
+    /// No step was taken: the parameters were left unchanged and the version did not move. Either
+    /// every sampled row was bad (`priorities` then holds the low priority of each, so the replay
+    /// stops drawing them), or the loss or the gradient norm was NaN / infinite (`priorities` is
+    /// empty: which row caused it is unknown).
     pub skipped: bool,
     /// Where the update's time went (the training log's profile of every update).
     #[serde(flatten)]
@@ -147,9 +160,16 @@ impl Learner {
         &mut self.adam
     }
 
-    /// The version of the current weights.
+    /// The version of the current weights: one more with every update, never repeated across
+    /// incarnations ([`crate::versions`]).
     pub fn version(&self) -> u64 {
-        self.counters.updates
+        self.counters.updates + self.counters.version_offset
+    }
+
+    /// Makes the current weights version `v` (> the current version), the next update v + 1:
+    /// a new incarnation's start above every version an earlier one may have published.
+    pub fn continue_versions_at(&mut self, v: u64) {
+        self.counters.version_offset = v.saturating_sub(self.counters.updates);
     }
 
     /// The current weights as a broadcast payload.
@@ -166,6 +186,19 @@ impl Learner {
         Ok(hi_ppo_loss(&out, batch, &self.loss_cfg).stats)
     }
 
+    /// The priority a bad row goes back with: the lowest of the batch's sound rows' new
+    /// priorities, or epsilon (the formula's floor) when there is none. Not the top priority
+    /// new data gets, which made the replay draw the row into every batch; not below the batch's
+    /// own least useful row either, since the store's smallest priority scales every importance
+    /// weight ((p_i / p_min)^-beta): a bad row must not shrink them.
+    pub fn bad_row_priority(sound: &[f32], prio: PriorityParams) -> f32 {
+        sound
+            .iter()
+            .copied()
+            .reduce(f32::min)
+            .unwrap_or(prio.epsilon)
+    }
+
     /// One gradient step on `batch`. `info` is the host side of the same batch.
     pub fn update(
         &mut self,
@@ -174,6 +207,22 @@ impl Learner {
         prio: PriorityParams,
     ) -> Result<UpdateReport, ModelError> {
         self.net.check_input(&batch.obs, &batch.target)?;
+        let bad = info.bad_rows();
+        self.counters.dropped_bad += bad as u64;
+        if bad > 0 && bad == info.keys.len() {
+            // Nothing sound to learn from (demonstration rows alone do not make an update).
+            self.counters.skipped_nonfinite += 1;
+            return Ok(UpdateReport {
+                stats: LossStats {
+                    dropped_bad: bad,
+                    ..Default::default()
+                },
+                priorities: vec![Self::bad_row_priority(&[], prio); bad],
+                batch: batch.len(),
+                skipped: true,
+                ..Default::default()
+            });
+        }
         let mut phases = UpdatePhases::default();
         let t = Instant::now();
         self.adam.zero_grad();
@@ -207,7 +256,7 @@ impl Learner {
         let values = to_vec(&out.value)?;
         self.adam.step();
 
-        let priorities = info
+        let mut priorities: Vec<f32> = info
             .prio
             .iter()
             .zip(&values)
@@ -223,6 +272,20 @@ impl Learner {
                 )
             })
             .collect();
+        if bad > 0 {
+            let sound: Vec<f32> = priorities
+                .iter()
+                .zip(&info.bad)
+                .filter(|(_, b)| !**b)
+                .map(|(p, _)| *p)
+                .collect();
+            let low = Self::bad_row_priority(&sound, prio);
+            for (p, b) in priorities.iter_mut().zip(&info.bad) {
+                if *b {
+                    *p = low;
+                }
+            }
+        }
         let lag_max = info.lags.iter().copied().max().unwrap_or(0);
         let is_weight_min = batch.is_weight.min().f_double_value(&[])?;
         // Over the sampled rows: demonstration rows have no lag or key (`BatchInfo::demo`).

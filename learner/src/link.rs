@@ -6,7 +6,7 @@
 use std::time::Duration;
 
 use hippo_proto::transport::{Received, Transport, TransportError, WeightsPublisher};
-use hippo_proto::{PriorityItem, SampleRequest, SampledBatch, SampledTransition};
+use hippo_proto::{LimitCause, PriorityItem, SampleRequest, SampledBatch, SampledTransition};
 use hippo_replay_client::{ClientError, Draw, ReplayClient};
 use thiserror::Error;
 
@@ -56,9 +56,9 @@ pub enum Answer<'a> {
         items: &'a [SampledTransition],
         replay_size: u64,
     },
-    /// The replay's rate limiter did not serve within its timeout (too little data, or the
-    /// samples-per-insert ratio is ahead of the inserts).
-    RateLimited,
+    /// The replay's rate limiter did not serve within its timeout, for `cause` (the replay's
+    /// reason; `Unknown` from a server that does not say), holding `replay_size` transitions.
+    RateLimited { cause: LimitCause, replay_size: u64 },
     /// The replay refused the request (a learner bug: the request failed validation there).
     BadRequest,
     /// No answer within the learner's timeout (replay absent, dead or overloaded).
@@ -131,7 +131,9 @@ impl ReplayLink for TransportReplay {
                     replay_size: held.header.replay_size,
                 })
             }
-            Ok(Draw::RateLimited) => Ok(Answer::RateLimited),
+            Ok(Draw::RateLimited { cause, replay_size }) => {
+                Ok(Answer::RateLimited { cause, replay_size })
+            }
             Ok(Draw::NoAnswer) => Ok(Answer::NoAnswer),
             Err(ClientError::BadRequest { .. } | ClientError::UnknownStatus(_)) => {
                 Ok(Answer::BadRequest)

@@ -31,6 +31,10 @@
 //! exact zero and an exact zero gradient.
 //! - Every term is multiplied per sample by the prioritized-replay importance weight (1 when PER
 //!   is off), and samples past `max_policy_lag` are dropped from every term.
+//! - Bad rows (`TrainBatch::sound` = 0: a value not finite or beyond `batch::ROW_VALUE_LIMIT`,
+//!   replaced by a neutral stand-in) are dropped from every term, every normalisation (the N,
+//!   the advantage mean and variance) and every statistic: the batch trains as if they were not
+//!   in it.
 //! - Demonstration rows (`TrainBatch::demo`, old human steps from the learner's memory,
 //!   [`crate::demo`]) enter BCS, KL and the auxiliary term only, whatever their lag: imitation
 //!   needs no on-policy data, while their values and behaviour log-probabilities are stale.
@@ -78,7 +82,7 @@
 //!   negative, which would flip the term's sign or divide by zero; the `min(1, .)` bounds a
 //!   single sample's weight when the sum is tiny. omega already normalises by a batch sum, so the
 //!   term is a sum, not a mean;
-//! - `L_aux = sum_all 0.5 ||o_i - y_i||^2 / B`, o the offset head's output, y the label.
+//! - `L_aux = sum_all 0.5 ||o_i - y_i||^2 / N_sound`, o the offset head's output, y the label.
 //!
 //! **KL sign.** The paper's eq. 9 *adds* `lambda omega D_KL(pi_theta || pi^H)` to the objective it
 //! maximises, which would push the policy away from the expert. Its text says the term "aligns
@@ -170,7 +174,7 @@ pub struct LossStats {
     pub human_gap_mean: f64,
     /// Mean |R| over kept steps: the scale of the value targets.
     pub return_abs_mean: f64,
-    /// Mean r' (reward after RPA) over the whole batch.
+    /// Mean r' (reward after RPA) over the batch's sound rows.
     pub reward_rpa_mean: f64,
     pub agent_steps: usize,
     pub human_steps: usize,
@@ -178,7 +182,10 @@ pub struct LossStats {
     pub human_translation_steps: usize,
     /// Rows from the demonstration memory (counted in `human_steps` too).
     pub demo_steps: usize,
+    /// Sound sampled rows past `max_policy_lag`.
     pub dropped_lag: usize,
+    /// Bad rows (`TrainBatch::sound` = 0), in no term.
+    pub dropped_bad: usize,
 }
 
 impl LossStats {
@@ -208,10 +215,11 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
         .lag
         .le(cfg.algo.max_policy_lag as f64)
         .to_kind(Kind::Float);
-    // `keep`: the sampled rows within the lag limit (value, entropy, PPO); `imitate`: those plus
-    // the demonstration rows (BCS, KL). The two row kinds are exclusive.
-    let keep = &fresh * (batch.demo.ones_like() - &batch.demo);
-    let imitate = &keep + &batch.demo;
+    // `keep`: the sound sampled rows within the lag limit (value, entropy, PPO); `imitate`: those
+    // plus the demonstration rows (BCS, KL). The two row kinds are exclusive.
+    let sound = &batch.sound;
+    let keep = &fresh * (batch.demo.ones_like() - &batch.demo) * sound;
+    let imitate = &keep + &batch.demo * sound;
     let human = &batch.intervened * &imitate;
     let agent: Tensor = (batch.intervened.ones_like() - &batch.intervened) * &keep;
     let w = if cfg.algo.per {
@@ -219,6 +227,7 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
     } else {
         batch.is_weight.ones_like()
     };
+    let n_sound = scalar(&sound.sum(Kind::Float));
     let n_keep = scalar(&keep.sum(Kind::Float));
     let n_agent = scalar(&agent.sum(Kind::Float));
     let n_human = scalar(&human.sum(Kind::Float));
@@ -347,12 +356,18 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
         (zero(), 0.0)
     };
 
-    // --- auxiliary axis offset on every row ---------------------------------------------------
-    let aux_offset = (&out.axis_offset - &batch.axis_offset)
-        .square()
-        .sum_dim_intlist(-1, false, Kind::Float)
-        .mean(Kind::Float)
-        * 0.5;
+    // --- auxiliary axis offset on every sound row ----------------------------------------------
+    let aux_offset = if n_sound > 0.0 {
+        ((&out.axis_offset - &batch.axis_offset)
+            .square()
+            .sum_dim_intlist(-1, false, Kind::Float)
+            * sound)
+            .sum(Kind::Float)
+            / n_sound
+            * 0.5
+    } else {
+        zero()
+    };
 
     // Always in the graph (weight 0 gives the head an exact zero gradient, not a missing one).
     let mut total = -&ppo + (&value + &value_agent) * cfg.learner.value_coef
@@ -428,11 +443,12 @@ pub fn hi_ppo_loss(out: &PolicyOutput, batch: &TrainBatch, cfg: &LossConfig) -> 
             omega_sum,
             human_gap_mean: mean_over(&batch.human_gap, &human, n_human),
             return_abs_mean: mean_over(&batch.ret.abs(), &keep, n_keep),
-            reward_rpa_mean: scalar(&batch.reward_rpa.mean(Kind::Float)),
+            reward_rpa_mean: mean_over(&batch.reward_rpa, sound, n_sound),
             agent_steps: n_agent as usize,
             human_steps: n_human as usize,
             human_translation_steps: n_valid as usize,
-            dropped_lag: batch.len() - scalar(&imitate.sum(Kind::Float)) as usize,
+            dropped_lag: n_sound as usize - scalar(&imitate.sum(Kind::Float)) as usize,
+            dropped_bad: batch.len() - n_sound as usize,
             demo_steps: scalar(&batch.demo.sum(Kind::Float)) as usize,
         }
     });

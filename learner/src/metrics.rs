@@ -7,7 +7,8 @@ use std::path::Path;
 
 use hippo_proto::metrics::register;
 use prometheus::{
-    Counter, Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
+    Counter, Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, IntGaugeVec,
+    Opts, Registry,
 };
 use serde::Serialize;
 
@@ -61,8 +62,14 @@ pub struct LearnerMetrics {
     pub weights_published: IntCounter,
     pub checkpoints: IntCounter,
     pub checkpoint_errors: IntCounter,
-    /// Batches with a non-finite loss or gradient (no step taken).
+    /// Batches that took no step (every sampled row bad, or a non-finite loss or gradient).
     pub skipped_nonfinite: IntCounter,
+    /// Bad rows (a value not finite or beyond `ROW_VALUE_LIMIT`) dropped from their batches.
+    pub dropped_bad: IntCounter,
+    /// Seconds without a batch, once past `learner.starved_after_s` (else 0).
+    pub starved_seconds: Gauge,
+    /// 1 for the cause of the current starvation (`trainer::Starvation::name`), 0 for the others.
+    pub starved: IntGaugeVec,
 }
 
 impl LearnerMetrics {
@@ -110,6 +117,20 @@ impl LearnerMetrics {
                 .buckets(vec![0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 32.0]),
             )?,
         )?;
+        let starved = register(
+            registry,
+            IntGaugeVec::new(
+                Opts::new(
+                    "hippo_learner_starved",
+                    "1 for the replay's cause of the current starvation (no batch for longer than \
+                     learner.starved_after_s), 0 for the others",
+                ),
+                &["cause"],
+            )?,
+        )?;
+        for name in crate::trainer::Starvation::NAMES {
+            starved.with_label_values(&[name]).set(0);
+        }
         let r = registry;
         Ok(LearnerMetrics {
             updates: c(r, "updates_total", "gradient updates applied")?,
@@ -241,8 +262,19 @@ impl LearnerMetrics {
             skipped_nonfinite: c(
                 r,
                 "skipped_nonfinite_total",
-                "batches with a non-finite loss or gradient (no step taken)",
+                "batches that took no step: every row bad, or a non-finite loss or gradient",
             )?,
+            dropped_bad: c(
+                r,
+                "dropped_bad_rows_total",
+                "rows with a non-finite or absurd value dropped from their batch",
+            )?,
+            starved_seconds: g(
+                r,
+                "starved_seconds",
+                "seconds without a batch, once past learner.starved_after_s (else 0)",
+            )?,
+            starved,
         })
     }
 

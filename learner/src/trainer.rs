@@ -21,8 +21,9 @@ use crate::demo::DemoMemory;
 use crate::learner::{Learner, PriorityParams, ms};
 use crate::link::{Answer, LinkError, ReplayLink, WeightsSink};
 use crate::metrics::{LearnerMetrics, LogLine, TrainLog};
+use crate::versions::{VersionLedger, VersionLedgerError};
 use hippo_model::ModelError;
-use hippo_proto::{PROTOCOL_VERSION, PriorityItem, SampleRequest};
+use hippo_proto::{LimitCause, PROTOCOL_VERSION, PriorityItem, SampleRequest, TransitionKey};
 
 #[derive(Debug, Error)]
 pub enum TrainError {
@@ -43,6 +44,8 @@ pub enum TrainError {
     ReplaySilent { waited_s: f64, detail: String },
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
+    #[error(transparent)]
+    Versions(#[from] VersionLedgerError),
 }
 
 /// Why the loop ended.
@@ -60,8 +63,11 @@ pub struct RunSummary {
     pub updates: u64,
     /// Transitions trained on in this run (not counting those before a resume).
     pub samples: u64,
-    /// Transitions of batches skipped for a non-finite loss or gradient.
+    /// Transitions of batches that took no step (every row bad, or a non-finite loss or
+    /// gradient).
     pub skipped_samples: u64,
+    /// Bad rows dropped from their batches (`batch` module docs), skipped batches' included.
+    pub dropped_bad: u64,
     /// Transitions served by the replay server too late to be used (see `ReplayLink`).
     pub late_samples: u64,
     pub rate_limited: u64,
@@ -88,6 +94,13 @@ pub struct StepTimes {
     pub replay_size: u64,
     /// The newest version published to the actors, from which the batch's lags count.
     pub published_version: u64,
+    /// Seconds without a batch before this one, when that passed `learner.starved_after_s`
+    /// (else 0).
+    pub starved_s: f64,
+    /// Why the learner was starved then: the replay's cause of its last refusal
+    /// ([`Starvation::name`]); absent when it was not.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub starved_by: Option<&'static str>,
 }
 
 /// Updates and samples per second over the last (up to) 20 updates.
@@ -131,6 +144,76 @@ struct Waits {
     rate_limited: u64,
     no_answer: u64,
     last_log: Option<Instant>,
+    /// The latest refusal since the last batch.
+    last: Option<Starvation>,
+    /// Whether the current wait has passed `starved_after_s` (gauges set, logged).
+    starved: bool,
+    last_starved_log: Option<Instant>,
+}
+
+/// Why the learner gets no batch: the replay's latest answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Starvation {
+    /// No answer within `learner.sample_timeout_s`.
+    NoAnswer,
+    /// The replay's rate limiter refused, for `cause`, holding `replay_size` transitions.
+    Limited { cause: LimitCause, replay_size: u64 },
+}
+
+impl Starvation {
+    /// Every [`name`](Self::name) (the `hippo_learner_starved{cause}` labels).
+    pub const NAMES: [&'static str; 7] = [
+        "no_answer",
+        "rate_limited",
+        "too_old_chunks",
+        "lag_evicted",
+        "below_min_size",
+        "empty_store",
+        "sample_ratio",
+    ];
+
+    /// A short name: the metric label and the training log's `starved_by`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Starvation::NoAnswer => "no_answer",
+            Starvation::Limited { cause, .. } => cause.name(),
+        }
+    }
+
+    /// What stops the learner, naming the setting or the replay's counter to look at.
+    pub fn explain(self) -> String {
+        let Starvation::Limited { cause, replay_size } = self else {
+            return "the replay server does not answer within learner.sample_timeout_s (absent, \
+                    restarting or stuck)"
+                .into();
+        };
+        match cause {
+            LimitCause::TooOldChunks => {
+                "the replay drops the chunks that arrive as too old: acted \
+                more than algo.max_policy_lag versions before the published weights \
+                (hippo_replay_evicted_total{cause=\"lag_at_insert\"})"
+                    .into()
+            }
+            LimitCause::LagEvicted => "lag eviction emptied the replay's store and nothing newer \
+                has arrived (hippo_replay_evicted_total{cause=\"lag\"})"
+                .into(),
+            LimitCause::BelowMinSize => format!(
+                "the replay holds {replay_size} transitions, fewer than \
+                 replay.min_size_to_sample, and serves none before it has that many"
+            ),
+            LimitCause::Empty => {
+                "the replay's store is empty: no chunk has arrived (are the actors running?)".into()
+            }
+            LimitCause::SampleRatio => format!(
+                "the replay's rate limiter waits for inserts (replay.samples_per_insert; \
+                 {replay_size} transitions stored): the actors are slower than the learner"
+            ),
+            LimitCause::Unknown => format!(
+                "the replay's rate limiter did not serve ({replay_size} transitions stored; the \
+                 server gave no cause)"
+            ),
+        }
+    }
 }
 
 /// The training loop and what it owns.
@@ -151,12 +234,18 @@ pub struct Trainer<R: ReplayLink, W: WeightsSink> {
     /// The newest version whose weights went out to the actors: the reference of every lag
     /// (see `run`).
     published_version: u64,
+    /// When bad rows were last logged (throttled: a bad actor may send many).
+    last_bad_log: Option<Instant>,
+    /// The highest version any incarnation may have published ([`crate::versions`]).
+    ledger: VersionLedger,
 }
 
 impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
-    /// `ckpt_cfg` carries the full config recorded in checkpoints (its `learner` is `cfg`).
+    /// `ckpt_cfg` carries the full config recorded in checkpoints (its `learner` is `cfg`). The
+    /// version ledger beside `cfg.checkpoint_path` may move the learner's version up: past every
+    /// version an earlier incarnation of this learner may have published ([`crate::versions`]).
     pub fn new(
-        learner: Learner,
+        mut learner: Learner,
         replay: R,
         weights: W,
         ckpt_cfg: CheckpointConfig,
@@ -172,6 +261,19 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
             epsilon: ckpt_cfg.algo.per_epsilon,
         };
         let demos = DemoMemory::new(cfg.demo_capacity as usize, cfg.seed);
+        let ledger = VersionLedger::open(&VersionLedger::path_for(&cfg.checkpoint_path))?;
+        let first_free = ledger.first_free(ckpt_cfg.algo.max_policy_lag);
+        if let Some(mark) = ledger.mark()
+            && learner.version() < first_free
+        {
+            tracing::info!(
+                from = learner.version(),
+                to = first_free,
+                published_up_to = mark,
+                "an earlier incarnation may have published versions up to the mark: versions continue above it, past the lag limit"
+            );
+            learner.continue_versions_at(first_free);
+        }
         let published_version = learner.version();
         Ok(Trainer {
             learner,
@@ -187,11 +289,16 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
             waits: Waits::default(),
             demos,
             published_version,
+            last_bad_log: None,
+            ledger,
         })
     }
 
     fn publish(&mut self) -> Result<(), TrainError> {
         let v = self.learner.version();
+        // Recorded before the weights go out: a crash right after the send must not let the
+        // next incarnation name other weights `v`.
+        self.ledger.cover(v)?;
         let bytes = self.learner.weights_bytes()?;
         match self.weights.publish(v, &bytes) {
             Ok(()) => {
@@ -230,12 +337,51 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
         }
     }
 
-    fn note_wait(&mut self, what: &str, started_waiting: Instant) -> Result<(), TrainError> {
-        let w = &mut self.waits;
-        match what {
-            "rate_limited" => w.rate_limited += 1,
-            _ => w.no_answer += 1,
+    /// Sends the new priority of each of `keys` (none when `priorities` is empty); a delivery
+    /// failure is counted, not fatal.
+    fn send_priorities(
+        &mut self,
+        keys: &[TransitionKey],
+        priorities: &[f32],
+    ) -> Result<(), TrainError> {
+        if priorities.is_empty() {
+            return Ok(());
         }
+        let items: Vec<PriorityItem> = keys
+            .iter()
+            .zip(priorities)
+            .map(|(k, p)| PriorityItem {
+                key: *k,
+                priority: *p,
+                _reserved: 0,
+            })
+            .collect();
+        match self.replay.send_priorities(&items) {
+            Ok(()) | Err(LinkError::Terminated) => Ok(()),
+            Err(e) if !e.is_fatal() => {
+                tracing::warn!("priority update not delivered: {e}");
+                self.metrics
+                    .link_errors
+                    .with_label_values(&["priorities", e.cause()])
+                    .inc();
+                self.summary.link_errors += 1;
+                Ok(())
+            }
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    fn note_wait(&mut self, why: Starvation, started_waiting: Instant) -> Result<(), TrainError> {
+        let what = match why {
+            Starvation::NoAnswer => "no_answer",
+            Starvation::Limited { .. } => "rate_limited",
+        };
+        let w = &mut self.waits;
+        match why {
+            Starvation::Limited { .. } => w.rate_limited += 1,
+            Starvation::NoAnswer => w.no_answer += 1,
+        }
+        w.last = Some(why);
         let (rl, na) = (w.rate_limited, w.no_answer);
         let due = w
             .last_log
@@ -252,22 +398,74 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
         } else {
             self.summary.no_answer += 1;
         }
+        let waited_s = started_waiting.elapsed().as_secs_f64();
         if due {
             tracing::warn!(
                 rate_limited = rl,
                 no_answer = na,
-                waiting_s = started_waiting.elapsed().as_secs_f64(),
+                waiting_s = waited_s,
+                cause = why.name(),
                 "no batch from the replay server yet ({what})"
             );
         }
+        self.note_starvation(why, waited_s);
         let limit = self.cfg.give_up_after_s;
-        if limit > 0.0 && started_waiting.elapsed().as_secs_f64() >= limit {
+        if limit > 0.0 && waited_s >= limit {
             return Err(TrainError::ReplaySilent {
-                waited_s: started_waiting.elapsed().as_secs_f64(),
-                detail: format!("{rl} rate-limited answers, {na} requests without an answer"),
+                waited_s,
+                detail: format!(
+                    "{rl} rate-limited answers, {na} requests without an answer; last: {}",
+                    why.explain()
+                ),
             });
         }
         Ok(())
+    }
+
+    /// Past `starved_after_s` without a batch: says why, in the log (every 10 s) and in the
+    /// gauges `hippo_learner_starved_seconds` and `hippo_learner_starved{cause}`.
+    fn note_starvation(&mut self, why: Starvation, waited_s: f64) {
+        let after = self.cfg.starved_after_s;
+        if after <= 0.0 || waited_s < after {
+            return;
+        }
+        let w = &mut self.waits;
+        w.starved = true;
+        self.metrics.starved_seconds.set(waited_s);
+        for name in Starvation::NAMES {
+            self.metrics
+                .starved
+                .with_label_values(&[name])
+                .set(i64::from(name == why.name()));
+        }
+        if w.last_starved_log
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(10))
+        {
+            w.last_starved_log = Some(Instant::now());
+            tracing::warn!(
+                waited_s,
+                cause = why.name(),
+                "learner starved: no batch for {waited_s:.0} s: {}",
+                why.explain()
+            );
+        }
+    }
+
+    /// A batch came after `waited_s`: ends a starvation (gauges back to 0) and returns its cause
+    /// for the training log.
+    fn end_wait(&mut self, waited_s: f64) -> Option<&'static str> {
+        let last = self.waits.last.take();
+        if !std::mem::replace(&mut self.waits.starved, false) {
+            return None;
+        }
+        self.waits.last_starved_log = None;
+        self.metrics.starved_seconds.set(0.0);
+        for name in Starvation::NAMES {
+            self.metrics.starved.with_label_values(&[name]).set(0);
+        }
+        let name = last.map(Starvation::name);
+        tracing::info!(waited_s, cause = ?name, "a batch again after the starvation");
+        name
     }
 
     /// Runs until `max_updates` or `stop()` returns true. Publishes the weights at start, after
@@ -330,12 +528,13 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
                     times.gather_ms = ms(t);
                     Some(b)
                 }
-                Ok(Answer::RateLimited) => {
-                    self.note_wait("rate_limited", waiting_since)?;
+                Ok(Answer::RateLimited { cause, replay_size }) => {
+                    let why = Starvation::Limited { cause, replay_size };
+                    self.note_wait(why, waiting_since)?;
                     None
                 }
                 Ok(Answer::NoAnswer) => {
-                    self.note_wait("no_answer", waiting_since)?;
+                    self.note_wait(Starvation::NoAnswer, waiting_since)?;
                     None
                 }
                 Ok(Answer::BadRequest) => {
@@ -352,58 +551,61 @@ impl<R: ReplayLink, W: WeightsSink> Trainer<R, W> {
                         .with_label_values(&["sample", e.cause()])
                         .inc();
                     self.summary.link_errors += 1;
-                    self.note_wait("no_answer", waiting_since)?;
+                    self.note_wait(Starvation::NoAnswer, waiting_since)?;
                     None
                 }
                 Err(e) => return Err(e.into()),
             };
             let Some(built) = built else { continue };
             let (batch, info) = built?;
+            let waited_s = waiting_since.elapsed().as_secs_f64();
+            times.starved_by = self.end_wait(waited_s);
+            if times.starved_by.is_some() {
+                times.starved_s = waited_s;
+            }
             waiting_since = Instant::now();
             let lr = self.cfg.lr_at(done, started.elapsed().as_secs_f64());
             self.learner.adam_mut().cfg.lr = lr;
             let t = Instant::now();
             let report = self.learner.update(&batch, &info, self.prio)?;
-            if let Some(cap) = self
-                .cfg
-                .log_std_cap(self.learner.version(), started.elapsed().as_secs_f64())
-            {
+            if let Some(cap) = self.cfg.log_std_cap(
+                self.learner.counters.updates,
+                started.elapsed().as_secs_f64(),
+            ) {
                 self.learner.net().cap_log_std(cap);
             }
             times.update_ms = ms(t);
+            self.metrics
+                .dropped_bad
+                .inc_by(report.stats.dropped_bad as u64);
+            self.summary.dropped_bad += report.stats.dropped_bad as u64;
+            if report.stats.dropped_bad > 0
+                && self
+                    .last_bad_log
+                    .is_none_or(|t| t.elapsed() >= Duration::from_secs(10))
+            {
+                self.last_bad_log = Some(Instant::now());
+                tracing::warn!(
+                    rows = report.stats.dropped_bad,
+                    batch = info.keys.len(),
+                    total = self.summary.dropped_bad,
+                    "rows with a non-finite or absurd value dropped from the batch"
+                );
+            }
+            // Priorities first, also for a batch that took no step: every row of it then was
+            // bad, and without their low priority the replay would keep drawing them.
+            let t = Instant::now();
+            self.send_priorities(&info.keys, &report.priorities)?;
             if report.skipped {
                 self.summary.skipped_samples += info.keys.len() as u64;
                 self.metrics.skipped_nonfinite.inc();
                 tracing::warn!(
                     loss = report.stats.loss,
                     grad_norm = report.grad_norm,
-                    "non-finite loss or gradient: batch skipped, weights unchanged"
+                    bad_rows = report.stats.dropped_bad,
+                    "no sound row, or a non-finite loss or gradient: batch skipped, weights unchanged"
                 );
                 continue;
-            }
-            let t = Instant::now();
-            let items: Vec<PriorityItem> = info
-                .keys
-                .iter()
-                .zip(&report.priorities)
-                .map(|(k, p)| PriorityItem {
-                    key: *k,
-                    priority: *p,
-                    _reserved: 0,
-                })
-                .collect();
-            match self.replay.send_priorities(&items) {
-                Ok(()) => {}
-                Err(LinkError::Terminated) => {}
-                Err(e) if !e.is_fatal() => {
-                    tracing::warn!("priority update not delivered: {e}");
-                    self.metrics
-                        .link_errors
-                        .with_label_values(&["priorities", e.cause()])
-                        .inc();
-                    self.summary.link_errors += 1;
-                }
-                Err(e) => return Err(e.into()),
             }
             let version = self.learner.version();
             let updates = self.learner.counters.updates;

@@ -53,44 +53,67 @@ fn new_learner(c: &CheckpointConfig) -> Learner {
     .unwrap()
 }
 
-/// Batch `k` of a deterministic sequence: random images, mixed agent / human rows.
-fn batch(k: u64) -> (TrainBatch, BatchInfo) {
+/// The rows and images of batch `k` of a deterministic sequence: random images, mixed agent /
+/// human rows.
+fn rows(k: u64) -> (Vec<Row>, Vec<u8>) {
     let mut rng = ChaCha8Rng::seed_from_u64(1000 + k);
     let n = 32;
-    let mut cols = Columns::with_capacity(n);
-    for i in 0..n {
-        let human = i % 3 == 0;
-        cols.push(Row {
-            target: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
-            policy_raw: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
-            policy_bend: rng.random_range(0..5),
-            behaviour_logp: rng.random_range(-5.0..-2.0),
-            // Bend part in [-1.6, 0]: the translation part is the (negative) rest.
-            behaviour_logp_bend: rng.random_range(-1.6..0.0),
-            human_translation: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
-            human_bend: rng.random_range(0..5),
-            intervened: human,
-            safety_override: i % 7 == 3,
-            reward_rpa: rng.random_range(-0.5..1.0),
-            adv_rl: rng.random_range(-1.0..1.0),
-            adv_h: if human {
-                rng.random_range(-1.0..2.0)
-            } else {
-                0.0
-            },
-            v_target: rng.random_range(-1.0..1.0),
-            ret: rng.random_range(-1.0..1.0),
-            is_weight: rng.random_range(0.3..1.0),
-            behaviour_value: rng.random_range(-1.0..1.0),
-            lag: rng.random_range(0..4),
-            axis_offset: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
-            demo: false,
+    let rows = (0..n)
+        .map(|i| {
+            let human = i % 3 == 0;
+            Row {
+                target: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
+                policy_raw: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
+                policy_bend: rng.random_range(0..5),
+                behaviour_logp: rng.random_range(-5.0..-2.0),
+                // Bend part in [-1.6, 0]: the translation part is the (negative) rest.
+                behaviour_logp_bend: rng.random_range(-1.6..0.0),
+                human_translation: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
+                human_bend: rng.random_range(0..5),
+                intervened: human,
+                safety_override: i % 7 == 3,
+                reward_rpa: rng.random_range(-0.5..1.0),
+                adv_rl: rng.random_range(-1.0..1.0),
+                adv_h: if human {
+                    rng.random_range(-1.0..2.0)
+                } else {
+                    0.0
+                },
+                v_target: rng.random_range(-1.0..1.0),
+                ret: rng.random_range(-1.0..1.0),
+                is_weight: rng.random_range(0.3..1.0),
+                behaviour_value: rng.random_range(-1.0..1.0),
+                lag: rng.random_range(0..4),
+                axis_offset: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
+                demo: false,
+            }
         })
-        .unwrap();
-    }
+        .collect();
     let rgb: Vec<u8> = (0..n * 36 * 36 * 3).map(|_| rng.random()).collect();
-    let obs = Tensor::from_slice(&rgb).view([n as i64, 36, 36, 3]);
+    (rows, rgb)
+}
+
+/// The batch of `rows` (keyed by their index) with `rgb`, one 36x36 image per row.
+fn build(rows: &[(usize, Row)], rgb: &[u8]) -> (TrainBatch, BatchInfo) {
+    let px = 36 * 36 * 3;
+    let mut cols = Columns::with_capacity(rows.len());
+    let mut images = Vec::with_capacity(rows.len() * px);
+    for (i, r) in rows {
+        let key = hippo_proto::TransitionKey {
+            slot: *i as u64,
+            generation: 1,
+        };
+        cols.push_keyed(*r, key, false).unwrap();
+        images.extend_from_slice(&rgb[i * px..(i + 1) * px]);
+    }
+    let obs = Tensor::from_slice(&images).view([rows.len() as i64, 36, 36, 3]);
     cols.into_batch(obs, Device::Cpu).unwrap()
+}
+
+/// Batch `k` of a deterministic sequence: random images, mixed agent / human rows.
+fn batch(k: u64) -> (TrainBatch, BatchInfo) {
+    let (rows, rgb) = rows(k);
+    build(&rows.into_iter().enumerate().collect::<Vec<_>>(), &rgb)
 }
 
 fn train(l: &mut Learner, range: std::ops::Range<u64>) {
@@ -323,19 +346,122 @@ fn mismatched_configs_name_the_differing_keys() {
     }
 }
 
+/// The largest absolute difference between two learners' parameters, and the largest
+/// parameter move of `b` from `before`.
+fn parameter_gaps(a: &Learner, b: &Learner, before: &Learner) -> (f64, f64) {
+    let (va, vb, v0) = (
+        a.net().sorted_variables(),
+        b.net().sorted_variables(),
+        before.net().sorted_variables(),
+    );
+    let mut gap: f64 = 0.0;
+    let mut moved: f64 = 0.0;
+    for (((_, ta), (_, tb)), (_, t0)) in va.iter().zip(&vb).zip(&v0) {
+        gap = gap.max((ta - tb).abs().max().double_value(&[]));
+        moved = moved.max((tb - t0).abs().max().double_value(&[]));
+    }
+    (gap, moved)
+}
+
 #[test]
-fn a_non_finite_batch_leaves_the_weights_and_version_alone() {
+fn bad_rows_are_dropped_and_the_batch_trains_as_without_them() {
+    set_threads(2);
+    let c = config();
+    let (mut rows, rgb) = rows(0);
+    // Row 5 (an agent step) has a NaN return; row 9 (a human step) a finite but absurd r' of
+    // 1e30 (beyond ROW_VALUE_LIMIT, which would overflow the loss in f32).
+    rows[5].ret = f32::NAN;
+    rows[9].reward_rpa = 1e30;
+    rows[9].adv_h = 1e30;
+    let all: Vec<(usize, Row)> = rows.iter().copied().enumerate().collect();
+    let clean: Vec<(usize, Row)> = all
+        .iter()
+        .copied()
+        .filter(|(i, _)| *i != 5 && *i != 9)
+        .collect();
+    let (bad_batch, bad_info) = build(&all, &rgb);
+    let (clean_batch, clean_info) = build(&clean, &rgb);
+    assert_eq!(bad_info.bad_rows(), 2);
+    assert_eq!(
+        (bad_info.bad[5], bad_info.bad[9], bad_info.bad[4]),
+        (true, true, false)
+    );
+
+    let start = new_learner(&c);
+    let mut with_bad = new_learner(&c);
+    let mut without = new_learner(&c);
+    let r_bad = with_bad.update(&bad_batch, &bad_info, PRIO).unwrap();
+    let r_clean = without.update(&clean_batch, &clean_info, PRIO).unwrap();
+    assert!(!r_bad.skipped && !r_clean.skipped);
+
+    // The same update as on the 30 clean rows alone: every loss term, every count and the
+    // gradient norm (the sums differ only by the bad rows' exact zeros, whose order of
+    // summation may round the last bit).
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-5 * (1.0 + a.abs().max(b.abs()));
+    for (x, y) in r_bad.stats.terms().iter().zip(r_clean.stats.terms()) {
+        assert!(close(*x, y), "{:?} vs {:?}", r_bad.stats, r_clean.stats);
+    }
+    assert!(close(r_bad.grad_norm, r_clean.grad_norm));
+    assert!(close(
+        r_bad.stats.explained_variance,
+        r_clean.stats.explained_variance
+    ));
+    assert!(close(
+        r_bad.stats.reward_rpa_mean,
+        r_clean.stats.reward_rpa_mean
+    ));
+    assert!(close(
+        r_bad.stats.human_gap_mean,
+        r_clean.stats.human_gap_mean
+    ));
+    assert_eq!(
+        (r_bad.stats.agent_steps, r_bad.stats.human_steps),
+        (r_clean.stats.agent_steps, r_clean.stats.human_steps)
+    );
+    assert_eq!((r_bad.stats.dropped_bad, r_clean.stats.dropped_bad), (2, 0));
+    assert_eq!(r_bad.stats.dropped_lag, r_clean.stats.dropped_lag);
+    assert_eq!(r_bad.is_weight_min, r_clean.is_weight_min);
+    // The same parameters after the step, which moved them by far more than the gap (Adam's
+    // first step moves a parameter by up to lr = 1e-3).
+    let (gap, moved) = parameter_gaps(&with_bad, &without, &start);
+    assert!(gap < 1e-6 && moved > 1e-4, "gap {gap}, moved {moved}");
+    assert_eq!(
+        (with_bad.counters.dropped_bad, without.counters.dropped_bad),
+        (2, 0)
+    );
+    assert_eq!(
+        (with_bad.version(), with_bad.counters.skipped_nonfinite),
+        (1, 0)
+    );
+
+    // Priorities: the clean rows' as without the bad ones; each bad row gets the lowest of
+    // the sound rows' (not the replay's top priority for new data).
+    assert_eq!(r_bad.priorities.len(), 32);
+    let sound: Vec<f32> = (0..32)
+        .filter(|i| *i != 5 && *i != 9)
+        .map(|i| r_bad.priorities[i])
+        .collect();
+    for (p, q) in sound.iter().zip(&r_clean.priorities) {
+        assert!((p - q).abs() <= 1e-5, "{p} vs {q}");
+    }
+    let low = sound.iter().copied().fold(f32::INFINITY, f32::min);
+    assert_eq!((r_bad.priorities[5], r_bad.priorities[9]), (low, low));
+    assert!(low >= PRIO.epsilon && sound.iter().any(|p| *p > low));
+}
+
+#[test]
+fn a_batch_of_bad_rows_only_takes_no_step_and_sends_them_the_floor_priority() {
     set_threads(2);
     let c = config();
     let mut l = new_learner(&c);
     train(&mut l, 0..1);
     let before = hippo_learner::encode_checkpoint(&l, &c).unwrap();
-    // A NaN return makes the value loss and every gradient NaN.
+    // Every row has a NaN return: nothing sound to learn from.
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut cols = Columns::with_capacity(4);
-    for i in 0..4 {
+    for _ in 0..4 {
         cols.push(Row {
-            ret: if i == 2 { f32::NAN } else { 0.5 },
+            ret: f32::NAN,
             is_weight: 1.0,
             policy_bend: rng.random_range(0..5),
             behaviour_logp: -3.0,
@@ -348,13 +474,75 @@ fn a_non_finite_batch_leaves_the_weights_and_version_alone() {
     let obs = Tensor::zeros([4, 36, 36, 3], (Kind::Uint8, Device::Cpu));
     let (b, i) = cols.into_batch(obs, Device::Cpu).unwrap();
     let r = l.update(&b, &i, PRIO).unwrap();
-    assert!(r.skipped && r.priorities.is_empty());
-    assert_eq!((l.counters.updates, l.counters.skipped_nonfinite), (1, 1));
+    // No step; each row goes back with epsilon, the formula's floor (no sound row to take the
+    // lowest of), so the replay stops drawing them.
+    assert!(r.skipped);
+    assert_eq!(r.priorities, vec![PRIO.epsilon; 4]);
+    assert_eq!(
+        (
+            l.counters.updates,
+            l.counters.skipped_nonfinite,
+            l.counters.dropped_bad
+        ),
+        (1, 1, 4)
+    );
     let mut after_l = l;
     after_l.counters.skipped_nonfinite = 0;
+    after_l.counters.dropped_bad = 0;
     assert_eq!(
         hippo_learner::encode_checkpoint(&after_l, &c).unwrap(),
         before,
         "parameters or Adam state moved"
     );
+}
+
+#[test]
+fn a_corrupt_newest_checkpoint_resumes_from_the_previous_one() {
+    set_threads(2);
+    let c = config();
+    let (_dir, path) = tmp("previous");
+    let previous = hippo_learner::previous_checkpoint_path(&path);
+    assert_eq!(previous, path.with_file_name("ck.previous.hck"));
+    let mut l = new_learner(&c);
+    train(&mut l, 0..1);
+    hippo_learner::save_checkpoint(&path, &l, &c).unwrap();
+    assert!(
+        !previous.exists(),
+        "nothing to keep before the first checkpoint"
+    );
+    train(&mut l, 1..2);
+    hippo_learner::save_checkpoint(&path, &l, &c).unwrap();
+    let updates = |p: &std::path::Path| hippo_learner::load_checkpoint(p).unwrap().counters.updates;
+    assert_eq!((updates(&path), updates(&previous)), (2, 1));
+
+    // A flipped bit in the newest: the resume reads the previous one.
+    let mut bytes = std::fs::read(&path).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x10;
+    std::fs::write(&path, &bytes).unwrap();
+    assert!(hippo_learner::load_checkpoint(&path).is_err());
+    let ck = hippo_learner::load_newest_good(&path).unwrap();
+    assert_eq!(
+        (ck.counters.updates, ck.path.clone()),
+        (1, previous.clone())
+    );
+
+    // The damaged newest is not kept as the previous one when the next checkpoint replaces it.
+    train(&mut l, 2..3);
+    hippo_learner::save_checkpoint(&path, &l, &c).unwrap();
+    assert_eq!((updates(&path), updates(&previous)), (3, 1));
+    // A missing newest reads the previous too; with neither, the newest's error.
+    std::fs::remove_file(&path).unwrap();
+    assert_eq!(
+        hippo_learner::load_newest_good(&path)
+            .unwrap()
+            .counters
+            .updates,
+        1
+    );
+    std::fs::remove_file(&previous).unwrap();
+    assert!(matches!(
+        hippo_learner::load_newest_good(&path),
+        Err(CheckpointError::Read(CheckpointReadError::Io { .. }))
+    ));
 }

@@ -178,3 +178,31 @@ fn resume_continues_and_a_mismatched_checkpoint_is_refused_by_name() {
         "{text}"
     );
 }
+
+#[test]
+fn check_refuses_a_config_that_cannot_make_progress() {
+    let folder = tempdir("learner-check");
+    let d = folder.path();
+    let cfg_path = write_config(d, "lrn-check", 32, 0);
+    let mut child = spawn(&[
+        "--config",
+        cfg_path.to_str().unwrap(),
+        "--set",
+        "learner.broadcast_every=16",
+        "--check",
+    ]);
+    let st = child.wait_exit(Duration::from_secs(60));
+    assert!(!st.success());
+    let text = child.stderr();
+    assert!(
+        text.contains("learner.broadcast_every = 16")
+            && text.contains("must be <= algo.max_policy_lag (8)"),
+        "{text}"
+    );
+    let mut ok = spawn(&["--config", cfg_path.to_str().unwrap(), "--check"]);
+    assert!(
+        ok.wait_exit(Duration::from_secs(60)).success(),
+        "{}",
+        ok.stderr()
+    );
+}

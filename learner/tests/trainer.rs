@@ -18,8 +18,8 @@ use hippo_proto::TARGET_DIM;
 use hippo_proto::config::AlgoConfig;
 use hippo_proto::transport::boxed_zeroed;
 use hippo_proto::{
-    CHUNK_LEN, Chunk, OBS_BYTES, PROTOCOL_VERSION, PriorityItem, SampleRequest, SampledTransition,
-    TransitionKey, flags,
+    CHUNK_LEN, Chunk, LimitCause, OBS_BYTES, PROTOCOL_VERSION, PriorityItem, SampleRequest,
+    SampledTransition, TransitionKey, flags,
 };
 use in_process::InProcessReplay;
 use rand::{Rng, SeedableRng};
@@ -76,6 +76,8 @@ fn trainer<R: ReplayLink>(c: &CheckpointConfig, replay: R) -> Trainer<R, Recordi
 enum Step {
     NoAnswer,
     RateLimited,
+    /// A refusal with the replay's cause.
+    Limited(LimitCause),
     Batch,
     BadRequest,
 }
@@ -138,7 +140,14 @@ impl ReplayLink for Scripted {
         std::thread::sleep(self.delay);
         match self.script.pop_front().unwrap_or(Step::NoAnswer) {
             Step::NoAnswer => Ok(Answer::NoAnswer),
-            Step::RateLimited => Ok(Answer::RateLimited),
+            Step::RateLimited => Ok(Answer::RateLimited {
+                cause: LimitCause::Unknown,
+                replay_size: 0,
+            }),
+            Step::Limited(cause) => Ok(Answer::RateLimited {
+                cause,
+                replay_size: 3,
+            }),
             Step::BadRequest => Ok(Answer::BadRequest),
             Step::Batch => {
                 self.batches_served += 1;
@@ -472,4 +481,220 @@ fn lag_eviction_starves_the_learner_into_a_clear_error() {
             .get()
             >= 1
     );
+}
+
+#[test]
+fn versions_never_repeat_across_learner_incarnations() {
+    // Reservations of 100 versions, max_policy_lag 8 (the default).
+    assert_eq!(hippo_learner::VERSION_RESERVATION, 100);
+    let d_guard = dir("versions");
+    let d = d_guard.path();
+    let mut c = config(d, AlgoConfig::default());
+    c.learner.checkpoint_every = 0;
+    c.learner.max_updates = 3;
+    let published = |t: &Trainer<Scripted, RecordingWeights>| -> Vec<u64> {
+        t.weights.published.iter().map(|(v, _)| *v).collect()
+    };
+    // The first incarnation publishes 0..=3; the ledger reserved 0..=100 before version 0 went
+    // out.
+    let mut first = trainer(&c, Scripted::new((0..3).map(|_| Step::Batch).collect()));
+    first.run(|| false).unwrap();
+    assert_eq!(published(&first), vec![0, 1, 2, 3]);
+    drop(first);
+    let ledger = d.join("ck.versions");
+    assert_eq!(std::fs::read_to_string(&ledger).unwrap(), "100\n");
+    // Killed before it wrote a checkpoint: the restarted learner starts afresh, at 0 updates,
+    // but its versions continue above everything the first may have published, past the lag
+    // limit: 100 + 8 + 1 = 109. Then one per update; 109 > 100 reserves up to 209.
+    for p in [
+        c.learner.checkpoint_path.clone(),
+        hippo_learner::previous_checkpoint_path(&c.learner.checkpoint_path),
+    ] {
+        let _ = std::fs::remove_file(p);
+    }
+    c.learner.max_updates = 2;
+    let mut second = trainer(&c, Scripted::new((0..2).map(|_| Step::Batch).collect()));
+    second.run(|| false).unwrap();
+    assert_eq!(published(&second), vec![109, 110, 111]);
+    // Lags count from those versions: the requests carry them.
+    let asked: Vec<u64> = second
+        .replay
+        .requests
+        .iter()
+        .map(|r| r.learner_version)
+        .collect();
+    assert_eq!(asked, vec![109, 110]);
+    assert_eq!(second.learner.counters.updates, 2);
+    drop(second);
+    assert_eq!(std::fs::read_to_string(&ledger).unwrap(), "209\n");
+    // Resumed from its checkpoint (version 111): above 209 + 8 = 217, never 112 again.
+    let ck = hippo_learner::load_checkpoint(&c.learner.checkpoint_path).unwrap();
+    assert_eq!((ck.counters.updates, ck.counters.version_offset), (2, 109));
+    let resumed = ck
+        .restore(
+            tch::Device::Cpu,
+            c.learner.adam_config(),
+            c.learner.loss_config(&c.algo),
+            c.learner.max_grad_norm,
+        )
+        .unwrap();
+    assert_eq!(resumed.version(), 111);
+    c.learner.max_updates = 3;
+    let m = LearnerMetrics::register(&prometheus::Registry::new()).unwrap();
+    let replay = Scripted::new(vec![Step::Batch]);
+    let mut third =
+        Trainer::new(resumed, replay, RecordingWeights::default(), c.clone(), m).unwrap();
+    third.run(|| false).unwrap();
+    assert_eq!(published(&third), vec![218, 219]);
+    assert_eq!(third.learner.counters.updates, 3);
+}
+
+#[test]
+fn a_starved_learner_names_the_cause_in_its_gauges_and_next_log_line() {
+    let d_guard = dir("starved");
+    let d = d_guard.path();
+    let mut c = config(d, AlgoConfig::default());
+    c.learner.max_updates = 2;
+    // Each answer takes 20 ms, so the wait after the first batch passes 10 ms at its first
+    // refusal.
+    c.learner.starved_after_s = 0.01;
+    let script = vec![
+        Step::Batch,
+        Step::Limited(LimitCause::SampleRatio),
+        Step::Limited(LimitCause::TooOldChunks),
+        Step::Batch,
+    ];
+    let mut replay = Scripted::new(script);
+    replay.delay = Duration::from_millis(20);
+    let mut t = trainer(&c, replay);
+    t.run(|| false).unwrap();
+    let log = std::fs::read_to_string(&c.learner.log_path).unwrap();
+    let lines: Vec<serde_json::Value> = log
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 2);
+    // The first batch came at once; the second after two refusals, the last for too-old chunks.
+    assert!(lines[0].get("starved_by").is_none(), "{}", lines[0]);
+    assert_eq!(lines[0]["starved_s"], 0.0);
+    assert_eq!(lines[1]["starved_by"], "too_old_chunks");
+    assert!(
+        lines[1]["starved_s"].as_f64().unwrap() >= 0.04,
+        "{}",
+        lines[1]
+    );
+    // The gauges went back to 0 with the batch.
+    assert_eq!(t.metrics.starved_seconds.get(), 0.0);
+    for name in hippo_learner::Starvation::NAMES {
+        assert_eq!(
+            t.metrics.starved.with_label_values(&[name]).get(),
+            0,
+            "{name}"
+        );
+    }
+    let why = hippo_learner::Starvation::Limited {
+        cause: LimitCause::TooOldChunks,
+        replay_size: 3,
+    };
+    assert!(
+        why.explain().contains("algo.max_policy_lag"),
+        "{}",
+        why.explain()
+    );
+}
+
+/// The in-process replay, fed one more chunk acted at version 0 before each request once the
+/// learner has published version 3: as an actor still acting with old weights would.
+struct Feeding {
+    inner: InProcessReplay,
+    server: Arc<hippo_replay::ReplayServer>,
+    old: Vec<Box<Chunk>>,
+}
+
+impl ReplayLink for Feeding {
+    fn sample(&mut self, req: &SampleRequest, t: Duration) -> Result<Answer<'_>, LinkError> {
+        if req.learner_version >= 3
+            && let Some(c) = self.old.pop()
+        {
+            let _ = self.server.insert(&c);
+        }
+        self.inner.sample(req, t)
+    }
+
+    fn send_priorities(&mut self, items: &[PriorityItem]) -> Result<(), LinkError> {
+        self.inner.send_priorities(items)
+    }
+}
+
+#[test]
+fn a_starved_learner_says_which_replay_counter_stops_it() {
+    // max_policy_lag 2: at version 3 the replay evicts everything acted at version 0.
+    let algo = AlgoConfig {
+        max_policy_lag: 2,
+        ..AlgoConfig::default()
+    };
+    for feed in [false, true] {
+        let d_guard = dir("starved-real");
+        let d = d_guard.path();
+        let mut c = config(d, algo.clone());
+        c.learner.give_up_after_s = 0.5;
+        // Below the replay's own wait (0.1 s): the first refusal is a starvation.
+        c.learner.starved_after_s = 0.05;
+        let server = replay_server(&algo);
+        let mut actor = Policy::new(&small_model(), tch::Device::Cpu, 0, 3).unwrap();
+        let mut all = chunks(&mut actor, 40, 3);
+        let old = all.split_off(20);
+        for ch in &all {
+            server.insert(ch).unwrap();
+        }
+        let inner = InProcessReplay::new(server.clone());
+        let detail = if feed {
+            let link = Feeding {
+                inner,
+                server: server.clone(),
+                old,
+            };
+            let mut t = trainer(&c, link);
+            let e = t.run(|| false);
+            assert_eq!(
+                t.metrics
+                    .starved
+                    .with_label_values(&["too_old_chunks"])
+                    .get(),
+                1
+            );
+            assert!(t.metrics.starved_seconds.get() > 0.0);
+            e
+        } else {
+            let mut t = trainer(&c, inner);
+            let e = t.run(|| false);
+            assert_eq!(
+                t.metrics.starved.with_label_values(&["lag_evicted"]).get(),
+                1
+            );
+            assert_eq!(
+                t.metrics
+                    .starved
+                    .with_label_values(&["too_old_chunks"])
+                    .get(),
+                0
+            );
+            e
+        };
+        let detail = match detail {
+            Err(TrainError::ReplaySilent { detail, .. }) => detail,
+            other => panic!("expected ReplaySilent, got {other:?}"),
+        };
+        let counts = server.counts();
+        if feed {
+            // Chunks kept coming and were dropped as too old: that is what stops the learner.
+            assert!(counts.too_old_chunks >= 1, "{counts:?}");
+            assert!(detail.contains("too old"), "{detail}");
+            assert!(detail.contains("lag_at_insert"), "{detail}");
+        } else {
+            assert_eq!(counts.too_old_chunks, 0);
+            assert_eq!(counts.evicted_lag, 320);
+            assert!(detail.contains("lag eviction emptied"), "{detail}");
+        }
+    }
 }

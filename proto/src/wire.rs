@@ -437,8 +437,10 @@ pub struct BatchHeader {
     pub request_id: u64,
     /// 0 ok; see [`BatchStatus`].
     pub status: u32,
-    pub _reserved: u32,
-    /// Transitions stored when the batch was drawn.
+    /// With `status` `RateLimited`: why, a [`LimitCause`] (0, `Unknown`, otherwise; what an
+    /// older server sent in this once reserved field).
+    pub limited_by: u32,
+    /// Transitions stored when the batch was drawn (or refused).
     pub replay_size: u64,
 }
 
@@ -461,6 +463,56 @@ impl BatchStatus {
             1 => Some(BatchStatus::RateLimited),
             2 => Some(BatchStatus::BadRequest),
             _ => None,
+        }
+    }
+}
+
+/// Why the replay's rate limiter did not serve a request (`BatchHeader::limited_by`), so that a
+/// starved learner can say which of the replay's counters stops it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum LimitCause {
+    /// Not reported.
+    Unknown = 0,
+    /// Chunks arrived since the last batch but were dropped as too old: acted more than
+    /// `algo.max_policy_lag` versions before the published weights
+    /// (`hippo_replay_evicted_total{cause="lag_at_insert"}`).
+    TooOldChunks = 1,
+    /// Lag eviction emptied the store since the last batch and nothing newer has arrived
+    /// (`hippo_replay_evicted_total{cause="lag"}`).
+    LagEvicted = 2,
+    /// No sample served yet and fewer than `replay.min_size_to_sample` transitions stored.
+    BelowMinSize = 3,
+    /// The store is empty: nothing has arrived.
+    Empty = 4,
+    /// Sampling is ahead of inserting by more than `replay.samples_per_insert` allows: the
+    /// actors are slower than the learner.
+    SampleRatio = 5,
+}
+
+impl LimitCause {
+    /// The cause of a `limited_by` value; an unknown value is `Unknown` (the field is advice, not
+    /// a reason to refuse the answer).
+    pub fn from_u32(v: u32) -> LimitCause {
+        match v {
+            1 => LimitCause::TooOldChunks,
+            2 => LimitCause::LagEvicted,
+            3 => LimitCause::BelowMinSize,
+            4 => LimitCause::Empty,
+            5 => LimitCause::SampleRatio,
+            _ => LimitCause::Unknown,
+        }
+    }
+
+    /// A short name (metric labels, logs).
+    pub fn name(self) -> &'static str {
+        match self {
+            LimitCause::Unknown => "rate_limited",
+            LimitCause::TooOldChunks => "too_old_chunks",
+            LimitCause::LagEvicted => "lag_evicted",
+            LimitCause::BelowMinSize => "below_min_size",
+            LimitCause::Empty => "empty_store",
+            LimitCause::SampleRatio => "sample_ratio",
         }
     }
 }

@@ -390,7 +390,7 @@ fn good_batch(len: u32) -> Box<SampledBatch> {
         len,
         request_id: 1,
         status: 0,
-        _reserved: 0,
+        limited_by: 0,
         replay_size: 100,
     };
     for t in &mut b.items[..len as usize] {

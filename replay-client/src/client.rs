@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 
 use hippo_proto::transport::{Publisher, Received, Subscriber, Transport, TransportError};
 use hippo_proto::{
-    BatchStatus, MAX_BATCH, PROTOCOL_VERSION, PriorityItem, PriorityUpdate, SampleRequest,
-    SampledBatch, TransitionKey,
+    BatchStatus, LimitCause, MAX_BATCH, PROTOCOL_VERSION, PriorityItem, PriorityUpdate,
+    SampleRequest, SampledBatch, TransitionKey,
 };
 use thiserror::Error;
 
@@ -29,9 +29,9 @@ pub enum ClientError {
 pub enum Draw {
     /// The minibatch, still in shared memory: copy out what you need, then drop it.
     Batch(Received<SampledBatch>),
-    /// The server's rate limiter did not serve within its timeout (too little data, or the
-    /// samples-per-insert ratio is ahead of the inserts): ask again.
-    RateLimited,
+    /// The server's rate limiter did not serve within its timeout: ask again. `cause` is the
+    /// server's reason, `replay_size` the transitions it held.
+    RateLimited { cause: LimitCause, replay_size: u64 },
     /// No answer within the client's timeout (server absent, restarting or stuck): ask again.
     NoAnswer,
 }
@@ -110,7 +110,10 @@ impl ReplayClient {
             };
             return match BatchStatus::from_u32(b.header.status) {
                 Some(BatchStatus::Ok) => Ok(Draw::Batch(b)),
-                Some(BatchStatus::RateLimited) => Ok(Draw::RateLimited),
+                Some(BatchStatus::RateLimited) => Ok(Draw::RateLimited {
+                    cause: LimitCause::from_u32(b.header.limited_by),
+                    replay_size: b.header.replay_size,
+                }),
                 Some(BatchStatus::BadRequest) => Err(ClientError::BadRequest { request_id }),
                 None => Err(ClientError::UnknownStatus(b.header.status)),
             };

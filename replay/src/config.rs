@@ -101,6 +101,19 @@ impl ReplayConfig {
         if self.capacity_transitions == 0 {
             return bad("capacity_transitions", "0".into(), "must be >= 1");
         }
+        // The store never holds more than its capacity, so a larger minimum would hold the
+        // first sample back for ever.
+        if self.min_size_to_sample > self.capacity_transitions {
+            return bad(
+                "min_size_to_sample",
+                self.min_size_to_sample.to_string(),
+                &format!(
+                    "must be <= replay.capacity_transitions ({}): the store never holds more, so \
+                     the first sample would never be served",
+                    self.capacity_transitions
+                ),
+            );
+        }
         if !(self.max_memory_fraction > 0.0 && self.max_memory_fraction <= 1.0) {
             return bad(
                 "max_memory_fraction",
@@ -167,6 +180,28 @@ mod tests {
     fn unknown_keys_are_errors() {
         let e = toml::from_str::<ReplayConfig>("capacity = 10").unwrap_err();
         assert!(e.to_string().contains("unknown field"), "{e}");
+    }
+
+    #[test]
+    fn a_minimum_size_the_store_cannot_reach_is_refused_naming_both_keys() {
+        let c = ReplayConfig {
+            capacity_transitions: 1000,
+            min_size_to_sample: 1001,
+            ..Default::default()
+        };
+        let e = c.validate().unwrap_err();
+        assert_eq!(e.key, "min_size_to_sample");
+        assert!(
+            e.to_string()
+                .contains("must be <= replay.capacity_transitions (1000)"),
+            "{e}"
+        );
+        ReplayConfig {
+            min_size_to_sample: 1000,
+            ..c
+        }
+        .validate()
+        .unwrap();
     }
 
     #[test]

@@ -13,8 +13,8 @@ use std::time::{Duration, Instant};
 
 use hippo_proto::config::AlgoConfig;
 use hippo_proto::{
-    BatchHeader, BatchStatus, CHUNK_LEN, Chunk, ChunkHeader, MAX_BATCH, PROTOCOL_VERSION,
-    PriorityUpdate, SampleRequest, SampledBatch, WireError,
+    BatchHeader, BatchStatus, CHUNK_LEN, Chunk, ChunkHeader, LimitCause, MAX_BATCH,
+    PROTOCOL_VERSION, PriorityUpdate, SampleRequest, SampledBatch, WireError,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -163,6 +163,9 @@ struct Inner {
     rng: ChaCha8Rng,
     counts: Counts,
     info: Box<[SampledInfo; MAX_BATCH]>,
+    /// `counts.too_old_chunks` and `counts.evicted_lag` when the last batch was served: what
+    /// grew since says why the store cannot serve now ([`LimitCause`]).
+    at_last_batch: (u64, u64),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -238,6 +241,7 @@ impl ReplayServer {
             rng: ChaCha8Rng::seed_from_u64(cfg.seed),
             counts: Counts::default(),
             info: Box::new([SampledInfo::default(); MAX_BATCH]),
+            at_last_batch: (0, 0),
         };
         Ok(ReplayServer {
             cfg,
@@ -474,11 +478,27 @@ impl ReplayServer {
         }
     }
 
-    /// Writes and counts a `RateLimited` answer.
+    /// Writes and counts a `RateLimited` answer, with its cause: the most specific of what
+    /// happened since the last batch (chunks dropped as too old, the store emptied by lag
+    /// eviction) before what the limiter sees now (an empty store, the minimum size, the ratio).
     fn rate_limited(&self, inner: &mut Inner, out: &mut SampledBatch) -> BatchStatus {
         inner.counts.batches_rate_limited += 1;
         add(&self.metrics.batches, "rate_limited", 1);
+        let size = inner.store.len();
+        let (too_old, lag) = inner.at_last_batch;
+        let cause = if inner.counts.too_old_chunks > too_old {
+            LimitCause::TooOldChunks
+        } else if size == 0 && inner.counts.evicted_lag > lag {
+            LimitCause::LagEvicted
+        } else if size == 0 {
+            LimitCause::Empty
+        } else if inner.limit.sampled == 0 && size < self.limiter.min_size {
+            LimitCause::BelowMinSize
+        } else {
+            LimitCause::SampleRatio
+        };
         out.header.status = BatchStatus::RateLimited as u32;
+        out.header.limited_by = cause as u32;
         BatchStatus::RateLimited
     }
 
@@ -490,7 +510,7 @@ impl ReplayServer {
             len: 0,
             request_id: req.request_id,
             status: BatchStatus::Ok as u32,
-            _reserved: 0,
+            limited_by: LimitCause::Unknown as u32,
             replay_size: 0,
         };
         let mut g = self.lock();
@@ -535,6 +555,7 @@ impl ReplayServer {
         inner.limit.sampled += b as u64;
         inner.counts.sampled_transitions += b as u64;
         inner.counts.batches_ok += 1;
+        inner.at_last_batch = (inner.counts.too_old_chunks, inner.counts.evicted_lag);
         self.metrics.sampled_transitions.inc_by(b as u64);
         add(&self.metrics.batches, "ok", 1);
         out.header.len = b as u32;

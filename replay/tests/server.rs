@@ -6,8 +6,8 @@ use std::time::{Duration, Instant};
 use hippo_proto::config::AlgoConfig;
 use hippo_proto::transport::boxed_zeroed;
 use hippo_proto::{
-    BatchStatus, MAX_BATCH, PROTOCOL_VERSION, PriorityItem, PriorityUpdate, SampleRequest,
-    SampledBatch, TransitionKey, flags,
+    BatchStatus, LimitCause, MAX_BATCH, PROTOCOL_VERSION, PriorityItem, PriorityUpdate,
+    SampleRequest, SampledBatch, TransitionKey, flags,
 };
 use hippo_replay::testkit::{ChunkId, chunk};
 use hippo_replay::{InsertError, Inserted, StartError};
@@ -274,6 +274,7 @@ fn learner_gets_rate_limited_not_a_hang() {
         "waited its timeout first"
     );
     assert_eq!(b.header.status, BatchStatus::RateLimited as u32);
+    assert_eq!(b.header.limited_by, LimitCause::BelowMinSize as u32);
     assert_eq!(b.header.replay_size, 16);
     s.insert(&chunk(id(1, 1), 16, 0)).unwrap();
     assert_eq!(s.sample(&req(8, 0), &mut b), BatchStatus::Ok);
@@ -402,8 +403,9 @@ fn an_insert_blocked_by_the_ratio_is_released_by_a_sample() {
 
 #[test]
 fn shutdown_ends_a_long_wait() {
+    // Nothing is inserted: the sample would wait its hour for the first transition.
     let c = ReplayConfig {
-        min_size_to_sample: 10_000,
+        min_size_to_sample: 64,
         sample_timeout_s: 3600.0,
         ..cfg(64)
     };
@@ -412,7 +414,7 @@ fn shutdown_ends_a_long_wait() {
         let s = s.clone();
         std::thread::spawn(move || {
             let mut b = boxed_zeroed::<SampledBatch>();
-            s.sample(&req(8, 0), &mut b)
+            (s.sample(&req(8, 0), &mut b), b.header.limited_by)
         })
     };
     while s
@@ -425,7 +427,9 @@ fn shutdown_ends_a_long_wait() {
         std::thread::sleep(Duration::from_millis(1));
     }
     s.shutdown();
-    assert_eq!(waiter.join().unwrap(), BatchStatus::RateLimited);
+    let (status, limited_by) = waiter.join().unwrap();
+    assert_eq!(status, BatchStatus::RateLimited);
+    assert_eq!(limited_by, LimitCause::Empty as u32);
 }
 
 #[test]

@@ -50,6 +50,7 @@ impl FullConfig {
         c.learner
             .validate()
             .map_err(|e| ConfigError::invalid(format!("learner.{}", e.key), e.value, e.why))?;
+        c.learner.validate_with(&c.algo)?;
         Ok(c)
     }
 }

@@ -267,15 +267,16 @@ fn faults_killed_processes_come_back_and_training_goes_on() {
             .then_some(())
     });
 
-    // SIGKILL the learner: restarted with --resume, versions continue from the checkpoint.
+    // SIGKILL the learner: restarted with --resume, its versions continue above every version
+    // it may have published (its version ledger), never naming other weights with one of those.
     let ck = run.dir().join("checkpoints/latest.ckpt");
     eventually(2 * MIN, "a checkpoint", || ck.exists().then_some(()));
     let before = metric(lport, "hippo_learner_policy_version").expect("version");
     let lpid = run.pid("learner").expect("learner pid");
     kill(lpid, libc::SIGKILL);
     run.wait_line(MIN, "learner restart", |l| l.starts_with("learner exited"));
-    // The restarted learner serves its metrics once it has loaded the checkpoint: its version
-    // continues from there (>= 1: a checkpoint is written every 20 updates in CI mode).
+    // The restarted learner serves its metrics once it has loaded the checkpoint and made an
+    // update.
     let after = eventually(2 * MIN, "resumed learner version", || {
         let p = run.pid("learner")?;
         (p != lpid).then_some(())?;
@@ -286,15 +287,17 @@ fn faults_killed_processes_come_back_and_training_goes_on() {
         log.contains("resumed from checkpoint"),
         "learner log does not show a resume:\n{log}"
     );
-    // Checkpoints come every 20 updates (ci.toml) and one existed before the kill: a fresh
-    // learner would start again at 0.
+    // Checkpoints come every 20 updates (ci.toml) and one existed before the kill.
     assert!(
         after >= 20.0,
         "resumed at version {after}: not from the checkpoint"
     );
+    // The killed learner published `before` or more; the resumed one starts above everything
+    // it may have published (the ledger's mark >= before) by more than the lag limit.
+    let lag = hippo_proto::config::AlgoConfig::default().max_policy_lag as f64;
     assert!(
-        after <= before + 3.0,
-        "resumed at {after}, beyond the {before} it had reached"
+        after > before + lag,
+        "resumed at {after}: not above the {before} already published plus the lag limit {lag}"
     );
     version_at_least(after + 2.0, "versions continue after resume");
 

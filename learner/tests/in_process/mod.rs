@@ -7,7 +7,7 @@ use std::time::Duration;
 use hippo_learner::{Answer, LinkError, ReplayLink};
 use hippo_proto::transport::boxed_zeroed;
 use hippo_proto::{
-    BatchStatus, MAX_BATCH, PriorityItem, PriorityUpdate, SampleRequest, SampledBatch,
+    BatchStatus, LimitCause, MAX_BATCH, PriorityItem, PriorityUpdate, SampleRequest, SampledBatch,
 };
 
 /// Fills `msg` with `items` (<= MAX_BATCH).
@@ -42,7 +42,10 @@ impl ReplayLink for InProcessReplay {
                 items: self.batch.valid_items(),
                 replay_size: self.batch.header.replay_size,
             }),
-            BatchStatus::RateLimited => Ok(Answer::RateLimited),
+            BatchStatus::RateLimited => Ok(Answer::RateLimited {
+                cause: LimitCause::from_u32(self.batch.header.limited_by),
+                replay_size: self.batch.header.replay_size,
+            }),
             BatchStatus::BadRequest => Ok(Answer::BadRequest),
         }
     }

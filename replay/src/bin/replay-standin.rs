@@ -157,7 +157,7 @@ fn learner(args: &Args, t: &Transport) -> Result<()> {
             Duration::from_secs(5),
         )? {
             Draw::Batch(b) => b,
-            Draw::RateLimited => {
+            Draw::RateLimited { .. } => {
                 rate_limited += 1;
                 continue;
             }
