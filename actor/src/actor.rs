@@ -60,6 +60,9 @@ pub struct ActorSetup {
 /// Counts at exit.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct ActorSummary {
+    /// This process's stream id (the chunks' `incarnation`), so its counts can be matched to
+    /// the replay server's stream.
+    pub incarnation: u64,
     pub env_steps: u64,
     pub episodes: u64,
     pub chunks_made: u64,
@@ -283,7 +286,10 @@ impl<'a> ActorLoop<'a> {
             schedule: Schedule::new(setup),
             log: setup.episode_log.as_deref().map(open_append).transpose()?,
             outbox: Outbox::new(cfg.send_buffer_chunks as usize),
-            summary: ActorSummary::default(),
+            summary: ActorSummary {
+                incarnation,
+                ..ActorSummary::default()
+            },
             seq: 0,
             steps_per_env: 0,
             p_takeover: 0.0,

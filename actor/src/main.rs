@@ -224,6 +224,7 @@ fn main() -> Result<()> {
         "{}",
         serde_json::json!({
             "actor_id": setup.actor_id,
+            "incarnation": summary.incarnation,
             "env_steps": summary.env_steps,
             "episodes": summary.episodes,
             "chunks_made": summary.chunks_made,

@@ -10,6 +10,14 @@
 //! - seq < next and recorded missing: accepted late, the gap shrinks;
 //! - otherwise: a duplicate, refused.
 //!
+//! A restarted server (one that restored a checkpoint, or any later incarnation:
+//! [`ActorTracker::after_restart`]) cannot have seen what its predecessor took after its last
+//! checkpoint. The first chunk of each stream after the restart settles that exactly: one
+//! publisher's chunks arrive in order and an actor never resends a delivered chunk, so every seq
+//! between the checkpoint's `next_seq` (0 for a stream the checkpoint did not know) and that
+//! first seq was taken by the dead server and is gone: `lost_in_restart`, not `missing`, which
+//! keeps meaning gaps a live server saw.
+//!
 //! Missing seqs are remembered up to `MAX_MISSING` per stream (older ones then stay counted as
 //! lost and a very late arrival of one of them counts as a duplicate).
 //!
@@ -52,13 +60,24 @@ pub struct Stream {
     pub missing: u64,
     /// The most recent of them (bounded by `MAX_MISSING`).
     pub missing_set: BTreeSet<u64>,
+    /// Seqs an earlier incarnation of the server took after its last checkpoint (see the module
+    /// docs): sent by the actor, delivered, and lost with that server.
+    #[serde(default)]
+    pub lost_in_restart: u64,
     /// Tick of the last chunk (for forgetting the least recently seen stream).
     pub last_seen: u64,
+    /// The next chunk is the first since a restart: its seq settles `lost_in_restart`.
+    #[serde(skip)]
+    pub resuming: bool,
 }
 
 impl Stream {
     /// `after` is `seq + 1`, computed (checked) by the caller.
     fn observe(&mut self, seq: u64, after: u64) -> SeqVerdict {
+        if std::mem::take(&mut self.resuming) && seq > self.next_seq {
+            self.lost_in_restart = self.lost_in_restart.saturating_add(seq - self.next_seq);
+            self.next_seq = seq;
+        }
         if seq == self.next_seq {
             self.next_seq = after;
         } else if seq > self.next_seq {
@@ -97,8 +116,18 @@ impl Stream {
                 self.missing_set.len()
             ));
         }
+        // Every seq below the next expected one is accepted, missing or lost in a restart.
+        let accounted = [self.accepted, self.missing, self.lost_in_restart]
+            .iter()
+            .try_fold(0u64, |a, b| a.checked_add(*b));
+        if accounted != Some(self.next_seq) {
+            return Err(format!(
+                "{who}: {} accepted + {} missing + {} lost in a restart != next seq {}",
+                self.accepted, self.missing, self.lost_in_restart, self.next_seq
+            ));
+        }
         // Every hole is a seq below the next expected one, and counted.
-        if self.missing > self.next_seq || (self.missing_set.len() as u64) > self.missing {
+        if (self.missing_set.len() as u64) > self.missing {
             return Err(format!(
                 "{who}: {} missing ({} remembered) of {} seqs",
                 self.missing,
@@ -126,6 +155,10 @@ pub struct ActorTracker {
     pub forgotten: u64,
     /// Sum of `missing` over the streams held.
     missing_total: u64,
+    /// Sum of `lost_in_restart` over every stream, forgotten ones included.
+    lost_in_restart_total: u64,
+    /// This server is a restart: streams first seen now resume (see the module docs).
+    after_restart: bool,
 }
 
 impl ActorTracker {
@@ -136,18 +169,33 @@ impl ActorTracker {
             tick: 0,
             forgotten: 0,
             missing_total: 0,
+            lost_in_restart_total: 0,
+            after_restart: false,
         }
     }
 
-    /// Rebuilds a tracker from saved streams (snapshot loading).
+    /// Rebuilds a tracker from a checkpoint's streams, for a restarted server: each stream's next
+    /// chunk settles what the dead server took after the checkpoint.
     pub fn from_streams(max_streams: usize, streams: Vec<Stream>) -> Self {
         let mut t = ActorTracker::new(max_streams);
-        for s in streams {
+        t.after_restart = true;
+        for mut s in streams {
             t.tick = t.tick.max(s.last_seen);
             t.missing_total = t.missing_total.saturating_add(s.missing);
+            t.lost_in_restart_total = t.lost_in_restart_total.saturating_add(s.lost_in_restart);
+            s.resuming = true;
             t.streams.insert((s.actor_id, s.incarnation), s);
         }
         t
+    }
+
+    /// Marks this server as a restart of an earlier one: streams it has not seen resume at their
+    /// first chunk (every seq before it was taken by an earlier server).
+    pub fn set_after_restart(&mut self) {
+        self.after_restart = true;
+        for s in self.streams.values_mut() {
+            s.resuming = true;
+        }
     }
 
     /// Records `seq` of stream (actor_id, incarnation) and says whether to store the chunk.
@@ -177,16 +225,25 @@ impl ActorTracker {
             .or_insert_with(|| Stream {
                 actor_id,
                 incarnation,
+                resuming: self.after_restart,
                 ..Default::default()
             });
         s.last_seen = tick;
-        let before = s.missing;
+        let (before, lost_before) = (s.missing, s.lost_in_restart);
         let verdict = s.observe(seq, after);
         self.missing_total = self
             .missing_total
             .saturating_sub(before)
             .saturating_add(s.missing);
+        self.lost_in_restart_total = self
+            .lost_in_restart_total
+            .saturating_add(s.lost_in_restart - lost_before);
         verdict
+    }
+
+    /// Chunks earlier incarnations took and lost (see the module docs), over every stream.
+    pub fn lost_in_restart_total(&self) -> u64 {
+        self.lost_in_restart_total
     }
 
     /// Seqs skipped and not arrived, over every stream held.
@@ -294,8 +351,10 @@ mod tests {
             actor_id: 1,
             incarnation: 2,
             next_seq: 10,
+            accepted: 6,
             missing: 3,
             missing_set: [4, 5].into_iter().collect(),
+            lost_in_restart: 1,
             ..Default::default()
         };
         good.check().unwrap();
@@ -326,6 +385,53 @@ mod tests {
         for s in bad {
             assert!(s.check().is_err(), "{s:?}");
         }
+    }
+
+    #[test]
+    fn after_a_restart_the_first_chunk_settles_what_the_dead_server_lost() {
+        // The checkpoint knew stream (1, 7) up to seq 4; the dead server took 5..=8 after it.
+        let saved = Stream {
+            actor_id: 1,
+            incarnation: 7,
+            next_seq: 5,
+            accepted: 5,
+            ..Default::default()
+        };
+        let mut t = ActorTracker::from_streams(8, vec![saved]);
+        assert_eq!(t.observe(1, 7, 9), SeqVerdict::Accept);
+        // A gap the live server sees is missing, not lost in the restart.
+        assert_eq!(t.observe(1, 7, 11), SeqVerdict::Accept);
+        // A stream the checkpoint did not know lost everything before its first chunk.
+        assert_eq!(t.observe(2, 3, 4), SeqVerdict::Accept);
+        let s = t.streams();
+        assert_eq!(
+            (
+                s[0].accepted,
+                s[0].lost_in_restart,
+                s[0].missing,
+                s[0].next_seq
+            ),
+            (7, 4, 1, 12)
+        );
+        assert_eq!(
+            (s[1].accepted, s[1].lost_in_restart, s[1].missing),
+            (1, 4, 0)
+        );
+        assert_eq!((t.lost_in_restart_total(), t.missing_total()), (8, 1));
+        s.iter().try_for_each(|s| s.check()).unwrap();
+    }
+
+    #[test]
+    fn a_first_server_counts_gaps_as_missing_and_a_resumed_duplicate_is_refused() {
+        let mut t = ActorTracker::new(8);
+        assert_eq!(t.observe(1, 1, 3), SeqVerdict::Accept);
+        assert_eq!((t.missing_total(), t.lost_in_restart_total()), (3, 0));
+        let saved: Vec<Stream> = t.streams().into_iter().cloned().collect();
+        let mut t = ActorTracker::from_streams(8, saved);
+        assert_eq!(t.observe(1, 1, 3), SeqVerdict::Duplicate);
+        assert_eq!(t.observe(1, 1, 6), SeqVerdict::Accept);
+        // Resumed once: the later gap (4, 5) is missing.
+        assert_eq!((t.missing_total(), t.lost_in_restart_total()), (5, 0));
     }
 
     #[test]

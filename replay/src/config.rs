@@ -4,6 +4,7 @@
 //! three from the run file (`hippo_proto::config::RunFile`) and applies its flags on top.
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use hippo_proto::{CHUNK_LEN, MAX_BATCH};
 use serde::{Deserialize, Serialize};
@@ -54,10 +55,14 @@ pub struct ReplayConfig {
     pub seed: u64,
     /// TCP port of the Prometheus `/metrics` endpoint on `run.metrics_host`; 0 disables it.
     pub metrics_port: u16,
-    /// Snapshot file; `"off"`: none. Loaded at start when present, then consumed (renamed to
-    /// `<path>.loaded`) so no later start loads it again. Written when the server stops after a
+    /// Snapshot file: the checkpoint a restarted server continues from; `"off"`: none. Loaded at
+    /// start when present. Written every `checkpoint_every_s`, when the server stops after a
     /// failure (a supervisor restarts it, and the new one loads it), and at a requested stop
-    /// only with `snapshot_on_stop`. The launcher passes the run folder's `replay.snapshot`.
+    /// only with `snapshot_on_stop`; a requested stop without it removes the file (nothing will
+    /// read it). Without periodic checkpoints a loaded file is consumed (renamed to
+    /// `<path>.loaded`) so no later start loads the same, stale, contents again; with them it
+    /// stays the newest checkpoint until the next replaces it. The launcher passes the run
+    /// folder's `replay.snapshot`.
     #[schemars(with = "Option<PathBuf>")]
     #[serde(with = "hippo_proto::config::off")]
     pub snapshot_path: Option<PathBuf>,
@@ -65,6 +70,13 @@ pub struct ReplayConfig {
     /// start with the same `snapshot_path` will follow. The launcher's runs never do (each run
     /// starts in a new folder), and the store is up to `capacity_transitions` x 49 KB of disk.
     pub snapshot_on_stop: bool,
+    /// Seconds between periodic checkpoints to `snapshot_path` (store, actor streams, counts,
+    /// limiter), so a SIGKILLed server loses at most what it took since the last one, and a
+    /// restarted one counts that loss exactly (`lost_in_restart`); `"off"`: none. The store is
+    /// locked while one is written (`hippo_replay_checkpoint_seconds`).
+    #[schemars(with = "Option<f64>")]
+    #[serde(with = "hippo_proto::config::off")]
+    pub checkpoint_every_s: Option<f64>,
     /// Actor incarnations tracked for duplicate / gap counting; the least recently seen is
     /// forgotten beyond this (its later chunks count as a new incarnation).
     pub max_tracked_incarnations: usize,
@@ -85,6 +97,7 @@ impl Default for ReplayConfig {
             metrics_port: 9102,
             snapshot_path: None,
             snapshot_on_stop: false,
+            checkpoint_every_s: Some(30.0),
             max_tracked_incarnations: 4096,
         }
     }
@@ -94,6 +107,15 @@ impl ReplayConfig {
     /// The smallest tolerance that keeps the limiter deadlock-free at ratio `spi`.
     pub fn min_tolerance(spi: f64) -> f64 {
         (MAX_BATCH as f64 + CHUNK_LEN as f64 * spi) / 2.0
+    }
+
+    /// Where and how often to checkpoint: both a path and an interval, or nothing.
+    pub fn checkpoints(&self) -> Option<(&Path, Duration)> {
+        let every = self.checkpoint_every_s?;
+        Some((
+            self.snapshot_path.as_deref()?,
+            Duration::from_secs_f64(every),
+        ))
     }
 
     /// The snapshot to write at shutdown: only where a later start reads it (see
@@ -166,6 +188,15 @@ impl ReplayConfig {
                 "initial_priority",
                 self.initial_priority.to_string(),
                 "must be finite and > 0",
+            );
+        }
+        if let Some(v) = self.checkpoint_every_s
+            && !(v.is_finite() && (0.1..=86_400.0).contains(&v))
+        {
+            return bad(
+                "checkpoint_every_s",
+                v.to_string(),
+                "must be in [0.1, 86400] seconds, or \"off\"",
             );
         }
         if self.max_tracked_incarnations == 0 {

@@ -14,6 +14,7 @@
 mod actors;
 mod cli;
 mod config;
+mod incarnation;
 mod limiter;
 mod memory;
 mod metrics;
@@ -33,6 +34,7 @@ mod versions;
 
 pub use cli::Args as CliArgs;
 pub use config::{ReplayConfig, ReplayConfigError};
+pub use incarnation::{IncarnationError, next as next_incarnation, path_for as incarnation_path};
 pub use normalize::ReturnScaler;
 pub use server::{
     Counts, InsertError, Inserted, ReplayServer, Restored, StartError, StreamSummary, Summary,

@@ -34,17 +34,10 @@ fn main() -> Result<()> {
     }
     let server = Arc::new(ReplayServer::new(cfg.replay.clone(), cfg.algo.clone())?);
     if let Some(path) = snapshot.as_deref() {
-        let restored = server
-            .restore_snapshot(path)
-            .with_context(|| format!("loading snapshot {}", path.display()))?;
-        if let Some(r) = restored {
-            tracing::info!(
-                "loaded {} transitions from {} (now {})",
-                r.transitions,
-                path.display(),
-                r.moved_to.display()
-            );
-        }
+        let incarnation = hippo_replay::next_incarnation(path)?;
+        server.set_incarnation(incarnation);
+        restore(&server, path, cfg.replay.checkpoints().is_some())?;
+        tracing::info!(incarnation, "replay incarnation");
     }
     let registry = server.metrics().registry.clone();
     let transport = Transport::new(
@@ -75,7 +68,11 @@ fn main() -> Result<()> {
                 )
             })
             .with_context(|| format!("writing snapshot {}", path.display())),
-        None => Ok(()),
+        // A requested stop: no later start will read the periodic checkpoint.
+        None => match cfg.replay.checkpoints() {
+            Some((path, _)) if result.is_ok() => remove_stale(path),
+            _ => Ok(()),
+        },
     };
     if let Err(e) = &written {
         tracing::error!("{e:#}");
@@ -84,4 +81,39 @@ fn main() -> Result<()> {
     println!("{}", serde_json::to_string(&server.summary())?);
     result?;
     written
+}
+
+/// Loads the snapshot at `path` when there is one. With periodic checkpoints it stays in place
+/// (the newest checkpoint until the next replaces it, so a second crash before that reloads it);
+/// without them it is consumed, so no later start reloads the same, by then stale, contents.
+fn restore(server: &ReplayServer, path: &std::path::Path, checkpoints: bool) -> Result<()> {
+    let context = || format!("loading snapshot {}", path.display());
+    if !checkpoints {
+        if let Some(r) = server.restore_snapshot(path).with_context(context)? {
+            tracing::info!(
+                "loaded {} transitions from {} (now {})",
+                r.transitions,
+                path.display(),
+                r.moved_to.display()
+            );
+        }
+        return Ok(());
+    }
+    if path.try_exists().with_context(context)? {
+        let n = server.load_snapshot(path).with_context(context)?;
+        tracing::info!("loaded {n} transitions from checkpoint {}", path.display());
+    }
+    Ok(())
+}
+
+/// Removes the checkpoint at a requested stop (nothing reads it after the run).
+fn remove_stale(path: &std::path::Path) -> Result<()> {
+    match std::fs::remove_file(path) {
+        Ok(()) => {
+            tracing::info!("removed checkpoint {}", path.display());
+            Ok(())
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(e).with_context(|| format!("removing checkpoint {}", path.display())),
+    }
 }

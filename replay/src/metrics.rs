@@ -49,6 +49,15 @@ pub struct Metrics {
     pub actor_chunks: IntCounterVec,
     /// Seqs skipped by actor streams and not arrived (lost or not yet), all streams.
     pub missing_chunks: IntGauge,
+    /// Chunks earlier incarnations of the server took after their last checkpoint and lost.
+    pub lost_in_restart_chunks: IntGauge,
+    /// This server's incarnation in its run folder (0: the first start).
+    pub incarnation: IntGauge,
+    /// Periodic checkpoints, by result: ok, error.
+    pub checkpoints: IntCounterVec,
+    /// The last checkpoint's size and write time (the store's lock is held for the write).
+    pub checkpoint_bytes: IntGauge,
+    pub checkpoint_seconds: Gauge,
     /// Calls that had to wait for the rate limiter, by side: insert, sample.
     pub limiter_waits: IntCounterVec,
     /// Waits that ran out their timeout, by side.
@@ -150,6 +159,27 @@ impl Metrics {
             missing_chunks: igauge(
                 "hippo_replay_missing_chunks",
                 "Sequence numbers skipped by actors, not arrived",
+            )?,
+            lost_in_restart_chunks: igauge(
+                "hippo_replay_lost_in_restart_chunks",
+                "Chunks earlier incarnations took after their last checkpoint and lost",
+            )?,
+            incarnation: igauge(
+                "hippo_replay_incarnation",
+                "This server's incarnation in its run folder (0: the first start)",
+            )?,
+            checkpoints: vec(
+                "hippo_replay_checkpoints_total",
+                "Periodic checkpoints written, by result",
+                "result",
+            )?,
+            checkpoint_bytes: igauge(
+                "hippo_replay_checkpoint_bytes",
+                "Size of the last checkpoint written",
+            )?,
+            checkpoint_seconds: gauge(
+                "hippo_replay_checkpoint_seconds",
+                "Write time of the last checkpoint (the store is locked meanwhile)",
             )?,
             limiter_waits: vec(
                 "hippo_replay_rate_limiter_waits_total",

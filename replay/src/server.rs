@@ -7,7 +7,7 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Condvar, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
@@ -18,7 +18,7 @@ use hippo_proto::{
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::actors::{ActorTracker, SeqVerdict};
@@ -94,8 +94,10 @@ pub enum Inserted {
     TooOld { transitions: usize },
 }
 
-/// Exact counts since this process started (the final JSON summary).
-#[derive(Debug, Clone, PartialEq, Default, Serialize)]
+/// Exact counts over the server's incarnations: a restarted server continues its checkpoint's
+/// (the final JSON summary).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Counts {
     /// Chunks handed to `insert` (the transport drops invalid ones before: see `rejected`).
     pub received_chunks: u64,
@@ -140,6 +142,8 @@ pub struct StreamSummary {
     pub accepted: u64,
     pub duplicates: u64,
     pub missing: u64,
+    /// Taken by an earlier incarnation after its last checkpoint, and lost with it.
+    pub lost_in_restart: u64,
     pub next_seq: u64,
 }
 
@@ -152,6 +156,12 @@ pub struct Summary {
     pub learner_version: Option<u64>,
     /// Rate limiter counters (transitions inserted and sampled, as the ratio counts them).
     pub limiter: LimiterState,
+    /// This server's incarnation in its run folder (0: the first start; see `incarnation`).
+    pub incarnation: u64,
+    /// Chunks earlier incarnations took after their last checkpoint and lost, over every stream
+    /// (the streams' `lost_in_restart`, forgotten streams included).
+    pub lost_in_restart_chunks: u64,
+    pub checkpoints_written: u64,
     pub streams: Vec<StreamSummary>,
 }
 
@@ -198,6 +208,8 @@ pub struct ReplayServer {
     inner: Mutex<Inner>,
     cond: Condvar,
     stop: AtomicBool,
+    /// See [`ReplayServer::set_incarnation`].
+    incarnation: AtomicU64,
     /// Return normalisation state (`algo.normalize_returns`); its own lock, taken before the
     /// store's and never together with it.
     scaler: Mutex<ReturnScaler>,
@@ -266,6 +278,7 @@ impl ReplayServer {
             inner: Mutex::new(inner),
             cond: Condvar::new(),
             stop: AtomicBool::new(false),
+            incarnation: AtomicU64::new(0),
             scaler: Mutex::new(ReturnScaler::new(algo_gamma)),
             metrics,
         })
@@ -494,6 +507,21 @@ impl ReplayServer {
         self.metrics
             .missing_chunks
             .set(g.tracker.missing_total() as i64);
+        self.metrics
+            .lost_in_restart_chunks
+            .set(g.tracker.lost_in_restart_total() as i64);
+    }
+
+    /// Records that this server is incarnation `n` of its run folder's replay (see
+    /// `incarnation::next`). From incarnation 1 on, the server is a restart: a stream it has not
+    /// seen resumes at its first chunk, and what came before counts as lost in the restart.
+    pub fn set_incarnation(&self, n: u64) {
+        self.incarnation.store(n, Ordering::SeqCst);
+        self.metrics.incarnation.set(n as i64);
+        if n > 0 {
+            let mut g = self.lock();
+            g.tracker.set_after_restart();
+        }
     }
 
     fn refresh_gauges(&self, inner: &Inner) {
@@ -677,6 +705,9 @@ impl ReplayServer {
             capacity: g.store.capacity(),
             learner_version: g.learner_version,
             limiter: g.limit,
+            incarnation: self.incarnation.load(Ordering::SeqCst),
+            lost_in_restart_chunks: g.tracker.lost_in_restart_total(),
+            checkpoints_written: self.metrics.checkpoints.with_label_values(&["ok"]).get(),
             streams: g
                 .tracker
                 .streams()
@@ -687,6 +718,7 @@ impl ReplayServer {
                     accepted: s.accepted,
                     duplicates: s.duplicates,
                     missing: s.missing,
+                    lost_in_restart: s.lost_in_restart,
                     next_seq: s.next_seq,
                 })
                 .collect(),
@@ -713,6 +745,7 @@ impl ReplayServer {
             limiter_inserted: g.limit.inserted,
             limiter_sampled: g.limit.sampled,
             streams: g.tracker.streams().into_iter().cloned().collect(),
+            counts: Some(g.counts.clone()),
         };
         snapshot::write(
             path,
@@ -720,6 +753,22 @@ impl ReplayServer {
             g.store.len() as u64,
             g.store.iter_oldest_first(),
         )
+    }
+
+    /// Writes a periodic checkpoint to `path` ([`write_snapshot`](Self::write_snapshot)) and
+    /// records its result, size and time in the metrics.
+    pub fn checkpoint(&self, path: &Path) -> Result<u64, SnapshotError> {
+        let start = Instant::now();
+        let written = self.write_snapshot(path);
+        let result = if written.is_ok() { "ok" } else { "error" };
+        add(&self.metrics.checkpoints, result, 1);
+        if let Ok(bytes) = written {
+            self.metrics.checkpoint_bytes.set(bytes as i64);
+            self.metrics
+                .checkpoint_seconds
+                .set(start.elapsed().as_secs_f64());
+        }
+        written
     }
 
     /// Loads the snapshot at `path` when there is one, then consumes it
@@ -798,6 +847,9 @@ impl ReplayServer {
         };
         inner.tracker =
             ActorTracker::from_streams(self.cfg.max_tracked_incarnations, state.streams);
+        if let Some(counts) = state.counts {
+            inner.counts = counts;
+        }
         inner.counts.snapshot_loaded_transitions += (loaded - fifo) as u64;
         inner.counts.evicted_fifo += fifo as u64;
         self.refresh_gauges(inner);

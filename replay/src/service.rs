@@ -1,6 +1,6 @@
 //! The server's process loops over proto's transport: one thread takes chunks from the
 //! `transitions` service, one serves the learner (`sample_requests` -> `batches`, and
-//! `priorities`). Both end on SIGTERM / SIGINT (the transport latches it), on
+//! `priorities`), and one writes the periodic checkpoints (`replay.checkpoint_every_s`). Both end on SIGTERM / SIGINT (the transport latches it), on
 //! [`ReplayServer::shutdown`], or on a fatal transport error.
 
 use std::sync::Arc;
@@ -55,6 +55,17 @@ impl Service {
             .spawn(move || learner_loop(&s, &t, requests, priorities, batches))
             .map_err(|e| ServiceError::Thread("learner", e))?;
         threads.push(("learner", learner));
+        if let Some((path, every)) = server.config().checkpoints() {
+            let (s, t, path) = (server.clone(), transport.clone(), path.to_path_buf());
+            let checkpoints = std::thread::Builder::new()
+                .name("replay-checkpoint".into())
+                .spawn(move || {
+                    checkpoint_loop(&s, &t, &path, every);
+                    Ok(())
+                })
+                .map_err(|e| ServiceError::Thread("checkpoint", e))?;
+            threads.push(("checkpoint", checkpoints));
+        }
         Ok(Service {
             server,
             transport,
@@ -180,6 +191,22 @@ fn learner_loop(
         }
     }
     Ok(())
+}
+
+/// Writes a checkpoint every `every` until the server stops. A failed write is logged and
+/// counted, and the next one tries again: the previous checkpoint stays in place meanwhile.
+fn checkpoint_loop(server: &ReplayServer, t: &Transport, path: &std::path::Path, every: Duration) {
+    let mut last = std::time::Instant::now();
+    while !stopping(server, t) {
+        std::thread::sleep(POLL.min(every));
+        if last.elapsed() < every {
+            continue;
+        }
+        last = std::time::Instant::now();
+        if let Err(e) = server.checkpoint(path) {
+            tracing::error!("checkpoint: {e}");
+        }
+    }
 }
 
 fn drain_priorities(

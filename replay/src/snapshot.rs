@@ -48,6 +48,9 @@ const MAX_STATE_BYTES: u64 = 256 << 20;
 /// second, exact in the f64 the limiter computes with, and far from overflowing the `+= 1` of
 /// every later write.
 pub const MAX_COUNTER: u64 = 1 << 53;
+/// Refusal causes a server can count (its own and the transport's `WireError` causes, far
+/// fewer than this); more in a snapshot is corruption.
+const MAX_REJECTION_CAUSES: usize = 64;
 /// The suffix a consumed snapshot gets.
 pub const LOADED_SUFFIX: &str = ".loaded";
 
@@ -107,8 +110,12 @@ pub struct SnapshotState {
     /// Rate limiter counters, so the ratio continues where it stopped.
     pub limiter_inserted: u64,
     pub limiter_sampled: u64,
-    /// Actor streams, so chunks resent after a replay restart are still recognised.
+    /// Actor streams, so a restarted server knows what it holds and what it lost.
     pub streams: Vec<Stream>,
+    /// The server's counts, so the summary of a restarted server covers the whole run (absent in
+    /// snapshots written before they were kept).
+    #[serde(default)]
+    pub counts: Option<crate::server::Counts>,
 }
 
 impl SnapshotState {
@@ -121,6 +128,26 @@ impl SnapshotState {
         ] {
             if v > MAX_COUNTER {
                 return Err(format!("{what} {v} beyond {MAX_COUNTER}"));
+            }
+        }
+        if let Some(c) = &self.counts {
+            if c.rejected.len() > MAX_REJECTION_CAUSES {
+                return Err(format!(
+                    "{} refusal causes, at most {MAX_REJECTION_CAUSES}",
+                    c.rejected.len()
+                ));
+            }
+            let json = serde_json::to_value(c).map_err(|e| format!("counts: {e}"))?;
+            let too_large = json
+                .as_object()
+                .into_iter()
+                .flatten()
+                .find(|(_, v)| v.as_u64().is_some_and(|v| v > MAX_COUNTER));
+            if let Some((name, v)) = too_large {
+                return Err(format!("count {name} {v} beyond {MAX_COUNTER}"));
+            }
+            if let Some((cause, v)) = c.rejected.iter().find(|(_, v)| **v > MAX_COUNTER) {
+                return Err(format!("refusals {cause} {v} beyond {MAX_COUNTER}"));
             }
         }
         self.streams.iter().try_for_each(Stream::check)

@@ -291,8 +291,8 @@ fn actors_killed_and_restarted_every_survivor_chunk_stored_once() {
     assert!(left.is_empty(), "left behind: {left:?}");
 }
 
-/// The snapshot's lifecycle: a loaded snapshot is consumed, and a stop without
-/// `snapshot_on_stop` writes none, so a second start loads nothing.
+/// The snapshot's lifecycle without periodic checkpoints: a loaded snapshot is consumed, and a
+/// stop without `snapshot_on_stop` writes none, so a second start loads nothing.
 #[test]
 fn a_loaded_snapshot_is_consumed_and_a_requested_stop_writes_none() {
     let run_id = format!("rpc{}", std::process::id());
@@ -319,7 +319,8 @@ fn a_loaded_snapshot_is_consumed_and_a_requested_stop_writes_none() {
     src.write_snapshot(&snap).unwrap();
     let loaded = hippo_replay::snapshot_loaded_path(&snap);
 
-    let mut first = server(&run_id, &snap, 0, &[]);
+    const NO_CHECKPOINTS: &[&str] = &["--set", "replay.checkpoint_every_s=off"];
+    let mut first = server(&run_id, &snap, 0, NO_CHECKPOINTS);
     let (ok, out, err) = run_and_stop(&mut first, limit);
     assert!(ok, "first start failed: {err}");
     let sum = last_json(&out);
@@ -328,7 +329,7 @@ fn a_loaded_snapshot_is_consumed_and_a_requested_stop_writes_none() {
     assert!(!snap.exists(), "the loaded snapshot is still in place");
     assert!(loaded.exists());
 
-    let mut second = server(&run_id, &snap, 0, &[]);
+    let mut second = server(&run_id, &snap, 0, NO_CHECKPOINTS);
     let (ok, out, err) = run_and_stop(&mut second, limit);
     assert!(ok, "second start failed: {err}");
     let sum = last_json(&out);
@@ -362,11 +363,101 @@ fn the_summary_is_printed_when_the_snapshot_cannot_be_written() {
     assert_eq!(sum["capacity"], 2048, "{sum}");
     assert!(err.contains("writing snapshot"), "{err}");
     // The temporary it wrote is gone.
-    let left: Vec<_> = std::fs::read_dir(dir.path())
+    let mut left: Vec<_> = std::fs::read_dir(dir.path())
         .unwrap()
         .map(|e| e.unwrap().file_name())
         .collect();
-    assert_eq!(left, ["replay.snap"], "{left:?}");
+    left.sort();
+    assert_eq!(left, ["replay.snap", "replay.snap.incarnation"], "{left:?}");
+    let _ = hippo_proto::transport::cleanup_dead(&run_id);
+    assert!(hippo_proto::transport::leftovers(&run_id).is_empty());
+}
+
+/// Replay durability (ARCHITECTURE.md, "Processes and failure"): a SIGKILLed server loses at most
+/// what it took since its last checkpoint, its restart continues from the checkpoint, and every
+/// chunk an actor delivered is either accounted in the store's counts or in `lost_in_restart`,
+/// exactly; nothing is reported missing. Then a clean stop removes the checkpoint.
+#[test]
+fn a_sigkilled_server_continues_from_its_checkpoint_and_counts_exactly_what_it_lost() {
+    let run_id = format!("rpk{}", std::process::id());
+    let dir = tempdir("replay-kill");
+    let snap = dir.path().join("replay.snap");
+    let limit = Duration::from_secs(90);
+    let every: &[&str] = &["--set", "replay.checkpoint_every_s=0.3"];
+    let port = free_port();
+    let mut srv = server(&run_id, &snap, port, every);
+    const CHUNKS: u64 = 600;
+    let mut a = Proc::spawn("actor", &mut actor(&run_id, 1, CHUNKS, 100.0, 0));
+    let metric = |name: &str| {
+        hippo_testkit::metrics::scrape_totals(port)?
+            .get(name)
+            .copied()
+    };
+    hippo_testkit::wait_until(limit, "two checkpoints and 150 chunks", || {
+        metric("hippo_replay_checkpoints_total").is_some_and(|n| n >= 2.0)
+            && metric("hippo_replay_inserted_chunks_total").is_some_and(|n| n >= 150.0)
+    });
+    srv.sigkill();
+    let delivered_by_kill = a
+        .stdout()
+        .iter()
+        .filter_map(|l| l.strip_prefix("sent ")?.parse::<u64>().ok())
+        .next_back()
+        .map_or(0, |seq| seq + 1);
+    assert!(snap.exists(), "no checkpoint to restart from");
+    let restored = hippo_replay::read_snapshot(&snap, |_, _| {}).unwrap();
+    let at_checkpoint = restored.streams[0].next_seq;
+
+    // The restart: incarnation 1, from the checkpoint; the actor never stopped sending.
+    let mut srv = server(&run_id, &snap, port, every);
+    let (ok, out, err) = finish(&mut a, limit);
+    assert!(ok, "actor failed: {err}");
+    let sent = last_json(&out);
+    assert_eq!(sent["sent"].as_u64(), Some(CHUNKS), "{sent}");
+    // Everything sent is in the new server's queue; it drains it on SIGTERM.
+    srv.find_stderr(limit, "replay server running");
+    srv.signal(libc::SIGTERM);
+    let (oks, outs, errs) = finish(&mut srv, limit);
+    assert!(oks, "restarted server failed: {errs}");
+    let sum = last_json(&outs);
+    assert_eq!(sum["incarnation"], 1, "{sum}");
+    let st = &sum["streams"][0];
+    let (accepted, lost, missing, dups) = (
+        st["accepted"].as_u64().unwrap(),
+        st["lost_in_restart"].as_u64().unwrap(),
+        st["missing"].as_u64().unwrap(),
+        st["duplicates"].as_u64().unwrap(),
+    );
+    eprintln!("accepted {accepted}, lost in the restart {lost}, checkpoint at seq {at_checkpoint}");
+    assert_eq!((missing, dups), (0, 0), "{sum}");
+    assert_eq!(accepted + lost, CHUNKS, "{sum}");
+    assert_eq!(sum["lost_in_restart_chunks"].as_u64(), Some(lost));
+    // What was lost is exactly what the dead server took after its last checkpoint: the
+    // restart's first chunk came right after those.
+    // (One more may have been in flight when the actor's line was read.)
+    assert!(
+        lost <= delivered_by_kill + 1 - at_checkpoint,
+        "lost {lost}: more than the {} delivered after the checkpoint at {at_checkpoint}",
+        delivered_by_kill + 1 - at_checkpoint
+    );
+    // The counts continue the checkpoint's: every accepted chunk is stored (or too old: none
+    // here), and every stored transition is in the store or counted evicted.
+    let c = &sum["counts"];
+    assert_eq!(c["stored_chunks"].as_u64(), Some(accepted), "{sum}");
+    assert_eq!(c["too_old_chunks"].as_u64(), Some(0), "{sum}");
+    assert_eq!(
+        c["stored_transitions"].as_u64().unwrap(),
+        sum["size"].as_u64().unwrap()
+            + c["evicted_fifo"].as_u64().unwrap()
+            + c["evicted_lag"].as_u64().unwrap(),
+        "{sum}"
+    );
+    assert_eq!(
+        c["stored_transitions"].as_u64(),
+        Some(accepted * LEN as u64)
+    );
+    // A requested stop without `snapshot_on_stop` leaves no checkpoint for nothing to read.
+    assert!(!snap.exists(), "the checkpoint outlived the clean stop");
     let _ = hippo_proto::transport::cleanup_dead(&run_id);
     assert!(hippo_proto::transport::leftovers(&run_id).is_empty());
 }

@@ -332,6 +332,27 @@ fn faults_killed_processes_come_back_and_training_goes_on() {
     let out = run.stdout().join("\n");
     assert!(out.contains("nothing of the run left in /dev/shm"), "{out}");
     assert!(hippo_proto::transport::leftovers(&id).is_empty());
+
+    // Across the replay's SIGKILL, every chunk a living actor delivered is accounted exactly:
+    // stored by the restarted server, or lost with the dead one (after its last checkpoint, or
+    // all of it when it died before one), and none counted missing.
+    let replay = run.summary_of("replay");
+    assert_eq!(replay["incarnation"], 1, "{replay}");
+    let streams = replay["streams"].as_array().expect("streams");
+    for a in 0..2 {
+        let s = run.summary_of(&format!("actor{a}"));
+        let st = streams
+            .iter()
+            .find(|st| st["incarnation"] == s["incarnation"])
+            .unwrap_or_else(|| panic!("no stream of actor{a} {s} in {replay}"));
+        let sum = num(st, "accepted") + num(st, "lost_in_restart") + num(st, "missing");
+        assert_eq!(sum, num(&s, "chunks_sent"), "actor{a}: {st} against {s}");
+        assert_eq!(
+            (num(st, "missing"), num(st, "duplicates")),
+            (0.0, 0.0),
+            "{st}"
+        );
+    }
 }
 
 #[test]

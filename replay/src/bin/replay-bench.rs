@@ -204,6 +204,7 @@ fn main() -> Result<()> {
     times_ms.sort_by(f64::total_cmp);
     let pct = |p: f64| times_ms[((times_ms.len() - 1) as f64 * p).round() as usize];
 
+    let (checkpoint_ms, checkpoint_bytes) = checkpoint_time(&mut chunk, CHECKPOINT_TRANSITIONS)?;
     eprintln!("(checksum {checksum})");
     let step_bytes = std::mem::size_of::<hippo_proto::StepRecord>() as f64;
     let json = serde_json::json!({
@@ -220,10 +221,39 @@ fn main() -> Result<()> {
         "insert_gb_per_s": insert.per_cpu_s() * step_bytes / 1e9,
         "batch256_sample_ms_p50": pct(0.5),
         "batch256_sample_ms_p99": pct(0.99),
+        "checkpoint_transitions": CHECKPOINT_TRANSITIONS,
+        "checkpoint_ms": checkpoint_ms,
+        "checkpoint_mb": checkpoint_bytes as f64 / 1e6,
         "threads": 1,
         "rates_per": "second of the measuring thread's CPU time (_per_wall_s: wall clock)",
         "load_avg_1min": load_average(),
     });
     println!("{json}");
     Ok(())
+}
+
+/// A periodic checkpoint's store: the size lag eviction keeps a default run's store near (a
+/// few thousand transitions), not the capacity.
+const CHECKPOINT_TRANSITIONS: usize = 2048;
+
+/// Wall time (ms, the store locked meanwhile) and size of one checkpoint of `transitions`, in
+/// the temporary folder.
+fn checkpoint_time(chunk: &mut Chunk, transitions: usize) -> Result<(f64, u64)> {
+    let cfg = ReplayConfig {
+        capacity_transitions: transitions,
+        samples_per_insert: 0.0,
+        metrics_port: 0,
+        ..ReplayConfig::default()
+    };
+    let server = ReplayServer::with_store(cfg, AlgoConfig::default())?;
+    for seq in 0..transitions.div_ceil(CHUNK_LEN) as u64 {
+        chunk.header.seq = seq;
+        server.insert(chunk)?;
+    }
+    let path = std::env::temp_dir().join(format!("hippo-replay-bench-{}.snap", std::process::id()));
+    let t = Instant::now();
+    let bytes = server.checkpoint(&path);
+    let ms = t.elapsed().as_secs_f64() * 1e3;
+    let _ = std::fs::remove_file(&path);
+    Ok((ms, bytes?))
 }
