@@ -73,7 +73,7 @@ pub struct ReplayConfig {
     /// Seconds between periodic checkpoints to `snapshot_path` (store, actor streams, counts,
     /// limiter), so a SIGKILLed server loses at most what it took since the last one, and a
     /// restarted one counts that loss exactly (`lost_in_restart`); `"off"`: none. The store is
-    /// locked while one is written (`hippo_replay_checkpoint_seconds`).
+    /// locked while it is copied (`hippo_replay_checkpoint_locked_seconds`).
     #[schemars(with = "Option<f64>")]
     #[serde(with = "hippo_proto::config::off")]
     pub checkpoint_every_s: Option<f64>,

@@ -55,9 +55,11 @@ pub struct Metrics {
     pub incarnation: IntGauge,
     /// Periodic checkpoints, by result: ok, error.
     pub checkpoints: IntCounterVec,
-    /// The last checkpoint's size and write time (the store's lock is held for the write).
+    /// The last checkpoint's size and write time.
     pub checkpoint_bytes: IntGauge,
     pub checkpoint_seconds: Gauge,
+    /// The part of it the store was locked (intake and sampling waited).
+    pub checkpoint_locked_seconds: Gauge,
     /// Calls that had to wait for the rate limiter, by side: insert, sample.
     pub limiter_waits: IntCounterVec,
     /// Waits that ran out their timeout, by side.
@@ -179,7 +181,11 @@ impl Metrics {
             )?,
             checkpoint_seconds: gauge(
                 "hippo_replay_checkpoint_seconds",
-                "Write time of the last checkpoint (the store is locked meanwhile)",
+                "Write time of the last checkpoint",
+            )?,
+            checkpoint_locked_seconds: gauge(
+                "hippo_replay_checkpoint_locked_seconds",
+                "Part of the last checkpoint's time the store was locked",
             )?,
             limiter_waits: vec(
                 "hippo_replay_rate_limiter_waits_total",

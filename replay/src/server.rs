@@ -94,6 +94,11 @@ pub enum Inserted {
     TooOld { transitions: usize },
 }
 
+/// The largest store a checkpoint copies in memory before writing (see
+/// [`ReplayServer::checkpoint`]): a lag-evicted default store is far below it; a store near the
+/// default capacity (1.6 GB) is not doubled in memory.
+pub const CHECKPOINT_COPY_BYTES: usize = 512 << 20;
+
 /// Exact counts over the server's incarnations: a restarted server continues its checkpoint's
 /// (the final JSON summary).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -736,17 +741,11 @@ impl ReplayServer {
         }
     }
 
-    /// Writes the contents to `path` atomically; returns the bytes written.
+    /// Writes the contents to `path` atomically; returns the bytes written. The store stays
+    /// locked for the whole write.
     pub fn write_snapshot(&self, path: &Path) -> Result<u64, SnapshotError> {
         let g = self.lock();
-        let state = SnapshotState {
-            write_counter: g.store.write_counter(),
-            learner_version: g.learner_version,
-            limiter_inserted: g.limit.inserted,
-            limiter_sampled: g.limit.sampled,
-            streams: g.tracker.streams().into_iter().cloned().collect(),
-            counts: Some(g.counts.clone()),
-        };
+        let state = Self::snapshot_state(&g);
         snapshot::write(
             path,
             &state,
@@ -755,11 +754,45 @@ impl ReplayServer {
         )
     }
 
+    fn snapshot_state(g: &Inner) -> SnapshotState {
+        SnapshotState {
+            write_counter: g.store.write_counter(),
+            learner_version: g.learner_version,
+            limiter_inserted: g.limit.inserted,
+            limiter_sampled: g.limit.sampled,
+            streams: g.tracker.streams().into_iter().cloned().collect(),
+            counts: Some(g.counts.clone()),
+        }
+    }
+
     /// Writes a periodic checkpoint to `path` ([`write_snapshot`](Self::write_snapshot)) and
     /// records its result, size and time in the metrics.
+    /// A store of up to [`CHECKPOINT_COPY_BYTES`] is copied under the lock and written after it
+    /// (the lock is held for the copy, not for the disk); a larger one is written under the lock.
     pub fn checkpoint(&self, path: &Path) -> Result<u64, SnapshotError> {
         let start = Instant::now();
-        let written = self.write_snapshot(path);
+        let g = self.lock();
+        let n = g.store.len();
+        let written = if n.saturating_mul(snapshot::RECORD_BYTES) <= CHECKPOINT_COPY_BYTES {
+            let body = snapshot::encode(
+                path,
+                &Self::snapshot_state(&g),
+                n as u64,
+                g.store.iter_oldest_first(),
+            );
+            drop(g);
+            self.metrics
+                .checkpoint_locked_seconds
+                .set(start.elapsed().as_secs_f64());
+            body.and_then(|b| snapshot::write_encoded(path, &b))
+        } else {
+            drop(g);
+            let w = self.write_snapshot(path);
+            self.metrics
+                .checkpoint_locked_seconds
+                .set(start.elapsed().as_secs_f64());
+            w
+        };
         let result = if written.is_ok() { "ok" } else { "error" };
         add(&self.metrics.checkpoints, result, 1);
         if let Ok(bytes) = written {

@@ -41,7 +41,7 @@ pub const RECORD_META_BYTES: usize = 6 * 8 + 2 * 4 + 6 * 4;
 /// Serialized `StepRecord`.
 pub const STEP_BYTES: usize =
     OBS_BYTES + 8 + 4 * (TARGET_DIM + 3 * TRANSLATION_DIM + 7 + AXIS_OFFSET_DIM) + 4 + 8;
-const RECORD_BYTES: usize = RECORD_META_BYTES + STEP_BYTES;
+pub const RECORD_BYTES: usize = RECORD_META_BYTES + STEP_BYTES;
 /// The JSON state is small; anything larger is corruption.
 const MAX_STATE_BYTES: u64 = 256 << 20;
 /// Largest generation or limiter count a snapshot may hold: 285 years at a million transitions a
@@ -186,6 +186,7 @@ fn io_at(path: &Path) -> impl Fn(std::io::Error) -> SnapshotError + Copy + '_ {
 }
 
 /// Writes `state` and `records` (oldest first) atomically to `path`; returns the bytes written.
+/// The records are read while the file is written (the caller's lock is held for the write).
 pub fn write<'a>(
     path: &Path,
     state: &SnapshotState,
@@ -196,47 +197,94 @@ pub fn write<'a>(
     // and renamed into place (`private_file::write_atomic`).
     hippo_proto::private_file::write_atomic(path, io_at(path), |file| {
         let io = io_at(path);
-        let mut w = CrcWriter {
-            inner: BufWriter::with_capacity(1 << 20, &mut *file),
-            crc: crc32fast::Hasher::new(),
-            len: 0,
-        };
+        let mut w = CrcWriter::new(BufWriter::with_capacity(1 << 20, &mut *file));
         w.inner
             .write_all(&[0u8; HEADER_BYTES as usize])
             .map_err(io)?;
-        let json = serde_json::to_vec(state).map_err(|e| SnapshotError::Corrupt {
-            path: path.to_path_buf(),
-            what: format!("state: {e}"),
-        })?;
-        w.put(&(json.len() as u64).to_le_bytes()).map_err(io)?;
-        w.put(&json).map_err(io)?;
-        w.put(&n_records.to_le_bytes()).map_err(io)?;
-        let mut written = 0u64;
-        let mut buf = vec![0u8; RECORD_BYTES];
-        for (meta, step) in records {
-            encode_record(meta, step, &mut buf);
-            w.put(&buf).map_err(io)?;
-            written += 1;
-        }
-        if written != n_records {
-            return Err(SnapshotError::Corrupt {
-                path: path.to_path_buf(),
-                what: format!("writer produced {written} records, announced {n_records}"),
-            });
-        }
+        put_body(&mut w, path, state, n_records, records)?;
         let (crc, len) = (w.crc.finalize(), w.len);
         let file = w.inner.into_inner().map_err(|e| io(e.into_error()))?;
-        let mut header = Vec::with_capacity(HEADER_BYTES as usize);
-        header.extend_from_slice(&MAGIC);
-        header.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-        header.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
-        header.extend_from_slice(&len.to_le_bytes());
-        header.extend_from_slice(&crc.to_le_bytes());
-        header.extend_from_slice(&0u32.to_le_bytes());
         file.seek(SeekFrom::Start(0)).map_err(io)?;
-        file.write_all(&header).map_err(io)?;
+        file.write_all(&header(len, crc)).map_err(io)?;
         Ok(HEADER_BYTES + len)
     })
+}
+
+/// A snapshot's body encoded in memory: the caller copies the store under its lock, then writes
+/// the file ([`write_encoded`]) without it.
+pub struct EncodedBody {
+    bytes: Vec<u8>,
+    crc: u32,
+}
+
+/// The body bytes of `records`, for [`write_encoded`]; `record_count` as [`write`]'s.
+pub fn encode<'a>(
+    path: &Path,
+    state: &SnapshotState,
+    n_records: u64,
+    records: impl Iterator<Item = (&'a SlotMeta, &'a StepRecord)>,
+) -> Result<EncodedBody, SnapshotError> {
+    let capacity = (n_records as usize).saturating_mul(RECORD_BYTES) + (1 << 16);
+    let mut w = CrcWriter::new(Vec::with_capacity(capacity));
+    put_body(&mut w, path, state, n_records, records)?;
+    Ok(EncodedBody {
+        crc: w.crc.finalize(),
+        bytes: w.inner,
+    })
+}
+
+/// Writes an encoded body atomically to `path` (as [`write`]); returns the bytes written.
+pub fn write_encoded(path: &Path, body: &EncodedBody) -> Result<u64, SnapshotError> {
+    hippo_proto::private_file::write_atomic(path, io_at(path), |file| {
+        let io = io_at(path);
+        file.write_all(&header(body.bytes.len() as u64, body.crc))
+            .map_err(io)?;
+        file.write_all(&body.bytes).map_err(io)?;
+        Ok(HEADER_BYTES + body.bytes.len() as u64)
+    })
+}
+
+fn header(body_len: u64, crc: u32) -> Vec<u8> {
+    let mut header = Vec::with_capacity(HEADER_BYTES as usize);
+    header.extend_from_slice(&MAGIC);
+    header.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    header.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
+    header.extend_from_slice(&body_len.to_le_bytes());
+    header.extend_from_slice(&crc.to_le_bytes());
+    header.extend_from_slice(&0u32.to_le_bytes());
+    header
+}
+
+/// The body (module docs' layout) through `w`.
+fn put_body<'a, W: Write>(
+    w: &mut CrcWriter<W>,
+    path: &Path,
+    state: &SnapshotState,
+    n_records: u64,
+    records: impl Iterator<Item = (&'a SlotMeta, &'a StepRecord)>,
+) -> Result<(), SnapshotError> {
+    let io = io_at(path);
+    let json = serde_json::to_vec(state).map_err(|e| SnapshotError::Corrupt {
+        path: path.to_path_buf(),
+        what: format!("state: {e}"),
+    })?;
+    w.put(&(json.len() as u64).to_le_bytes()).map_err(io)?;
+    w.put(&json).map_err(io)?;
+    w.put(&n_records.to_le_bytes()).map_err(io)?;
+    let mut written = 0u64;
+    let mut buf = vec![0u8; RECORD_BYTES];
+    for (meta, step) in records {
+        encode_record(meta, step, &mut buf);
+        w.put(&buf).map_err(io)?;
+        written += 1;
+    }
+    if written != n_records {
+        return Err(SnapshotError::Corrupt {
+            path: path.to_path_buf(),
+            what: format!("writer produced {written} records, announced {n_records}"),
+        });
+    }
+    Ok(())
 }
 
 struct CrcWriter<W: Write> {
@@ -246,6 +294,14 @@ struct CrcWriter<W: Write> {
 }
 
 impl<W: Write> CrcWriter<W> {
+    fn new(inner: W) -> Self {
+        CrcWriter {
+            inner,
+            crc: crc32fast::Hasher::new(),
+            len: 0,
+        }
+    }
+
     fn put(&mut self, bytes: &[u8]) -> std::io::Result<()> {
         self.crc.update(bytes);
         self.len += bytes.len() as u64;

@@ -204,7 +204,8 @@ fn main() -> Result<()> {
     times_ms.sort_by(f64::total_cmp);
     let pct = |p: f64| times_ms[((times_ms.len() - 1) as f64 * p).round() as usize];
 
-    let (checkpoint_ms, checkpoint_bytes) = checkpoint_time(&mut chunk, CHECKPOINT_TRANSITIONS)?;
+    let (checkpoint_ms, checkpoint_locked_ms, checkpoint_bytes) =
+        checkpoint_time(&mut chunk, CHECKPOINT_TRANSITIONS)?;
     eprintln!("(checksum {checksum})");
     let step_bytes = std::mem::size_of::<hippo_proto::StepRecord>() as f64;
     let json = serde_json::json!({
@@ -223,6 +224,7 @@ fn main() -> Result<()> {
         "batch256_sample_ms_p99": pct(0.99),
         "checkpoint_transitions": CHECKPOINT_TRANSITIONS,
         "checkpoint_ms": checkpoint_ms,
+        "checkpoint_locked_ms": checkpoint_locked_ms,
         "checkpoint_mb": checkpoint_bytes as f64 / 1e6,
         "threads": 1,
         "rates_per": "second of the measuring thread's CPU time (_per_wall_s: wall clock)",
@@ -236,9 +238,9 @@ fn main() -> Result<()> {
 /// few thousand transitions), not the capacity.
 const CHECKPOINT_TRANSITIONS: usize = 2048;
 
-/// Wall time (ms, the store locked meanwhile) and size of one checkpoint of `transitions`, in
-/// the temporary folder.
-fn checkpoint_time(chunk: &mut Chunk, transitions: usize) -> Result<(f64, u64)> {
+/// Wall time, the part of it the store was locked (ms) and the size of one checkpoint of
+/// `transitions`, in the temporary folder.
+fn checkpoint_time(chunk: &mut Chunk, transitions: usize) -> Result<(f64, f64, u64)> {
     let cfg = ReplayConfig {
         capacity_transitions: transitions,
         samples_per_insert: 0.0,
@@ -255,5 +257,6 @@ fn checkpoint_time(chunk: &mut Chunk, transitions: usize) -> Result<(f64, u64)> 
     let bytes = server.checkpoint(&path);
     let ms = t.elapsed().as_secs_f64() * 1e3;
     let _ = std::fs::remove_file(&path);
-    Ok((ms, bytes?))
+    let locked_ms = server.metrics().checkpoint_locked_seconds.get() * 1e3;
+    Ok((ms, locked_ms, bytes?))
 }
