@@ -28,7 +28,7 @@ use crate::config::ModelConfig;
 use crate::container;
 use crate::error::ModelError;
 use crate::net::PolicyNet;
-use crate::tensor_io::{DecodeError, NamedArray, assign_tensors};
+use crate::tensor_io::{DecodeError, NamedArray, assign_tensors, check_holds};
 use crate::weights::encode_weights;
 
 /// The `format` entry of a checkpoint's `__metadata__`.
@@ -164,6 +164,7 @@ pub fn policy_weights_from_checkpoint(
     })?;
     let cfg: ModelConfig = serde_json::from_value(arch.clone())
         .map_err(|e| decode(DecodeError::Json(format!("config.learner.model: {e}"))))?;
+    check_holds(&cfg, &f.tensors).map_err(decode)?;
     // Built on the CPU from the checkpoint's own architecture; every parameter is overwritten
     // below, so the init seed does not matter.
     let net =

@@ -101,6 +101,40 @@ impl ModelConfig {
         Ok(())
     }
 
+    /// Parameters of the network this describes (every `PolicyNet` variable's elements), None
+    /// when the count overflows or the shape is invalid. A file names its architecture and holds
+    /// the parameters: a reader compares the two before building anything, so a header cannot
+    /// make it allocate what the file does not hold.
+    pub fn parameter_count(&self) -> Option<u64> {
+        self.validate().ok()?;
+        let side = u64::try_from(self.conv_sides().ok()?[2]).ok()?;
+        let linear = |i: u64, o: u64| i.checked_mul(o)?.checked_add(o);
+        let mut total = 0u64;
+        let mut in_ch = hippo_proto::OBS_CHANNELS as u64;
+        for ((k, _), out) in CONV_LAYERS.iter().zip(self.conv_channels) {
+            let (k, out) = (u64::try_from(*k).ok()?, u64::try_from(out).ok()?);
+            total = total.checked_add(linear(in_ch.checked_mul(k * k)?, out)?)?;
+            in_ch = out;
+        }
+        let feature = u64::try_from(self.feature_dim).ok()?;
+        let flat = in_ch.checked_mul(side)?.checked_mul(side)?;
+        total = total.checked_add(linear(flat, feature)?)?;
+        let state = feature.checked_add(hippo_proto::TARGET_DIM as u64)?;
+        let hidden = u64::try_from(self.hidden_dim).ok()?;
+        let head_in = if hidden > 0 {
+            total = total.checked_add(linear(state, hidden)?)?;
+            hidden
+        } else {
+            state
+        };
+        // Heads: translation mean, bend logits, V, V^A; the offset head reads the features.
+        let heads = hippo_proto::TRANSLATION_DIM as u64 + hippo_proto::NUM_BENDS as u64 + 2;
+        total = total.checked_add(linear(head_in, heads)?)?;
+        total = total.checked_add(linear(feature, hippo_proto::AXIS_OFFSET_DIM as u64)?)?;
+        // The log standard deviation, one per translation dimension.
+        total.checked_add(hippo_proto::TRANSLATION_DIM as u64)
+    }
+
     /// Bytes of one observation at this size (RGB interleaved, row-major).
     pub fn obs_bytes(&self) -> usize {
         self.obs_side * self.obs_side * hippo_proto::OBS_CHANNELS

@@ -225,6 +225,19 @@ pub fn decode(
     Ok(Decoded { fields, tensors })
 }
 
+/// Stamps the checksum `encode` would write into the `crc32` digits of `bytes` (fuzzing:
+/// `crate::fuzz::restamp`); false, `bytes` unchanged, when the header has no single field.
+pub fn restamp(bytes: &mut [u8]) -> bool {
+    let Ok(at) = header_of(bytes).and_then(crc_digits_at) else {
+        return false;
+    };
+    let at = LEN_BYTES + at;
+    bytes[at..at + 8].copy_from_slice(CRC_PLACEHOLDER);
+    let crc = crc32fast::hash(bytes);
+    bytes[at..at + 8].copy_from_slice(format!("{crc:08x}").as_bytes());
+    true
+}
+
 /// The JSON header of `bytes`, bounds-checked against the length prefix.
 fn header_of(bytes: &[u8]) -> Result<&[u8], DecodeError> {
     let truncated = |needed: u64| DecodeError::Truncated {

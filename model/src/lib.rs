@@ -20,7 +20,8 @@
 //! is the learner's business) and [`checkpoint_policy_weights`] (only the policy's parameters of
 //! a checkpoint file, as a broadcast payload, without building a learner). Both are plain
 //! safetensors files (readable from Python), told apart by a `format` entry in `__metadata__`
-//! and checked by a CRC-32 there (`container` documents what it covers).
+//! and checked by a CRC-32 there (`container` documents what it covers). [`fuzz`]: their fuzz
+//! entry points.
 
 mod checkpoint_file;
 mod config;
@@ -30,6 +31,7 @@ mod device;
 pub mod dist;
 mod drive;
 mod error;
+pub mod fuzz;
 mod json_diff;
 mod net;
 mod policy;

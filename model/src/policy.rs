@@ -15,7 +15,7 @@ use crate::config::ModelConfig;
 use crate::dist;
 use crate::error::ModelError;
 use crate::net::PolicyNet;
-use crate::tensor_io::DecodeError;
+use crate::tensor_io::{self, DecodeError};
 use crate::weights;
 use hippo_proto::{NUM_BENDS, TARGET_DIM, TRANSLATION_DIM};
 
@@ -121,6 +121,7 @@ impl Policy {
     ) -> Result<Policy, DecodeError> {
         let d = weights::decode_weights(bytes)?;
         let cfg = d.model_config()?;
+        tensor_io::check_holds(&cfg, &d.tensors)?;
         let p = Policy::new(&cfg, device, 0, rng_seed)
             .map_err(|e| DecodeError::Architecture(vec![e.to_string()]))?;
         p.load_weights(bytes)?;

@@ -4,6 +4,8 @@
 use tch::Tensor;
 use thiserror::Error;
 
+use crate::config::ModelConfig;
+
 /// Why encoded bytes could not be decoded or applied.
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum DecodeError {
@@ -57,6 +59,23 @@ pub fn architecture_diff(have: &[(String, Tensor)], got: &[NamedArray]) -> Vec<S
         }
     }
     diffs
+}
+
+/// Refuses an architecture (named by a file) whose parameter count is not the number of values
+/// the file holds in `got`, before anything is built for it: a header of a few bytes naming
+/// terabyte-sized layers made the network's construction abort the process.
+pub fn check_holds(cfg: &ModelConfig, got: &[NamedArray]) -> Result<(), DecodeError> {
+    let held: u64 = got.iter().map(|a| a.data.len() as u64).sum();
+    match cfg.parameter_count() {
+        Some(n) if n == held => Ok(()),
+        need => Err(DecodeError::Architecture(vec![format!(
+            "the architecture needs {} parameters, the file holds {held}",
+            need.map_or_else(
+                || "an invalid or overflowing number of".into(),
+                |n| n.to_string()
+            )
+        )])),
+    }
 }
 
 /// Copies decoded arrays into the live tensors (same names and shapes, checked first).

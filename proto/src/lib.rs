@@ -7,9 +7,11 @@
 //! * [`transport`]: typed publishers / subscribers over iceoryx2 (see its module docs).
 //! * [`metrics`]: a Prometheus registry per process served at `/metrics`.
 //! * [`config`]: the run config sections shared by several processes.
+//! * [`fuzz`]: the fuzz entry point of the wire types (ARCHITECTURE.md, "Fuzzing").
 
 pub mod config;
 mod error;
+pub mod fuzz;
 pub mod metrics;
 pub mod private_file;
 pub mod transport;

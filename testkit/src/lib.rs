@@ -5,10 +5,12 @@
 //! * [`eventually`], [`wait_until`]: polling with a deadline that panics with what it waited for.
 //! * [`free_port`], [`tempdir`]: a port to bind and a folder removed when the test is done.
 //! * [`metrics`]: `GET /metrics` over HTTP, parsed, and checked with `promtool`.
+//! * [`fuzz::fuzz`]: a decoder's fuzz entry point over generated inputs, fixed seed and count.
 //!
 //! Timeouts here are bounds on a loaded 2-core machine (slow is never wrong), not assertions
 //! on speed.
 
+pub mod fuzz;
 pub mod metrics;
 mod proc;
 mod wait;
