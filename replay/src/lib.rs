@@ -9,11 +9,13 @@
 //! is refused, `versions`) and get stratified
 //! prioritized minibatches with keys, importance weights and targets; its priority updates come
 //! back by key. A samples-per-insert limiter (`limiter`) paces both sides with timeouts.
-//! [`ReplayServer`] ties these together behind one lock, transport-free.
+//! [`ReplayServer`] ties these together behind one lock, transport-free. [`fuzz`]: the snapshot
+//! reader's fuzz entry points.
 
 mod actors;
 mod cli;
 mod config;
+pub mod fuzz;
 mod limiter;
 mod memory;
 mod metrics;

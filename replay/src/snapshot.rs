@@ -35,7 +35,7 @@ use crate::targets::StepTargets;
 pub const MAGIC: [u8; 8] = *b"HIPPORPL";
 /// Bumped on any change of the layout above.
 pub const FORMAT_VERSION: u32 = 2;
-const HEADER_BYTES: u64 = 32;
+pub(crate) const HEADER_BYTES: u64 = 32;
 /// Serialized `SlotMeta` (without `live`): 6 u64 + 2 u32 + 6 f32.
 pub const RECORD_META_BYTES: usize = 6 * 8 + 2 * 4 + 6 * 4;
 /// Serialized `StepRecord`.
