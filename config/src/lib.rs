@@ -10,7 +10,8 @@
 //!   (NaN or infinity is never a meaningful setting), and hands out typed sections;
 //! - [`off`]: the explicit `"off"` of an optional setting, which TOML cannot write as `None`;
 //! - [`check`]: range checks that name the offending key;
-//! - [`init_logging`]: the one logging set-up (stderr, plain text unless a terminal).
+//! - [`init_logging`]: the one logging set-up (stderr, plain text unless a terminal);
+//! - [`fuzz`]: the fuzz entry point of `--set` parsing.
 //!
 //! It sits at the bottom of the crate graph with `hippo-proto`, and knows nothing of the
 //! transport, torch or the simulator, so `hippo-sim` can read the same file.
@@ -19,6 +20,7 @@ mod args;
 pub mod check;
 mod error;
 mod file;
+pub mod fuzz;
 mod logging;
 pub mod off;
 

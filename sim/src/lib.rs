@@ -5,6 +5,8 @@
 
 // Geometry and vision (colon shapes, meshes, camera, target detection).
 pub mod colon;
+/// The mesh loaders' fuzz entry point.
+pub mod fuzz;
 pub mod render;
 pub mod target;
 pub mod wall_cue;

@@ -55,7 +55,14 @@ pub fn load_mesh(path: &Path) -> Result<SurfaceMesh, ColonError> {
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
     let bytes = read_capped(path)?;
-    let mesh = match ext.as_str() {
+    parse_mesh(path, &ext, &bytes)
+}
+
+/// A mesh file's bytes (read and capped by the caller) in the format `ext` names (lower case,
+/// `vtk`, `obj` or `stl`), checked as [`load_mesh`] checks it; `path` only names the source in
+/// errors. Also the mesh loaders' fuzz entry (`hippo_sim::fuzz`).
+pub fn parse_mesh(path: &Path, ext: &str, bytes: &[u8]) -> Result<SurfaceMesh, ColonError> {
+    let mesh = match ext {
         "vtk" => parse_vtk(path, text(path, &bytes)?)?,
         "obj" => parse_obj(path, text(path, &bytes)?)?,
         "stl" => parse_stl(path, &bytes)?,

@@ -41,7 +41,7 @@ pub use gca::{RealColonData, load_gca_dir, load_mesh_files};
 pub use inflate::{InsufflationConfig, InsufflationReport, insufflate};
 pub use lod::{LOD_LEVELS, LodTables};
 pub use mesh_io::{
-    MAX_FILE_BYTES, MM_TO_M, SurfaceMesh, load_mesh, parse_obj, parse_stl, parse_vtk,
+    MAX_FILE_BYTES, MM_TO_M, SurfaceMesh, load_mesh, parse_mesh, parse_obj, parse_stl, parse_vtk,
 };
 pub use path_io::{Landmarks, MidlinePath, load_landmarks, load_midline_path};
 pub use procedural::Complexity;
