@@ -82,3 +82,61 @@ impl ActorConfig {
         Ok(())
     }
 }
+
+/// Refuses `[sim]` reward settings under which one step could pay more than the wire carries
+/// (`hippo_proto::MAX_ABS_REWARD`): the replay would refuse every chunk holding such a step, so
+/// the run would lose the very steps the weights were raised for. Checked here, where both the
+/// simulator's settings and the wire's bound are known (`hippo-sim` knows nothing of the wire).
+pub fn check_reward_bound(reward: &hippo_sim::reward::RewardConfig) -> Result<(), ConfigError> {
+    let bound = reward.max_abs_step_reward();
+    if !(bound <= f64::from(hippo_proto::MAX_ABS_REWARD)) {
+        return Err(ConfigError::invalid(
+            "sim.reward",
+            format!("{bound}"),
+            format!(
+                "one step could pay |reward| up to {bound} (the sum of the terms' magnitudes), \
+                 beyond the wire's limit of {}",
+                hippo_proto::MAX_ABS_REWARD
+            ),
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hippo_sim::reward::RewardConfig;
+
+    #[test]
+    fn reward_settings_beyond_the_wire_bound_are_refused() {
+        let ok = RewardConfig::default();
+        // The defaults: at most 2.41 (dense) + 10 + 600 + 2 + 0.5 per step.
+        assert!((ok.max_abs_step_reward() - 614.9).abs() < 0.1);
+        assert!(check_reward_bound(&ok).is_ok());
+        for bad in [
+            RewardConfig {
+                progress_reward_total: 2e4,
+                ..ok.clone()
+            },
+            RewardConfig {
+                goal_reward: 9_990.0,
+                ..ok.clone()
+            },
+            RewardConfig {
+                d_max_px: 1e-3,
+                ..ok.clone()
+            },
+        ] {
+            let e = check_reward_bound(&bad).unwrap_err().to_string();
+            assert!(e.contains("sim.reward"), "{e}");
+        }
+        // The paper's reward pays neither progress nor wall terms, whatever their weights.
+        let paper = RewardConfig {
+            paper: true,
+            progress_reward_total: 2e4,
+            ..ok
+        };
+        assert!(check_reward_bound(&paper).is_ok());
+    }
+}

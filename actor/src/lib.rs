@@ -21,7 +21,7 @@ mod record;
 mod seeds;
 
 pub use actor::{ActorSetup, ActorSummary, run as run_actor};
-pub use config::ActorConfig;
+pub use config::{ActorConfig, check_reward_bound};
 pub use error::ActorError;
 pub use eval::{EvalFile, EvalMode, EvalReport, evaluate, table as eval_table};
 pub use evaluator::{

@@ -138,6 +138,7 @@ fn load(cli: &Cli) -> Result<Sections> {
     s.algo.validate()?;
     s.actor.validate()?;
     s.sim.validate()?;
+    hippo_actor::check_reward_bound(&s.sim.reward)?;
     s.supervisor.validate()?;
     s.transport.validate()?;
     Ok(s)

@@ -11,6 +11,7 @@
 //!   `versions`: the ledger that keeps policy versions from repeating across incarnations.
 //! - `config`: the `[learner]` config section; `app`: the process behind the binary (config
 //!   resolution with flag overrides, wiring of transport, metrics, learner and loop).
+//! - [`fuzz`]: the fuzz entry point of checkpoint loading.
 
 mod adam;
 mod app;
@@ -18,6 +19,7 @@ mod batch;
 mod checkpoint;
 mod config;
 mod demo;
+pub mod fuzz;
 mod learner;
 mod link;
 mod loss;

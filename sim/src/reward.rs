@@ -11,6 +11,7 @@
 //! pays `progress_reward_total` over a full traversal, only for newly reached arc length, so
 //! moving back and forth earns nothing. `progress_reward_total = 0` gives the paper's eq. 1.
 
+use crate::render::{IMG_H, IMG_W};
 use serde::{Deserialize, Serialize};
 
 /// Reward and termination constants.
@@ -119,6 +120,34 @@ impl Default for RewardConfig {
             stall_steps: Some(600),
             stall_progress_m: 0.005,
         }
+    }
+}
+
+impl RewardConfig {
+    /// The largest |reward| one step can pay under these settings: the sum of each term's
+    /// largest magnitude (eq. 1's dense term over every pixel the target can be at, the larger
+    /// terminal term, the whole progress reward at once, the graded wall term's twice
+    /// `wall_penalty`, the centring term). A bound, not the typical value (a few tens with the
+    /// defaults); a consumer with its own limit on rewards compares it with that.
+    pub fn max_abs_step_reward(&self) -> f64 {
+        let (w, h) = (IMG_W as f64, IMG_H as f64);
+        let [cx, cy] = self.center_px.map(f64::from);
+        let far_px = [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)]
+            .iter()
+            .map(|(x, y)| (x - cx).hypot(y - cy))
+            .fold(0.0, f64::max);
+        let visible = 1.0 + far_px / f64::from(self.d_max_px);
+        let dense = visible.max(f64::from(self.lost_reward).abs());
+        let terminal = f64::from(self.goal_reward.abs().max(self.return_penalty.abs()));
+        let (progress, wall) = if self.paper {
+            (0.0, 0.0)
+        } else {
+            (
+                f64::from(self.progress_reward_total).abs(),
+                2.0 * f64::from(self.wall_penalty).abs(),
+            )
+        };
+        dense + terminal + progress + wall + f64::from(self.centring_reward).abs()
     }
 }
 
