@@ -89,7 +89,7 @@ impl ActorConfig {
 /// simulator's settings and the wire's bound are known (`hippo-sim` knows nothing of the wire).
 pub fn check_reward_bound(reward: &hippo_sim::reward::RewardConfig) -> Result<(), ConfigError> {
     let bound = reward.max_abs_step_reward();
-    if !(bound <= f64::from(hippo_proto::MAX_ABS_REWARD)) {
+    if bound.is_nan() || bound > f64::from(hippo_proto::MAX_ABS_REWARD) {
         return Err(ConfigError::invalid(
             "sim.reward",
             format!("{bound}"),

@@ -63,9 +63,9 @@ pub fn load_mesh(path: &Path) -> Result<SurfaceMesh, ColonError> {
 /// errors. Also the mesh loaders' fuzz entry (`hippo_sim::fuzz`).
 pub fn parse_mesh(path: &Path, ext: &str, bytes: &[u8]) -> Result<SurfaceMesh, ColonError> {
     let mesh = match ext {
-        "vtk" => parse_vtk(path, text(path, &bytes)?)?,
-        "obj" => parse_obj(path, text(path, &bytes)?)?,
-        "stl" => parse_stl(path, &bytes)?,
+        "vtk" => parse_vtk(path, text(path, bytes)?)?,
+        "obj" => parse_obj(path, text(path, bytes)?)?,
+        "stl" => parse_stl(path, bytes)?,
         _ => {
             return Err(ColonError::UnsupportedFormat {
                 path: path.to_path_buf(),

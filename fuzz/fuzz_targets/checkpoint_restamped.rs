@@ -1,0 +1,6 @@
+#![no_main]
+
+// The entry point is shared with the stable property tests; see its docs.
+libfuzzer_sys::fuzz_target!(|data: &[u8]| {
+    hippo_model::fuzz::checkpoint_restamped(data);
+});
