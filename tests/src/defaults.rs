@@ -44,6 +44,7 @@ impl FullConfig {
         c.actor.validate()?;
         c.supervisor.validate()?;
         c.sim.validate()?;
+        hippo_actor::check_reward_bound(&c.sim.reward)?;
         c.replay
             .validate()
             .map_err(|e| ConfigError::invalid(format!("replay.{}", e.key), e.value, e.why))?;
