@@ -25,6 +25,13 @@ pub struct LaunchConfig {
     pub restart_reset_after_s: f64,
     /// Grace period after SIGTERM before SIGKILL, seconds.
     pub stop_timeout_s: f64,
+    /// A process whose heartbeat (`hippo_transport_heartbeat_total` on its `/metrics`: turns of
+    /// its loops) has not gone up for this long, or that does not answer, is stalled (stopped,
+    /// deadlocked): it is SIGKILLed and restarted like a crash, seconds. Counted from its start,
+    /// so it also bounds how long a process may take to come up. "off": never.
+    #[schemars(with = "Option<f64>")]
+    #[serde(with = "hippo_proto::config::off")]
+    pub liveness_timeout_s: Option<f64>,
     /// Start a Prometheus server scraping every process when `prometheus` is on PATH.
     pub prometheus: bool,
     /// Colon the final evaluation runs on, by name: 1, 2, 3 (presets) or a bundled real colon
@@ -55,6 +62,7 @@ impl Default for LaunchConfig {
             max_restarts: 20,
             restart_reset_after_s: 60.0,
             stop_timeout_s: 30.0,
+            liveness_timeout_s: Some(60.0),
             prometheus: true,
             eval_colon: "3".into(),
             eval_episodes: 3,
@@ -90,6 +98,15 @@ impl LaunchConfig {
         }
         if self.stop_timeout_s.is_nan() || self.stop_timeout_s <= 0.0 {
             return bad("launch.stop_timeout_s", self.stop_timeout_s, "must be > 0");
+        }
+        if let Some(t) = self.liveness_timeout_s
+            && !(t.is_finite() && t >= 1.0)
+        {
+            return bad(
+                "launch.liveness_timeout_s",
+                t,
+                "must be a finite number >= 1 or \"off\"",
+            );
         }
         if !(self.restart_reset_after_s.is_finite() && self.restart_reset_after_s >= 0.0) {
             return bad(
@@ -205,6 +222,16 @@ mod tests {
         assert!(!off.evaluator_enabled());
         let off: LaunchConfig = toml::from_str("eval_episodes_during = 0").unwrap();
         assert!(!off.evaluator_enabled());
+        let off: LaunchConfig = toml::from_str("liveness_timeout_s = \"off\"").unwrap();
+        assert_eq!(off.liveness_timeout_s, None);
+        let set: LaunchConfig = toml::from_str("liveness_timeout_s = 5.0").unwrap();
+        assert_eq!(set.liveness_timeout_s, Some(5.0));
+        set.validate().unwrap();
+        let bad = LaunchConfig {
+            liveness_timeout_s: Some(0.0),
+            ..Default::default()
+        };
+        assert!(bad.validate().is_err());
         assert!(toml::from_str::<LaunchConfig>("eval_intervals = 1.0").is_err());
     }
 }

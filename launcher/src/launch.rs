@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 use thiserror::Error;
 
 use hippo_proto::config::{ConfigError, RunConfig, RunFile};
+use hippo_proto::transport::SweepReport;
 
 use crate::bench::{self, BenchError, LearningInputs, SeriesPoint};
 use crate::config::LaunchConfig;
@@ -81,6 +82,10 @@ pub struct RunOutcome {
     pub window_s: f64,
     pub actors: u32,
     pub restarts: Vec<(String, u32)>,
+    /// Of those restarts, the ones after a stall (heartbeat still past the liveness timeout).
+    pub stalls: Vec<(String, u32)>,
+    /// What the start-up sweep freed (`None`: it failed, see the log).
+    pub sweep: Option<SweepReport>,
     pub shm_leftovers: Vec<String>,
     /// Counters at every progress scrape (from a zero point at the start to the end).
     pub series: Vec<SeriesPoint>,
@@ -187,6 +192,31 @@ pub fn shm_leftovers(run_id: &str) -> Vec<String> {
         .collect()
 }
 
+/// Frees what runs without a live process left on the machine (proto's [`hippo_proto::transport::sweep`]:
+/// iceoryx2's dead-node cleanup, then the files of prefixes no live node uses), and says what.
+/// A failure is logged, not fatal: the run itself does not need it.
+pub fn sweep() -> Option<SweepReport> {
+    match hippo_proto::transport::sweep() {
+        Ok(r) => {
+            tracing::info!(
+                dead_nodes = r.dead_nodes,
+                files = r.files,
+                bytes = r.bytes,
+                runs_freed = r.runs_freed.len(),
+                runs_live = r.runs_live.len(),
+                "swept shared memory of dead runs"
+            );
+            println!("sweep: {r}");
+            Some(r)
+        }
+        Err(e) => {
+            tracing::warn!(error = %e, "the shared-memory sweep failed");
+            println!("sweep: failed ({e})");
+            None
+        }
+    }
+}
+
 fn scrape_all(host: &str, procs: &[Managed]) -> Snapshot {
     let mut snap = Snapshot::default();
     for m in procs {
@@ -210,6 +240,7 @@ fn scrape_all(host: &str, procs: &[Managed]) -> Snapshot {
 pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     let (table, launch, run_cfg) = effective_config(req)?;
     let host = run_cfg.metrics_host.clone();
+    let swept = sweep();
     let run = create_run_dir(&table, &launch, &run_cfg)?;
     let actors = launch.actor_count();
     let (mut specs, prometheus_port) = plan_processes(req, &launch, &run, &host, actors)?;
@@ -217,7 +248,8 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     if launch.prometheus {
         add_prometheus(&run, &host, &mut specs, prometheus_port)?;
     }
-    let mut procs = start_all(specs, &host)?;
+    let liveness = launch.liveness_timeout_s.map(Duration::from_secs_f64);
+    let mut procs = start_all(specs, &host, liveness)?;
     let watched = supervise(req, &launch, &run, &host, &mut procs)?;
     stop_all(&mut procs, Duration::from_secs_f64(launch.stop_timeout_s));
 
@@ -237,6 +269,11 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
             .iter()
             .map(|m| (m.spec.name.clone(), m.restarts))
             .collect(),
+        stalls: procs
+            .iter()
+            .map(|m| (m.spec.name.clone(), m.stalls))
+            .collect(),
+        sweep: swept,
         shm_leftovers: shm_leftovers(&run_cfg.run_id),
         series: watched.series,
         learning_bench: None,
@@ -372,8 +409,15 @@ fn add_prometheus(
 }
 
 /// Starts every process and prints its pid, metrics address and log.
-fn start_all(specs: Vec<ProcSpec>, host: &str) -> Result<Vec<Managed>, LaunchError> {
-    let mut procs: Vec<Managed> = specs.into_iter().map(Managed::new).collect();
+fn start_all(
+    specs: Vec<ProcSpec>,
+    host: &str,
+    liveness: Option<Duration>,
+) -> Result<Vec<Managed>, LaunchError> {
+    let mut procs: Vec<Managed> = specs
+        .into_iter()
+        .map(|s| Managed::new(s).with_liveness(liveness))
+        .collect();
     for m in &mut procs {
         m.start()?;
         if let Some(p) = m.spec.metrics_port {
@@ -431,6 +475,11 @@ fn supervise(
     let mut progress_log = JsonLines::create(&run.progress_log());
     let mut abort: Option<String> = None;
     let mut finished = false;
+    // Heartbeats are read a few times per timeout, so a stall is caught within 1.25 timeouts.
+    let liveness_every = launch
+        .liveness_timeout_s
+        .map(|t| Duration::from_secs_f64((t / 4.0).clamp(0.5, 5.0)));
+    let mut next_liveness = t0;
     while !signals::stop_requested() && abort.is_none() && !finished {
         let now = Instant::now();
         if launch.duration_s > 0.0 && now.duration_since(t0).as_secs_f64() >= launch.duration_s {
@@ -448,6 +497,12 @@ fn supervise(
                     break;
                 }
             }
+        }
+        if let Some(every) = liveness_every
+            && now >= next_liveness
+        {
+            watch_heartbeats(host, procs, now);
+            next_liveness = now + every;
         }
         if req.bench && start.is_none() && now.duration_since(t0) >= warmup {
             start = Some((now, scrape_all(host, procs)));
@@ -485,6 +540,37 @@ fn supervise(
         series,
         abort,
     })
+}
+
+/// Reads every watched process's heartbeat; a stalled one is SIGKILLed, and its exit is then
+/// restarted like a crash.
+fn watch_heartbeats(host: &str, procs: &mut [Managed], now: Instant) {
+    for m in procs.iter_mut() {
+        let Some(port) = m.spec.metrics_port else {
+            continue;
+        };
+        if m.heartbeat.is_none() {
+            continue;
+        }
+        let count = scrape::fetch(host, port, Duration::from_millis(500))
+            .ok()
+            .and_then(|text| {
+                scrape::totals(&scrape::parse(&text))
+                    .get(hippo_proto::transport::HEARTBEAT)
+                    .copied()
+            });
+        let Some(still) = m.heartbeat.as_mut().and_then(|h| h.observe(count, now)) else {
+            continue;
+        };
+        println!(
+            "{} stalled: no heartbeat for {:.0}s (pid {}); SIGKILL, then restart",
+            m.spec.name,
+            still.as_secs_f64(),
+            m.pid().unwrap_or(0)
+        );
+        tracing::warn!(name = %m.spec.name, still_s = still.as_secs_f64(), "stalled; killing it");
+        m.kill_stalled();
+    }
 }
 
 /// One process's turn: an exit is scheduled for a restart with back-off (or ends or aborts the

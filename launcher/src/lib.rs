@@ -14,6 +14,7 @@
 mod bench;
 mod config;
 mod launch;
+mod liveness;
 mod plan;
 mod ports;
 mod progress;
@@ -23,7 +24,7 @@ mod signals;
 mod supervise;
 
 pub use config::LaunchConfig;
-pub use launch::{LaunchRequest, RunOutcome, run};
+pub use launch::{LaunchRequest, RunOutcome, run, sweep};
 pub use signals::install as install_signal_handlers;
 
 /// The paper's variants (Table 3: PPO, each component alone, each pair, HI-PPO), each a preset

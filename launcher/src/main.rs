@@ -62,6 +62,11 @@ struct Cli {
     /// Folder holding the other hippo binaries (default: next to this one).
     #[arg(long)]
     bin_dir: Option<PathBuf>,
+    /// Only sweep: free what runs with no live process left in shared memory (every hippo run
+    /// on the machine; runs with a live process are left alone), print what was freed (one line,
+    /// then one JSON object) and exit. Every launch also does this first.
+    #[arg(long)]
+    cleanup: bool,
 }
 
 /// The run files in layering order: the base (ci.toml with --ci, else default.toml unless files
@@ -90,6 +95,11 @@ fn main() -> Result<()> {
     hippo_config::init_logging("warn");
     let cli = Cli::parse();
     install_signal_handlers().context("installing signal handlers")?;
+    if cli.cleanup {
+        let report = hippo_launch::sweep().context("the sweep failed")?;
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
     let config_paths = config_files(cli.ci, cli.config, cli.variant.as_deref())?;
     let mut overrides = cli.set;
     let run_id = cli.run_id.unwrap_or_else(default_run_id);
@@ -149,8 +159,14 @@ fn main() -> Result<()> {
     for (name, n) in out.restarts.iter().filter(|(_, n)| *n > 0) {
         println!("restarts: {name} {n}");
     }
+    for (name, n) in out.stalls.iter().filter(|(_, n)| *n > 0) {
+        println!("stalls: {name} {n} (killed and restarted)");
+    }
+    if let Some(r) = &out.sweep {
+        println!("start-up sweep: {r}");
+    }
     if out.shm_leftovers.is_empty() {
-        println!("shared memory: nothing of the run left in /dev/shm or /tmp/iceoryx2");
+        println!("shared memory: nothing of the run left in /dev/shm or the iceoryx2 root");
     } else {
         println!("shared memory: LEFT behind: {:?}", out.shm_leftovers);
     }

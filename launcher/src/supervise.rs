@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
+use crate::liveness::Heartbeat;
 use crate::plan::{ProcSpec, Role};
 
 #[derive(Debug, Error)]
@@ -53,6 +54,12 @@ pub struct Managed {
     started_at: Option<Instant>,
     restart_at: Option<Instant>,
     pub last_exit: Option<ExitStatus>,
+    /// Times the process was found stalled and killed for it (each also counts as a restart).
+    pub stalls: u32,
+    /// The watch of the running incarnation; `None` while stopped, after a stall kill, or with
+    /// liveness off.
+    pub heartbeat: Option<Heartbeat>,
+    liveness_timeout: Option<Duration>,
 }
 
 impl Managed {
@@ -65,7 +72,24 @@ impl Managed {
             started_at: None,
             restart_at: None,
             last_exit: None,
+            stalls: 0,
+            heartbeat: None,
+            liveness_timeout: None,
         }
+    }
+
+    /// Watches the heartbeat of every incarnation from its start on, stalled after `timeout`.
+    /// Prometheus exports none: it is never watched.
+    pub fn with_liveness(mut self, timeout: Option<Duration>) -> Self {
+        self.liveness_timeout = timeout.filter(|_| self.spec.role != Role::Prometheus);
+        self
+    }
+
+    /// SIGKILLs a stalled process (a stopped one too); the exit is then restarted like a crash.
+    pub fn kill_stalled(&mut self) {
+        self.heartbeat = None;
+        self.stalls += 1;
+        self.signal(libc::SIGKILL);
     }
 
     pub fn pid(&self) -> Option<u32> {
@@ -122,6 +146,9 @@ impl Managed {
         tracing::info!(name = %self.spec.name, pid = child.id(), "started");
         self.child = Some(child);
         self.started_at = Some(Instant::now());
+        self.heartbeat = self
+            .liveness_timeout
+            .map(|t| Heartbeat::new(t, Instant::now()));
         self.restart_at = None;
         Ok(())
     }
@@ -132,6 +159,7 @@ impl Managed {
         match child.try_wait() {
             Ok(Some(status)) => {
                 self.child = None;
+                self.heartbeat = None;
                 self.last_exit = Some(status);
                 Some(status)
             }

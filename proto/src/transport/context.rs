@@ -112,6 +112,8 @@ impl Transport {
 
 impl Inner {
     pub(crate) fn termination_requested(&self) -> bool {
+        // Every loop of every process polls this flag: each poll is a turn of a live loop.
+        self.metrics.beat();
         if TERMINATION.load(Ordering::Relaxed) {
             return true;
         }
@@ -197,6 +199,8 @@ impl Maintenance {
 
     pub(crate) fn run(&mut self, inner: &Inner) {
         self.next = Instant::now() + self.interval;
+        // Ports in use run this about once per interval, also while their caller waits.
+        inner.metrics.beat();
         inner.cleanup_dead_nodes();
         match naming::foreign_versions(inner.node.config(), self.spec.base, inner.name_protocol) {
             Ok(versions) => {

@@ -15,6 +15,9 @@ pub enum TransportError {
     /// The run config (run id) cannot be used as a resource prefix.
     #[error("invalid run id {run_id:?}: {why}")]
     BadRunId { run_id: String, why: &'static str },
+    /// iceoryx2's root folder is not private to this user (see the transport's `root`).
+    #[error("refusing iceoryx2 root folder {path}: {why}")]
+    UnsafeRoot { path: String, why: String },
     /// An iceoryx2 call failed; `op` says which, `detail` carries iceoryx2's own error.
     #[error("iceoryx2 {op} failed for service `{service}`: {detail}")]
     Iceoryx {

@@ -12,16 +12,32 @@ pub const SHM_DIR: &str = "/dev/shm";
 /// iceoryx2 keeps this one small file per prefix after every clean exit.
 pub const ALWAYS_KEPT_SUFFIX: &str = "global_mgmt";
 
-/// Files and sockets of run `run_id` in `/dev/shm` and iceoryx2's root (`/tmp/iceoryx2`),
-/// except the per-prefix `...global_mgmt` file. Empty after a clean shutdown of every process.
+/// Files and sockets of run `run_id` in `/dev/shm` and iceoryx2's root (this user's private
+/// one, see [`super::root_dir`]), except the per-prefix `...global_mgmt` file. Empty after a
+/// clean shutdown of every process.
 pub fn leftovers(run_id: &str) -> Vec<PathBuf> {
+    all_files(run_id)
+        .into_iter()
+        .filter(|p| {
+            !p.file_name()
+                .is_some_and(|n| n.to_string_lossy().ends_with(ALWAYS_KEPT_SUFFIX))
+        })
+        .collect()
+}
+
+/// Every file of run `run_id` in `/dev/shm` and the iceoryx2 roots (the private one and the
+/// old shared one), the `global_mgmt` file included: empty once [`super::sweep`] freed the run.
+pub fn all_files(run_id: &str) -> Vec<PathBuf> {
     let prefix = naming::prefix(run_id);
-    let root = iceoryx2::config::Config::default()
-        .global
-        .root_path()
-        .to_string();
+    let mut dirs = vec![
+        PathBuf::from(SHM_DIR),
+        PathBuf::from(super::root::LEGACY_ROOT),
+    ];
+    if let Ok(root) = super::root::root_dir() {
+        dirs.push(root);
+    }
     let mut found = Vec::new();
-    for dir in [Path::new(SHM_DIR), Path::new(&root)] {
+    for dir in &dirs {
         collect(dir, &prefix, &mut found, 0);
     }
     found.sort();
@@ -40,7 +56,7 @@ fn collect(dir: &Path, prefix: &str, found: &mut Vec<PathBuf>, depth: usize) {
             if depth < 4 {
                 collect(&path, prefix, found, depth + 1);
             }
-        } else if name.starts_with(prefix) && !name.ends_with(ALWAYS_KEPT_SUFFIX) {
+        } else if name.starts_with(prefix) {
             found.push(path);
         }
     }

@@ -2,6 +2,9 @@
 
 use prometheus::{IntCounter, IntCounterVec, Opts, Registry};
 
+/// The liveness counter's name (`hippo-launch`'s supervision watches it).
+pub const HEARTBEAT: &str = "hippo_transport_heartbeat_total";
+
 /// Counters of every port of a process. Cheap to clone (handles to the same counters).
 #[derive(Clone)]
 pub struct TransportMetrics {
@@ -13,6 +16,7 @@ pub struct TransportMetrics {
     dead_nodes_cleaned: IntCounter,
     protocol_mismatch: IntCounterVec,
     receive_deferred: IntCounterVec,
+    heartbeat: IntCounter,
 }
 
 impl TransportMetrics {
@@ -27,6 +31,7 @@ impl TransportMetrics {
         registry.register(Box::new(m.dead_nodes_cleaned.clone()))?;
         registry.register(Box::new(m.protocol_mismatch.clone()))?;
         registry.register(Box::new(m.receive_deferred.clone()))?;
+        registry.register(Box::new(m.heartbeat.clone()))?;
         Ok(m)
     }
 
@@ -76,6 +81,11 @@ impl TransportMetrics {
                  (iceoryx2's ExceedsMaxBorrows); the next call takes them.",
                 &["service"],
             )?,
+            heartbeat: IntCounter::new(
+                HEARTBEAT,
+                "Turns of this process's loops seen by the transport (stop-flag checks and port \
+                 maintenance rounds); a process whose count stands still is stalled.",
+            )?,
         })
     }
 
@@ -100,6 +110,9 @@ impl TransportMetrics {
     pub(crate) fn receive_deferred(&self, service: &str) {
         self.receive_deferred.with_label_values(&[service]).inc();
     }
+    pub(crate) fn beat(&self) {
+        self.heartbeat.inc();
+    }
     pub(crate) fn protocol_mismatch(&self, service: &str) {
         self.protocol_mismatch.with_label_values(&[service]).inc();
     }
@@ -122,6 +135,10 @@ impl TransportMetrics {
     /// Current value of `hippo_transport_sent_total{service}`.
     pub fn sent_count(&self, service: &str) -> u64 {
         self.sent(service).get()
+    }
+    /// Current value of `hippo_transport_heartbeat_total`.
+    pub fn heartbeat_count(&self) -> u64 {
+        self.heartbeat.get()
     }
     /// Current value of `hippo_transport_delivered_total{service}`.
     pub fn delivered_count(&self, service: &str) -> u64 {

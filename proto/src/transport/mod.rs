@@ -18,7 +18,11 @@
 //! * **Untrusted input**: every received message is `validate()`d; refusals are typed
 //!   ([`TransportError::Rejected`]) and counted in `hippo_rejected_total{service, cause}`.
 //! * **Dead nodes** (crashed processes) are cleaned up at node creation, periodically by every
-//!   port, and whenever a send times out.
+//!   port, and whenever a send times out. Runs with no live process at all are swept machine-wide
+//!   by [`sweep`] (the launcher does it at start and with `--cleanup`).
+//! * **Private root**: iceoryx2's node and service files live in this user's own folder
+//!   (`/tmp/hippo-<uid>/`, mode 0700, refused when someone else's or open to others), not in the
+//!   shared, predictable `/tmp/iceoryx2`.
 //! * **Request/reply between learner and replay** uses plain pub-sub on `sample_requests` and
 //!   `batches` matched by `request_id`, not iceoryx2 request-response: one learner talks to
 //!   one replay server, and pub-sub keeps one set of code paths (back-pressure, deadlines,
@@ -35,23 +39,27 @@ mod metrics;
 mod naming;
 mod options;
 mod publisher;
+mod root;
 mod service;
 pub mod spec;
 mod subscriber;
+mod sweep;
 mod wait;
 mod weights;
 
 pub use context::Transport;
 pub use endpoint::Port;
 pub use error::TransportError;
-pub use leftovers::{ALWAYS_KEPT_SUFFIX, cleanup_dead, leftovers, live_nodes};
+pub use leftovers::{ALWAYS_KEPT_SUFFIX, all_files, cleanup_dead, leftovers, live_nodes};
 pub use message::{Message, Pod, boxed_zeroed};
-pub use metrics::TransportMetrics;
+pub use metrics::{HEARTBEAT, TransportMetrics};
 pub use naming::{event_name, parse_service_name, prefix, service_name};
 pub use options::TransportOptions;
 pub use publisher::{PortOptions, Publisher};
+pub use root::{LEGACY_ROOT, ensure_private as ensure_private_dir, root_dir};
 pub use spec::ServiceSpec;
 pub use subscriber::{Received, Subscriber};
+pub use sweep::{SweepReport, sweep};
 pub use wait::{Waitable, wait_any};
 pub use weights::{MAX_WEIGHTS_BYTES, Weights, WeightsPublisher, WeightsSubscriber};
 

@@ -5,7 +5,7 @@
 //! not contain '.', so `hippo.<run_id>.` can never be a prefix of another run's prefix.
 
 use iceoryx2::config::Config;
-use iceoryx2::prelude::{FileName, SemanticString};
+use iceoryx2::prelude::{FileName, Path, SemanticString};
 
 use super::TransportError;
 use crate::config::RunConfig;
@@ -40,18 +40,31 @@ pub fn parse_service_name(name: &str) -> Option<(u32, &str)> {
     Some((version, base))
 }
 
-/// The iceoryx2 config of a run: default limits, our prefix.
+/// The iceoryx2 config of a run: default limits, our prefix, this user's private root folder.
 pub fn iceoryx_config(run: &RunConfig) -> Result<Config, TransportError> {
     run.validate().map_err(|_| TransportError::BadRunId {
         run_id: run.run_id.clone(),
         why: "use 1-32 of [A-Za-z0-9_-]",
     })?;
-    let mut config = Config::default();
+    let root = super::root::root_dir()?;
+    let mut config = config_at(&root)?;
     let p = prefix(&run.run_id);
     config.global.prefix = FileName::new(p.as_bytes()).map_err(|_| TransportError::BadRunId {
         run_id: run.run_id.clone(),
         why: "not usable in a file name",
     })?;
+    Ok(config)
+}
+
+/// iceoryx2's default config with its root folder at `root`.
+pub(crate) fn config_at(root: &std::path::Path) -> Result<Config, TransportError> {
+    let mut config = Config::default();
+    let text = root.to_string_lossy();
+    let path = Path::new(text.as_bytes()).map_err(|e| TransportError::UnsafeRoot {
+        path: text.to_string(),
+        why: format!("not usable as iceoryx2's root: {e:?}"),
+    })?;
+    config.global.set_root_path(&path);
     Ok(config)
 }
 
