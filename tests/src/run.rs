@@ -117,6 +117,11 @@ impl LaunchedRun {
         })
     }
 
+    /// The launcher's own pid.
+    pub fn launcher_pid(&self) -> i32 {
+        self.proc.pid()
+    }
+
     /// Sends `sig` to the launcher.
     pub fn signal(&self, sig: i32) {
         self.proc.signal(sig);
