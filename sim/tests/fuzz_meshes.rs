@@ -180,3 +180,23 @@ fn a_declared_count_beyond_the_file_is_refused() {
         "# vtk DataFile Version 3.0\nx\nASCII\nDATASET POLYDATA\nPOINTS 100000000000000 float\n";
     assert!(!mesh(&input(0, f.as_bytes())));
 }
+
+/// Regression, found by the cargo-fuzz target `mesh` (kept as `tests/data/fuzz/`): an OBJ whose
+/// coordinates are beyond i64::MAX weld tolerances put its vertices in the saturated grid cell,
+/// and the weld's neighbour search overflowed `key + 1` (a panic with overflow checks on, as
+/// cargo-fuzz and debug builds have them; a silent wrap in release).
+#[test]
+fn a_coordinate_beyond_the_weld_grid_is_not_an_overflow() {
+    let input = std::fs::read(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/data/fuzz/mesh-weld-cell-overflow.bin"),
+    )
+    .unwrap();
+    mesh(&input);
+    let huge = "v 1e300 0 0\nv 1e300 10 0\nv 1e300 0 10\nf 1 2 3\n";
+    mesh(&input_of(1, huge));
+}
+
+fn input_of(format: u8, text: &str) -> Vec<u8> {
+    input(format, text.as_bytes())
+}

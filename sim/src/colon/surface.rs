@@ -102,7 +102,14 @@ pub fn repair(
         'search: for dx in -1..=1 {
             for dy in -1..=1 {
                 for dz in -1..=1 {
-                    if let Some(list) = cells.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                    // Saturating: a coordinate beyond i64::MAX tolerances has its cell at the
+                    // saturated key, and its neighbour's key overflowed (found by fuzzing).
+                    let cell = [
+                        k[0].saturating_add(dx),
+                        k[1].saturating_add(dy),
+                        k[2].saturating_add(dz),
+                    ];
+                    if let Some(list) = cells.get(&cell) {
                         for &i in list {
                             let w = kept[i as usize];
                             let d2 = (w[0] - v[0]).powi(2)
