@@ -109,8 +109,8 @@ pub fn run_episode(
     seed: u64,
     stop: &dyn Fn() -> bool,
 ) -> Result<Option<EvalEpisode>, ActorError> {
-    // Checking the stop flag costs a system call before the first signal; every 32 steps
-    // (3.2 s of simulated time, well under a second of wall time) is prompt enough.
+    // Every 32 steps (3.2 s of simulated time, well under a second of wall time) is prompt
+    // enough for a stop.
     const STOP_POLL_STEPS: u64 = 32;
     env.reset(seed);
     let mut drive = [DriveState::default()];

@@ -144,6 +144,8 @@ fn load(cli: &Cli) -> Result<Sections> {
 }
 
 fn main() -> Result<()> {
+    // First: a SIGTERM from here on is a clean stop, not the default action's death.
+    hippo_proto::stop::install().context("installing the stop handling")?;
     hippo_config::init_logging("info");
     let cli = Cli::parse();
     let mut s = load(&cli)?;
@@ -307,9 +309,6 @@ fn run_evaluator(cli: &Cli, s: Sections) -> Result<()> {
     let server = MetricsServer::start(registry.clone(), &s.run.metrics_host, cli.metrics_port)?;
     tracing::info!("metrics on http://{}/metrics", server.local_addr());
     let transport = Transport::new(&s.run, "evaluator", s.transport.clone(), tmetrics)?;
-    // iceoryx2 registers its SIGTERM handler on the first query of the flag: query it now so a
-    // stop from here on ends the evaluator cleanly (and removes its shared memory).
-    let _ = transport.termination_requested();
     let setup = EvaluatorSetup {
         run: s.run,
         env: s.sim,

@@ -87,9 +87,9 @@ fn config_files(ci: bool, given: Vec<PathBuf>, variant: Option<&str>) -> Result<
 }
 
 fn main() -> Result<()> {
+    install_signal_handlers().context("installing signal handlers")?;
     hippo_config::init_logging("warn");
     let cli = Cli::parse();
-    install_signal_handlers().context("installing signal handlers")?;
     let config_paths = config_files(cli.ci, cli.config, cli.variant.as_deref())?;
     let mut overrides = cli.set;
     let run_id = cli.run_id.unwrap_or_else(default_run_id);

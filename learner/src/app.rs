@@ -128,13 +128,10 @@ pub fn run(
         None
     };
     let learner = build_learner(r, resume, allow_config_change)?;
-    // The transport installs the SIGTERM handler: from here on a signal means "checkpoint and
-    // exit" (before it, the default action ends a process that has nothing to save yet).
+    // `main` installed the stop handling (proto's `stop`); a SIGTERM that came during the
+    // start-up is seen by the trainer's first look at the flag: checkpoint and exit.
     let t = Transport::new(&r.run, "learner", r.transport.clone(), tm)
         .map_err(|e| AppError::Link(LinkError::Transport(e)))?;
-    // iceoryx2 registers its handler lazily, on the first query of the flag: query it now so a
-    // SIGTERM from this point on is caught (and latched by proto) rather than fatal.
-    let _ = t.termination_requested();
     let timeout = Duration::from_secs_f64(r.learner.sample_timeout_s);
     let replay = TransportReplay::new(&t, timeout)?;
     let weights_len = learner.weights_bytes().map(|b| b.len()).unwrap_or(1 << 20);

@@ -51,6 +51,8 @@ struct Cli {
 }
 
 fn main() -> Result<()> {
+    // First: a SIGTERM from here on is a clean stop, not the default action's death.
+    hippo_proto::stop::install().context("installing the stop handling")?;
     hippo_config::init_logging("info");
     let cli = Cli::parse();
     let mut file = cli.file.load()?;

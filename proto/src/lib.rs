@@ -7,11 +7,13 @@
 //! * [`transport`]: typed publishers / subscribers over iceoryx2 (see its module docs).
 //! * [`metrics`]: a Prometheus registry per process served at `/metrics`.
 //! * [`config`]: the run config sections shared by several processes.
+//! * [`stop`]: SIGTERM / SIGINT latched into one sticky stop flag (installed first in `main`).
 
 pub mod config;
 mod error;
 pub mod metrics;
 pub mod private_file;
+pub mod stop;
 pub mod transport;
 mod wire;
 

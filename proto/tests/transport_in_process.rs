@@ -262,7 +262,7 @@ fn a_peer_of_another_protocol_version_is_refused_both_ways() {
 }
 
 #[test]
-fn wait_any_wakes_for_whichever_receiver_has_data() {
+fn a_waiter_wakes_for_whichever_receiver_has_data() {
     let run = run_id("wait");
     {
         let t = transport(&run, "wait");
@@ -270,8 +270,9 @@ fn wait_any_wakes_for_whichever_receiver_has_data() {
         let mut reqs = t.subscriber::<SampleRequest>().unwrap();
         let mut req_pub = t.publisher::<SampleRequest>().unwrap();
         let _chunk_pub = t.publisher::<Chunk>().unwrap();
+        let mut waiter = transport::Waiter::new(&t);
         // Nothing queued: times out.
-        assert!(!transport::wait_any(&[&chunks, &reqs], Duration::from_millis(30)).unwrap());
+        assert!(!waiter.wait(&[&chunks, &reqs], Duration::from_millis(30)));
         let req = SampleRequest {
             protocol: PROTOCOL_VERSION,
             batch: 8,
@@ -287,7 +288,7 @@ fn wait_any_wakes_for_whichever_receiver_has_data() {
         });
         let mut woke = false;
         for _ in 0..40 {
-            if transport::wait_any(&[&chunks, &reqs], Duration::from_secs(5)).unwrap() {
+            if waiter.wait(&[&chunks, &reqs], Duration::from_secs(5)) {
                 woke = true;
                 break;
             }
@@ -295,6 +296,7 @@ fn wait_any_wakes_for_whichever_receiver_has_data() {
         assert!(woke);
         assert!(chunks.try_receive().unwrap().is_none());
         assert_eq!(reqs.try_receive().unwrap().unwrap().request_id, 42);
+        assert_eq!(waiter.failures(), 0);
         drop(sender.join().unwrap());
     }
     assert!(transport::leftovers(&run).is_empty());

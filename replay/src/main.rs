@@ -15,6 +15,8 @@ use hippo_replay::ReplayServer;
 use hippo_replay::Service;
 
 fn main() -> Result<()> {
+    // First: a SIGTERM from here on is a clean stop, not the default action's death.
+    hippo_proto::stop::install().context("installing the stop handling")?;
     hippo_config::init_logging("info");
     let args = Args::parse();
     let cfg = args.resolve()?;
@@ -53,9 +55,6 @@ fn main() -> Result<()> {
         cfg.transport.clone(),
         TransportMetrics::register(&registry)?,
     )?;
-    // iceoryx2 registers its SIGTERM handler on the first query of the flag: query it now so a
-    // stop from here on ends the server cleanly (summary, snapshot) rather than by the signal.
-    let _ = transport.termination_requested();
     let _metrics = match cfg.replay.metrics_port {
         0 => None,
         port => Some(MetricsServer::start(registry, &cfg.run.metrics_host, port)?),

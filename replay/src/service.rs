@@ -1,13 +1,15 @@
 //! The server's process loops over proto's transport: one thread takes chunks from the
 //! `transitions` service, one serves the learner (`sample_requests` -> `batches`, and
-//! `priorities`). Both end on SIGTERM / SIGINT (the transport latches it), on
-//! [`ReplayServer::shutdown`], or on a fatal transport error.
+//! `priorities`). Both end on SIGTERM / SIGINT (proto's stop flag), on
+//! [`ReplayServer::shutdown`], or on a fatal transport error. Running out of file descriptors
+//! (a connection flood on `/metrics`) is not fatal: the learner loop's one WaitSet is made
+//! before, and a wait that cannot use it degrades to a counted pause (see proto's `Waiter`).
 
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use hippo_proto::transport::{Transport, TransportError, wait_any};
+use hippo_proto::transport::{Transport, TransportError, Waiter};
 use hippo_proto::{Chunk, PriorityUpdate, SampleRequest, SampledBatch};
 use thiserror::Error;
 
@@ -151,8 +153,11 @@ fn learner_loop(
     mut batches: hippo_proto::transport::Publisher<SampledBatch>,
 ) -> Result<(), ServiceError> {
     let mut batch = boxed_zeroed::<SampledBatch>();
+    // One WaitSet for the loop's life: making one per wait needs a fresh file descriptor each
+    // time, and a flood that takes them all would end the loop.
+    let mut waiter = Waiter::new(t);
     while !stopping(server, t) {
-        wait_any(&[&requests, &priorities], POLL)?;
+        waiter.wait(&[&requests, &priorities], POLL);
         drain_priorities(server, &mut priorities)?;
         let req = match requests.try_receive() {
             Ok(Some(r)) => *r,

@@ -78,9 +78,27 @@ impl MetricsServer {
         let slots = Arc::new(Semaphore::new(MAX_CONNECTIONS));
         let (stop_tx, stop_rx) = oneshot::channel::<()>();
         let serving = slots.clone();
+        let accept_failures = prometheus::IntCounter::new(
+            "hippo_metrics_accept_failures_total",
+            "Connections to /metrics that could not be accepted (out of file descriptors, \
+             typically); each is retried after a pause.",
+        )
+        .map_err(|e| MetricsError::Runtime(std::io::Error::other(e)))?;
+        // A second server on the same registry shares the first one's counter.
+        if let Err(e) = registry.register(Box::new(accept_failures.clone())) {
+            tracing::debug!("accept failure counter: {e}");
+        }
         let thread = std::thread::Builder::new()
             .name("metrics-http".into())
-            .spawn(move || runtime.block_on(serve(std_listener, registry, serving, stop_rx)))
+            .spawn(move || {
+                runtime.block_on(serve(
+                    std_listener,
+                    registry,
+                    serving,
+                    accept_failures,
+                    stop_rx,
+                ))
+            })
             .map_err(MetricsError::Runtime)?;
         tracing::info!("metrics at http://{addr}/metrics");
         Ok(MetricsServer {
@@ -117,8 +135,11 @@ async fn serve(
     std_listener: std::net::TcpListener,
     registry: prometheus::Registry,
     slots: Arc<Semaphore>,
+    accept_failures: prometheus::IntCounter,
     mut stop: oneshot::Receiver<()>,
 ) {
+    // Failed accepts in a row: only the first of a series and then ever more rarely are logged.
+    let mut failures_in_a_row = 0u64;
     let listener = match tokio::net::TcpListener::from_std(std_listener) {
         Ok(l) => l,
         Err(e) => {
@@ -142,6 +163,7 @@ async fn serve(
         };
         match accepted {
             Ok((stream, _)) => {
+                failures_in_a_row = 0;
                 let registry = registry.clone();
                 tokio::spawn(async move {
                     let service = service_fn(move |req| answer(req, registry.clone()));
@@ -160,7 +182,11 @@ async fn serve(
             }
             Err(e) => {
                 // Out of file descriptors and the like: back off instead of spinning.
-                tracing::warn!("metrics accept failed: {e}");
+                accept_failures.inc();
+                failures_in_a_row += 1;
+                if failures_in_a_row.is_power_of_two() {
+                    tracing::warn!("metrics accept failed: {e} ({failures_in_a_row} in a row)");
+                }
                 drop(slot);
                 tokio::time::sleep(Duration::from_millis(100)).await;
             }

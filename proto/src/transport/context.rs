@@ -3,11 +3,10 @@
 use std::collections::HashSet;
 use std::sync::Arc;
 use std::sync::OnceLock;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::Node;
-use iceoryx2::prelude::{NodeBuilder, NodeName};
+use iceoryx2::prelude::{NodeBuilder, NodeName, SignalHandlingMode};
 
 use super::metrics::TransportMetrics;
 use super::naming;
@@ -17,17 +16,14 @@ use super::{Ipc, TransportError};
 use crate::config::RunConfig;
 use crate::wire::PROTOCOL_VERSION;
 
-/// iceoryx2 resets its "termination requested" flag when it is read; the first reader latches
-/// it here so every port of the process sees it.
-static TERMINATION: AtomicBool = AtomicBool::new(false);
-
 /// The process's handle to the run's shared-memory world. Create one per process (it owns the
 /// iceoryx2 node) and make every port from it; it is cheap to clone and `Send + Sync`.
 ///
 /// Creating it removes the resources of dead nodes of the same run (crashed processes), as does
-/// every port's periodic maintenance. It registers iceoryx2's SIGINT/SIGTERM handler: blocking
-/// calls then return [`TransportError::TerminationRequested`], and loops that do not block on
-/// the transport should poll [`Transport::termination_requested`].
+/// every port's periodic maintenance. It installs the process's stop handling
+/// ([`crate::stop::install`], if `main` has not already): after SIGINT/SIGTERM blocking calls
+/// return [`TransportError::TerminationRequested`], and loops that do not block on the
+/// transport should poll [`Transport::termination_requested`].
 #[derive(Clone)]
 pub struct Transport {
     pub(crate) inner: Arc<Inner>,
@@ -65,12 +61,16 @@ impl Transport {
         name_protocol: u32,
     ) -> Result<Self, TransportError> {
         init_logging_bridge();
+        crate::stop::install().map_err(|e| TransportError::Signals(e.to_string()))?;
         let config = naming::iceoryx_config(run)?;
         let name =
             NodeName::new(node_name).map_err(|e| TransportError::ice("node name", node_name, e))?;
         let node = NodeBuilder::new()
             .name(&name)
             .config(&config)
+            // The stop flag is ours (`crate::stop`); iceoryx2's would lose a SIGTERM to a
+            // later SIGCONT.
+            .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Ipc>()
             .map_err(|e| TransportError::ice("node create", node_name, e))?;
         let inner = Inner {
@@ -99,7 +99,7 @@ impl Transport {
         &self.inner.metrics
     }
 
-    /// True once SIGINT or SIGTERM arrived (stays true).
+    /// True once SIGINT or SIGTERM arrived (stays true): [`crate::stop::requested`].
     pub fn termination_requested(&self) -> bool {
         self.inner.termination_requested()
     }
@@ -112,15 +112,7 @@ impl Transport {
 
 impl Inner {
     pub(crate) fn termination_requested(&self) -> bool {
-        if TERMINATION.load(Ordering::Relaxed) {
-            return true;
-        }
-        // `wait(0)` does not sleep; it fails exactly when a termination request is pending.
-        if self.node.wait(Duration::ZERO).is_err() {
-            TERMINATION.store(true, Ordering::Relaxed);
-            return true;
-        }
-        false
+        crate::stop::requested()
     }
 
     pub(crate) fn cleanup_dead_nodes(&self) -> u64 {

@@ -50,10 +50,22 @@ pub enum TransportError {
     /// subscriber keeps working: call receive again.
     #[error("rejected a message on `{service}`: {cause}")]
     Rejected { service: String, cause: WireError },
-    /// SIGINT or SIGTERM arrived (iceoryx2's handler caught it); blocking calls return early so
+    /// SIGINT or SIGTERM arrived ([`crate::stop`] latched it); blocking calls return early so
     /// the process can shut down cleanly.
     #[error("termination requested (SIGINT/SIGTERM)")]
     TerminationRequested,
+    /// The process's stop handling could not be installed.
+    #[error("cannot install the SIGTERM/SIGINT handling: {0}")]
+    Signals(String),
+    /// An operation failed for lack of a resource (file descriptors: a flood of connections
+    /// elsewhere in the process); counted in `hippo_transport_resource_exhausted_total{op}`.
+    /// Not fatal: the caller pauses and tries again.
+    #[error("iceoryx2 {op} failed for lack of resources on `{service}`: {detail}")]
+    Exhausted {
+        op: &'static str,
+        service: String,
+        detail: String,
+    },
     /// A payload is larger than the port can carry.
     #[error("payload of {len} bytes exceeds the maximum of {max} bytes on `{service}`")]
     TooLarge {
@@ -69,7 +81,9 @@ impl TransportError {
     pub fn is_fatal(&self) -> bool {
         !matches!(
             self,
-            TransportError::Rejected { .. } | TransportError::SendTimeout { .. }
+            TransportError::Rejected { .. }
+                | TransportError::SendTimeout { .. }
+                | TransportError::Exhausted { .. }
         )
     }
 

@@ -13,6 +13,7 @@ pub struct TransportMetrics {
     dead_nodes_cleaned: IntCounter,
     protocol_mismatch: IntCounterVec,
     receive_deferred: IntCounterVec,
+    exhausted: IntCounterVec,
 }
 
 impl TransportMetrics {
@@ -27,6 +28,7 @@ impl TransportMetrics {
         registry.register(Box::new(m.dead_nodes_cleaned.clone()))?;
         registry.register(Box::new(m.protocol_mismatch.clone()))?;
         registry.register(Box::new(m.receive_deferred.clone()))?;
+        registry.register(Box::new(m.exhausted.clone()))?;
         Ok(m)
     }
 
@@ -76,6 +78,12 @@ impl TransportMetrics {
                  (iceoryx2's ExceedsMaxBorrows); the next call takes them.",
                 &["service"],
             )?,
+            exhausted: vec(
+                "hippo_transport_resource_exhausted_total",
+                "Operations that failed for lack of a resource (file descriptors, WaitSet \
+                 capacity) and were retried after a pause instead of ending the loop, by op.",
+                &["op"],
+            )?,
         })
     }
 
@@ -100,6 +108,9 @@ impl TransportMetrics {
     pub(crate) fn receive_deferred(&self, service: &str) {
         self.receive_deferred.with_label_values(&[service]).inc();
     }
+    pub(crate) fn exhausted(&self, op: &str) {
+        self.exhausted.with_label_values(&[op]).inc();
+    }
     pub(crate) fn protocol_mismatch(&self, service: &str) {
         self.protocol_mismatch.with_label_values(&[service]).inc();
     }
@@ -114,6 +125,10 @@ impl TransportMetrics {
             .iter()
             .map(|why| self.send_timeouts.with_label_values(&[service, why]).get())
             .sum()
+    }
+    /// Current value of `hippo_transport_resource_exhausted_total{op}`.
+    pub fn exhausted_count(&self, op: &str) -> u64 {
+        self.exhausted.with_label_values(&[op]).get()
     }
     /// Current value of `hippo_transport_receive_deferred_total{service}`.
     pub fn deferred_count(&self, service: &str) -> u64 {

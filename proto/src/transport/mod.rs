@@ -12,7 +12,8 @@
 //!   (no subscriber connected yet) is retried. Both end at a deadline with
 //!   [`TransportError::SendTimeout`], counted, so a dead consumer cannot hang a producer.
 //! * **Blocking receive** sleeps on the event service's listener ([`Subscriber::receive`]);
-//!   [`wait_any`] waits on several receivers through an iceoryx2 WaitSet. No polling loops.
+//!   a [`Waiter`] waits on several receivers through one iceoryx2 WaitSet per loop. No
+//!   polling loops, except while file descriptors are exhausted (counted, retried).
 //! * **In-place writes**: [`Publisher::send_with`] hands out the loaned shared-memory slot;
 //!   nothing large is ever built on the stack.
 //! * **Untrusted input**: every received message is `validate()`d; refusals are typed
@@ -52,7 +53,7 @@ pub use options::TransportOptions;
 pub use publisher::{PortOptions, Publisher};
 pub use spec::ServiceSpec;
 pub use subscriber::{Received, Subscriber};
-pub use wait::{Waitable, wait_any};
+pub use wait::{Waitable, Waiter};
 pub use weights::{MAX_WEIGHTS_BYTES, Weights, WeightsPublisher, WeightsSubscriber};
 
 /// The iceoryx2 service flavour: inter-process, ports are `Send + Sync`.

@@ -5,6 +5,8 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo, SendError};
+
+use super::service::connection_failures;
 use iceoryx2::prelude::BackpressureStrategy;
 use prometheus::IntCounter;
 
@@ -56,6 +58,7 @@ impl<T: Message> Port for Publisher<T> {
                     BackpressureAction::Retry
                 }
             })
+            .set_degradation_handler(connection_failures(&end.inner.metrics, end.name()))
             .create()
             .map_err(|e| TransportError::ice("publisher create", end.name(), e))?;
         let notifier = end.opened.notifier()?;

@@ -4,6 +4,7 @@
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::{DegradationAction, DegradationCause, DegradationInfo};
 use iceoryx2::prelude::ServiceName;
 use iceoryx2::service::builder::publish_subscribe::{
     PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
@@ -11,6 +12,7 @@ use iceoryx2::service::builder::publish_subscribe::{
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
 use super::context::Inner;
+use super::metrics::TransportMetrics;
 use super::naming;
 use super::spec::ServiceSpec;
 use super::{Ipc, TransportError};
@@ -54,12 +56,35 @@ impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend> Opened<T, ()> {
     pub(crate) fn subscriber(
         &self,
         spec: &ServiceSpec,
+        metrics: &TransportMetrics,
     ) -> Result<Subscriber<Ipc, T, ()>, TransportError> {
         self.data
             .subscriber_builder()
             .buffer_size(spec.subscriber_buffer)
+            .set_degradation_handler(connection_failures(metrics, &self.name))
             .create()
             .map_err(|e| TransportError::ice("subscriber create", &self.name, e))
+    }
+}
+
+/// The degradation handler of every port. iceoryx2 skips a peer it cannot connect to (out of
+/// file descriptors: the peer's segment cannot be mapped) and tries again only when the set of
+/// peers changes; count it (`hippo_transport_resource_exhausted_total{op="connect"}`) and log
+/// it so that the stall is visible.
+pub(crate) fn connection_failures(
+    metrics: &TransportMetrics,
+    service: &str,
+) -> impl Fn(DegradationCause, &DegradationInfo) -> DegradationAction + Send + 'static {
+    let (metrics, service) = (metrics.clone(), service.to_string());
+    move |cause, _info| {
+        if let DegradationCause::FailedToEstablishConnection = cause {
+            metrics.exhausted("connect");
+            tracing::warn!(
+                "{service}: cannot connect to a new peer port (out of file descriptors?); \
+                 iceoryx2 retries when the set of peers changes"
+            );
+        }
+        DegradationAction::Warn
     }
 }
 

@@ -58,7 +58,7 @@ impl<T: Message> Deref for Received<T> {
 impl<T: Message> Port for Subscriber<T> {
     fn open(t: &Transport, spec: Spec, options: &PortOptions) -> Result<Self, TransportError> {
         let end = Endpoint::open(t, spec, Side::Receive, open_typed::<T>)?;
-        let port = end.opened.subscriber(spec)?;
+        let port = end.opened.subscriber(spec, &end.inner.metrics)?;
         let listener = end.opened.listener()?;
         let spin = options
             .receive_spin
