@@ -92,9 +92,9 @@ fn config_files(ci: bool, given: Vec<PathBuf>, variant: Option<&str>) -> Result<
 }
 
 fn main() -> Result<()> {
+    install_signal_handlers().context("installing signal handlers")?;
     hippo_config::init_logging("warn");
     let cli = Cli::parse();
-    install_signal_handlers().context("installing signal handlers")?;
     if cli.cleanup {
         let report = hippo_launch::sweep().context("the sweep failed")?;
         println!("{}", serde_json::to_string(&report)?);

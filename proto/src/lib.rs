@@ -8,12 +8,14 @@
 //! * [`metrics`]: a Prometheus registry per process served at `/metrics`.
 //! * [`config`]: the run config sections shared by several processes.
 //! * [`fuzz`]: the fuzz entry point of the wire types (ARCHITECTURE.md, "Fuzzing").
+//! * [`stop`]: SIGTERM / SIGINT latched into one sticky stop flag (installed first in `main`).
 
 pub mod config;
 mod error;
 pub mod fuzz;
 pub mod metrics;
 pub mod private_file;
+pub mod stop;
 pub mod transport;
 mod wire;
 

@@ -17,6 +17,7 @@ pub struct TransportMetrics {
     protocol_mismatch: IntCounterVec,
     receive_deferred: IntCounterVec,
     heartbeat: IntCounter,
+    exhausted: IntCounterVec,
 }
 
 impl TransportMetrics {
@@ -32,6 +33,7 @@ impl TransportMetrics {
         registry.register(Box::new(m.protocol_mismatch.clone()))?;
         registry.register(Box::new(m.receive_deferred.clone()))?;
         registry.register(Box::new(m.heartbeat.clone()))?;
+        registry.register(Box::new(m.exhausted.clone()))?;
         Ok(m)
     }
 
@@ -86,6 +88,12 @@ impl TransportMetrics {
                 "Turns of this process's loops seen by the transport (stop-flag checks and port \
                  maintenance rounds); a process whose count stands still is stalled.",
             )?,
+            exhausted: vec(
+                "hippo_transport_resource_exhausted_total",
+                "Operations that failed for lack of a resource (file descriptors, WaitSet \
+                 capacity) and were retried after a pause instead of ending the loop, by op.",
+                &["op"],
+            )?,
         })
     }
 
@@ -113,6 +121,9 @@ impl TransportMetrics {
     pub(crate) fn beat(&self) {
         self.heartbeat.inc();
     }
+    pub(crate) fn exhausted(&self, op: &str) {
+        self.exhausted.with_label_values(&[op]).inc();
+    }
     pub(crate) fn protocol_mismatch(&self, service: &str) {
         self.protocol_mismatch.with_label_values(&[service]).inc();
     }
@@ -127,6 +138,10 @@ impl TransportMetrics {
             .iter()
             .map(|why| self.send_timeouts.with_label_values(&[service, why]).get())
             .sum()
+    }
+    /// Current value of `hippo_transport_resource_exhausted_total{op}`.
+    pub fn exhausted_count(&self, op: &str) -> u64 {
+        self.exhausted.with_label_values(&[op]).get()
     }
     /// Current value of `hippo_transport_receive_deferred_total{service}`.
     pub fn deferred_count(&self, service: &str) -> u64 {
