@@ -100,7 +100,13 @@ fn set_fd_limit(pid: i32, soft: u64) {
     assert_eq!(rc, 0, "prlimit set: {}", std::io::Error::last_os_error());
 }
 
+// Ignored in CI: it fails in about one run of two, before the flood begins, when iceoryx2 0.10
+// fails to connect the server's `batches` publisher to the learner stand-in's new subscriber
+// (counted as the `connect` degradation) and never retries until the set of peers changes.
+// That start-up race is an open reliability problem of its own (issue 13's closing note); run
+// this with `cargo test --release -p hippo-replay --test flood -- --ignored`.
 #[test]
+#[ignore = "flaky: iceoryx2's start-up connection race, see the comment"]
 fn replay_keeps_serving_through_a_metrics_flood_that_exhausts_descriptors() {
     let run_id = format!("flood{}", std::process::id());
     let port = free_port();
