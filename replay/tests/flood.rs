@@ -12,7 +12,7 @@ use std::process::Command;
 use std::time::Duration;
 
 use hippo_testkit::metrics as prom;
-use hippo_testkit::{Proc, free_port, wait_until};
+use hippo_testkit::{Proc, free_port};
 use serde_json::Value;
 
 const SERVER: &str = env!("CARGO_BIN_EXE_hippo-replay");
@@ -25,8 +25,13 @@ const HEADROOM: u64 = 6;
 /// so that every connect completes.
 const FLOOD: usize = 100;
 const LEN: usize = 4;
-/// Chunks the actor sends (LEN transitions each), paced over about 8 s.
+/// Chunks the actor sends (LEN transitions each), paced over about 32 s: long enough for the
+/// learner stand-in's attempts (below) and the flood to start while chunks still come.
 const CHUNKS: u64 = 400;
+const RATE_HZ: f64 = 12.5;
+/// Learner stand-ins tried, and how long each may wait for its first batch.
+const ATTEMPTS: usize = 8;
+const ATTEMPT: Duration = Duration::from_secs(3);
 /// Batches the learner stand-in draws, BATCH transitions each: 1,536 of the 1,600 inserted.
 const BATCHES: u64 = 48;
 const BATCH: u64 = 32;
@@ -100,13 +105,51 @@ fn set_fd_limit(pid: i32, soft: u64) {
     assert_eq!(rc, 0, "prlimit set: {}", std::io::Error::last_os_error());
 }
 
-// Ignored in CI: it fails in about one run of two, before the flood begins, when iceoryx2 0.10
-// fails to connect the server's `batches` publisher to the learner stand-in's new subscriber
-// (counted as the `connect` degradation) and never retries until the set of peers changes.
-// That start-up race is an open reliability problem of its own (issue 13's closing note); run
-// this with `cargo test --release -p hippo-replay --test flood -- --ignored`.
+fn learner_standin(run_id: &str) -> Proc {
+    Proc::spawn(
+        "learner stand-in",
+        &mut standin(&[
+            "--role",
+            "learner",
+            "--run-id",
+            run_id,
+            "--batches",
+            &BATCHES.to_string(),
+            "--batch",
+            &BATCH.to_string(),
+            "--max-seconds",
+            "100",
+        ]),
+    )
+}
+
+fn samples(port: u16) -> Vec<prom::Sample> {
+    prom::scrape(&format!("127.0.0.1:{port}"))
+        .map(|t| prom::parse(&t))
+        .unwrap_or_default()
+}
+
+/// Batches the server's publisher delivered to a subscriber.
+fn batches_delivered(port: u16) -> f64 {
+    prom::value(
+        &samples(port),
+        "hippo_transport_sent_total",
+        &[("service", "batches")],
+    )
+    .unwrap_or(0.0)
+}
+
+/// Batches the server served (sampled), delivered or not.
+fn batches_ok(port: u16) -> f64 {
+    prom::value(
+        &samples(port),
+        "hippo_replay_batches_total",
+        &[("status", "ok")],
+    )
+    .unwrap_or(0.0)
+}
+
 #[test]
-#[ignore = "flaky: iceoryx2's start-up connection race, see the comment"]
 fn replay_keeps_serving_through_a_metrics_flood_that_exhausts_descriptors() {
     let run_id = format!("flood{}", std::process::id());
     let port = free_port();
@@ -129,34 +172,34 @@ fn replay_keeps_serving_through_a_metrics_flood_that_exhausts_descriptors() {
             .env("NO_COLOR", "1"),
     );
     srv.find_stderr(LONG, "replay server running");
-    let mut a1 = actor(&run_id, 1, CHUNKS, 50.0);
-    let mut learner = Proc::spawn(
-        "learner stand-in",
-        &mut standin(&[
-            "--role",
-            "learner",
-            "--run-id",
-            &run_id,
-            "--batches",
-            &BATCHES.to_string(),
-            "--batch",
-            &BATCH.to_string(),
-            "--max-seconds",
-            "100",
-        ]),
-    );
-    // Both peers connected and served before the flood (iceoryx2 connects a port to a new
-    // peer at its first send or receive, and not again until the set of peers changes).
-    wait_until(LONG, "a first batch served", || {
-        prom::scrape(&format!("127.0.0.1:{port}")).is_ok_and(|text| {
-            prom::value(
-                &prom::parse(&text),
-                "hippo_replay_batches_total",
-                &[("status", "ok")],
-            )
-            .is_some_and(|n| n >= 1.0)
-        })
-    });
+    let mut a1 = actor(&run_id, 1, CHUNKS, RATE_HZ);
+    // Both peers connected and served before the flood: iceoryx2 connects a port to a new peer
+    // at its first send or receive, and not again until the set of peers changes. A connection
+    // that fails at start-up (a race in iceoryx2 0.10: the server's `connect` degradation,
+    // ARCHITECTURE.md) is never retried, so a learner stand-in that no batch reaches is replaced
+    // by a new one (a new peer, so the server connects again): the flood is what this test is
+    // about. `served_before`: batches served to replaced ones.
+    let mut served_before = 0.0;
+    let mut learner = None;
+    let mut replaced = 0;
+    for _ in 0..ATTEMPTS {
+        let mut l = learner_standin(&run_id);
+        let deadline = std::time::Instant::now() + ATTEMPT;
+        while std::time::Instant::now() < deadline && batches_delivered(port) < 1.0 {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        if batches_delivered(port) >= 1.0 {
+            learner = Some(l);
+            break;
+        }
+        replaced += 1;
+        l.sigkill();
+        // Its queued requests are served (and counted) within the loop's poll.
+        std::thread::sleep(Duration::from_secs(1));
+        served_before = batches_ok(port);
+    }
+    eprintln!("learner stand-ins replaced before one was reached: {replaced}");
+    let mut learner = learner.expect("no learner stand-in was reached in any attempt");
 
     set_fd_limit(srv.pid(), open_fds(srv.pid()) + HEADROOM);
     let flood: Vec<TcpStream> = (0..FLOOD)
@@ -213,7 +256,11 @@ fn replay_keeps_serving_through_a_metrics_flood_that_exhausts_descriptors() {
     let sum = last_json(&srv);
     let c = &sum["counts"];
     assert_eq!(c["stored_chunks"].as_u64(), Some(CHUNKS), "{sum}");
-    assert_eq!(c["batches_ok"].as_u64(), Some(BATCHES), "{sum}");
+    assert_eq!(
+        c["batches_ok"].as_f64(),
+        Some(served_before + BATCHES as f64),
+        "{sum}"
+    );
     let left = hippo_proto::transport::leftovers(&run_id);
     assert!(left.is_empty(), "left behind: {left:?}");
 }
