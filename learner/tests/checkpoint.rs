@@ -14,6 +14,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use tch::{Device, Kind, Tensor};
 
+mod common;
+
 const PRIO: PriorityParams = PriorityParams {
     gap_beta: 1.0,
     epsilon: 0.01,
@@ -42,15 +44,7 @@ fn config() -> CheckpointConfig {
 }
 
 fn new_learner(c: &CheckpointConfig) -> Learner {
-    Learner::new(
-        &c.learner.model,
-        Device::Cpu,
-        c.learner.seed,
-        c.learner.adam_config(),
-        c.learner.loss_config(&c.algo),
-        c.learner.max_grad_norm,
-    )
-    .unwrap()
+    common::learner_for(c)
 }
 
 /// The rows and images of batch `k` of a deterministic sequence: random images, mixed agent /

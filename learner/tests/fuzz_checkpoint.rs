@@ -2,25 +2,17 @@
 //! and bytes edited and the checksum re-stamped (hippo_learner::fuzz; the cargo-fuzz target
 //! `learner_checkpoint` runs the same entry): a resume restores or refuses, never panics.
 
+use hippo_learner::encode_checkpoint;
 use hippo_learner::fuzz::{checkpoint, checkpoint_restamped, resume_config};
-use hippo_learner::{Learner, encode_checkpoint};
 use hippo_model::fuzz::restamp;
 use hippo_testkit::fuzz::fuzz;
 use proptest::prelude::*;
-use tch::Device;
+
+mod common;
 
 fn valid_checkpoint() -> Vec<u8> {
     let c = resume_config();
-    let l = Learner::new(
-        &c.learner.model,
-        Device::Cpu,
-        c.learner.seed,
-        c.learner.adam_config(),
-        c.learner.loss_config(&c.algo),
-        c.learner.max_grad_norm,
-    )
-    .unwrap();
-    encode_checkpoint(&l, &c).unwrap()
+    encode_checkpoint(&common::learner_for(&c), &c).unwrap()
 }
 
 const NUMBERS: [&str; 8] = [

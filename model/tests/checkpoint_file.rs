@@ -8,23 +8,10 @@ use hippo_model::{
     CheckpointReadError, DecodeError, ModelConfig, PolicyNet, checkpoint_policy_weights,
     decode_checkpoint, encode_checkpoint, encode_weights, policy_weights_from_checkpoint,
 };
-use tch::{Device, Tensor};
+use tch::Device;
 
-/// A checkpoint as the learner frames it: the architecture at `config.learner.model`, the
-/// parameters, then optimiser state named `<state>/<parameter>`.
-fn checkpoint_of(net: &PolicyNet) -> Vec<u8> {
-    let header = serde_json::json!({
-        "config": { "algo": {}, "learner": { "model": net.config() } },
-        "counters": {},
-    });
-    let mut tensors = net.sorted_variables();
-    let state: Vec<(String, Tensor)> = tensors
-        .iter()
-        .map(|(n, t)| (format!("adam_m/{n}"), t.ones_like()))
-        .collect();
-    tensors.extend(state);
-    encode_checkpoint(&header, &tensors).unwrap()
-}
+mod common;
+use common::checkpoint_of;
 
 /// A checkpoint path in a fresh folder, removed with the returned guard.
 fn tmp(name: &str) -> (tempfile::TempDir, PathBuf) {

@@ -4,28 +4,19 @@
 //! panics, never allocates what the file does not hold.
 
 use hippo_model::fuzz::{checkpoint, checkpoint_restamped, restamp, weights, weights_restamped};
-use hippo_model::{ModelConfig, PolicyNet, encode_checkpoint, encode_weights};
+use hippo_model::{ModelConfig, PolicyNet, encode_weights};
 use hippo_testkit::fuzz::fuzz;
 use proptest::prelude::*;
-use tch::{Device, Tensor};
+use tch::Device;
+
+mod common;
 
 fn tiny_weights() -> Vec<u8> {
     encode_weights(&PolicyNet::new(&ModelConfig::tiny(), Device::Cpu, 3).unwrap()).unwrap()
 }
 
 fn tiny_checkpoint() -> Vec<u8> {
-    let net = PolicyNet::new(&ModelConfig::tiny(), Device::Cpu, 3).unwrap();
-    let header = serde_json::json!({
-        "config": { "algo": {}, "learner": { "model": net.config() } },
-        "counters": {},
-    });
-    let mut tensors = net.sorted_variables();
-    let state: Vec<(String, Tensor)> = tensors
-        .iter()
-        .map(|(n, t)| (format!("adam_m/{n}"), t.zeros_like()))
-        .collect();
-    tensors.extend(state);
-    encode_checkpoint(&header, &tensors).unwrap()
+    common::checkpoint_of(&PolicyNet::new(&ModelConfig::tiny(), Device::Cpu, 3).unwrap())
 }
 
 /// `file` with its JSON header replaced by `edit(header)`, re-padded, re-prefixed and

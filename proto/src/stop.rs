@@ -107,6 +107,17 @@ impl Dispositions {
     }
 }
 
+/// The handler `sig` has now (`SIG_DFL`, `SIG_IGN` or a function's address): how checks see
+/// whether a library took a signal over.
+pub fn handler_of(sig: i32) -> std::io::Result<libc::sighandler_t> {
+    // SAFETY: a zeroed sigaction is a valid out-parameter; a null new action only reads.
+    let mut old: libc::sigaction = unsafe { std::mem::zeroed() };
+    if unsafe { libc::sigaction(sig, std::ptr::null(), &mut old) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(old.sa_sigaction)
+}
+
 fn unblock_stop_signals() -> std::io::Result<()> {
     // SAFETY: plain signal-set manipulation on a local set.
     unsafe {
@@ -127,12 +138,7 @@ mod tests {
     use super::*;
 
     fn disposition(sig: i32) -> libc::sighandler_t {
-        let mut old: libc::sigaction = unsafe { std::mem::zeroed() };
-        assert_eq!(
-            unsafe { libc::sigaction(sig, std::ptr::null(), &mut old) },
-            0
-        );
-        old.sa_sigaction
+        handler_of(sig).unwrap()
     }
 
     // One test: the flag is process-wide.

@@ -8,13 +8,7 @@ use hippo_proto::config::RunConfig;
 use hippo_proto::transport::{Transport, TransportMetrics, TransportOptions, leftovers};
 
 fn disposition(sig: i32) -> libc::sighandler_t {
-    // SAFETY: a zeroed sigaction is a valid out-parameter; a null new action only reads.
-    let mut old: libc::sigaction = unsafe { std::mem::zeroed() };
-    assert_eq!(
-        unsafe { libc::sigaction(sig, std::ptr::null(), &mut old) },
-        0
-    );
-    old.sa_sigaction
+    hippo_proto::stop::handler_of(sig).unwrap()
 }
 
 #[test]

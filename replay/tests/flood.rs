@@ -26,12 +26,11 @@ const HEADROOM: u64 = 6;
 const FLOOD: usize = 100;
 const LEN: usize = 4;
 /// Chunks the actor sends (LEN transitions each), paced over about 32 s: long enough for the
-/// learner stand-in's attempts (below) and the flood to start while chunks still come.
+/// learner stand-in to be served and the flood to start while chunks still come.
 const CHUNKS: u64 = 400;
 const RATE_HZ: f64 = 12.5;
-/// Learner stand-ins tried, and how long each may wait for its first batch.
-const ATTEMPTS: usize = 8;
-const ATTEMPT: Duration = Duration::from_secs(3);
+/// How long the learner stand-in may wait for its first batch.
+const FIRST_BATCH: Duration = Duration::from_secs(30);
 /// Batches the learner stand-in draws, BATCH transitions each: 1,536 of the 1,600 inserted.
 const BATCHES: u64 = 48;
 const BATCH: u64 = 32;
@@ -139,16 +138,6 @@ fn batches_delivered(port: u16) -> f64 {
     .unwrap_or(0.0)
 }
 
-/// Batches the server served (sampled), delivered or not.
-fn batches_ok(port: u16) -> f64 {
-    prom::value(
-        &samples(port),
-        "hippo_replay_batches_total",
-        &[("status", "ok")],
-    )
-    .unwrap_or(0.0)
-}
-
 #[test]
 fn replay_keeps_serving_through_a_metrics_flood_that_exhausts_descriptors() {
     let run_id = format!("flood{}", std::process::id());
@@ -174,32 +163,19 @@ fn replay_keeps_serving_through_a_metrics_flood_that_exhausts_descriptors() {
     srv.find_stderr(LONG, "replay server running");
     let mut a1 = actor(&run_id, 1, CHUNKS, RATE_HZ);
     // Both peers connected and served before the flood: iceoryx2 connects a port to a new peer
-    // at its first send or receive, and not again until the set of peers changes. A connection
-    // that fails at start-up (a race in iceoryx2 0.10: the server's `connect` degradation,
-    // ARCHITECTURE.md) is never retried, so a learner stand-in that no batch reaches is replaced
-    // by a new one (a new peer, so the server connects again): the flood is what this test is
-    // about. `served_before`: batches served to replaced ones.
-    let mut served_before = 0.0;
-    let mut learner = None;
-    let mut replaced = 0;
-    for _ in 0..ATTEMPTS {
-        let mut l = learner_standin(&run_id);
-        let deadline = std::time::Instant::now() + ATTEMPT;
-        while std::time::Instant::now() < deadline && batches_delivered(port) < 1.0 {
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        if batches_delivered(port) >= 1.0 {
-            learner = Some(l);
-            break;
-        }
-        replaced += 1;
-        l.sigkill();
-        // Its queued requests are served (and counted) within the loop's poll.
-        std::thread::sleep(Duration::from_secs(1));
-        served_before = batches_ok(port);
+    // at its first send or receive. A connection that fails at start-up (a race in iceoryx2
+    // 0.10, about one run in two) is retried by the transport (`reconnect`); before that it
+    // never was, and no batch reached this stand-in.
+    let mut learner = learner_standin(&run_id);
+    let deadline = std::time::Instant::now() + FIRST_BATCH;
+    while std::time::Instant::now() < deadline && batches_delivered(port) < 1.0 {
+        std::thread::sleep(Duration::from_millis(50));
     }
-    eprintln!("learner stand-ins replaced before one was reached: {replaced}");
-    let mut learner = learner.expect("no learner stand-in was reached in any attempt");
+    assert!(
+        batches_delivered(port) >= 1.0,
+        "no batch reached the learner stand-in: {}",
+        srv.stderr()
+    );
 
     set_fd_limit(srv.pid(), open_fds(srv.pid()) + HEADROOM);
     let flood: Vec<TcpStream> = (0..FLOOD)
@@ -256,11 +232,7 @@ fn replay_keeps_serving_through_a_metrics_flood_that_exhausts_descriptors() {
     let sum = last_json(&srv);
     let c = &sum["counts"];
     assert_eq!(c["stored_chunks"].as_u64(), Some(CHUNKS), "{sum}");
-    assert_eq!(
-        c["batches_ok"].as_f64(),
-        Some(served_before + BATCHES as f64),
-        "{sum}"
-    );
+    assert_eq!(c["batches_ok"].as_u64(), Some(BATCHES), "{sum}");
     let left = hippo_proto::transport::leftovers(&run_id);
     assert!(left.is_empty(), "left behind: {left:?}");
 }

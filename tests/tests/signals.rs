@@ -3,8 +3,12 @@
 //! SIGCONT, and on a SIGTERM that arrives before it is ready.
 //!
 //! "At once" is made exact by sending both while the process is stopped (SIGSTOP): the kernel
-//! then delivers them together when SIGCONT resumes it, SIGTERM first. This is what a shell's
-//! `kill %job` does to a stopped job. A flag that keeps only the last signal loses the stop.
+//! then delivers them together when SIGCONT resumes it. This is what a shell's `kill %job` does
+//! to a stopped job. These tests show that every binary stops on it; they do not show the bug
+//! of the flag that kept only the last signal: the binaries from before the fix pass them too
+//! (signal frames nest, so SIGCONT's handler seems to run first and SIGTERM's last).
+//! `proto/tests/stop_signals.rs` raises the losing order (SIGTERM handled, then SIGCONT) in one
+//! process, and fails without the fix.
 //!
 //! "Before it is ready" is made exact by starting the child with SIGTERM blocked (a mask the
 //! child inherits across exec) and sending it at once: it stays pending until the process
@@ -12,7 +16,7 @@
 
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Command, ExitStatus};
+use std::process::Command;
 use std::time::Duration;
 
 use hippo_testkit::{Proc, tempdir, wait_until};
@@ -85,12 +89,25 @@ fn last_json(p: &Proc) -> Value {
     })
 }
 
-fn assert_clean(p: &Proc, st: ExitStatus) {
+/// Waits up to `within` for `p` to end and checks it ended with status 0.
+fn exits_cleanly(p: &mut Proc, within: Duration) {
+    let st = p.wait_exit(within);
     assert!(
         st.success(),
         "{} exit status {st:?}:\n{}",
         p.name,
         p.stderr()
+    );
+}
+
+/// The replay server's summary (its last stdout line) says it stored nothing: it was stopped
+/// before any actor ran.
+fn replay_stored_nothing(p: &Proc) {
+    let summary = last_json(p);
+    assert_eq!(
+        summary["counts"]["stored_chunks"].as_u64(),
+        Some(0),
+        "{summary}"
     );
 }
 
@@ -144,14 +161,8 @@ fn replay_stops_cleanly_on_sigterm_then_sigcont() {
     let mut p = Proc::spawn("hippo-replay", &mut replay(&run_id));
     p.find_stderr(LONG, "replay server running");
     sigterm_then_sigcont(&p);
-    let st = p.wait_exit(STOP);
-    assert_clean(&p, st);
-    let summary = last_json(&p);
-    assert_eq!(
-        summary["counts"]["stored_chunks"].as_u64(),
-        Some(0),
-        "{summary}"
-    );
+    exits_cleanly(&mut p, STOP);
+    replay_stored_nothing(&p);
     no_leftovers(&run_id);
 }
 
@@ -160,14 +171,8 @@ fn replay_sigterm_during_start_up_is_a_clean_stop() {
     let run_id = unique_run_id("sig-replay-early");
     let mut p = Proc::spawn("hippo-replay", with_sigterm_blocked(&mut replay(&run_id)));
     p.signal(libc::SIGTERM);
-    let st = p.wait_exit(LONG);
-    assert_clean(&p, st);
-    let summary = last_json(&p);
-    assert_eq!(
-        summary["counts"]["stored_chunks"].as_u64(),
-        Some(0),
-        "{summary}"
-    );
+    exits_cleanly(&mut p, LONG);
+    replay_stored_nothing(&p);
     no_leftovers(&run_id);
 }
 
@@ -179,8 +184,7 @@ fn learner_checkpoints_and_exits_on_sigterm_then_sigcont() {
     // Past its start-up: it has published its first weights and asks the (absent) replay.
     p.find_stderr(LONG, "no batch from the replay server yet");
     sigterm_then_sigcont(&p);
-    let st = p.wait_exit(STOP);
-    assert_clean(&p, st);
+    exits_cleanly(&mut p, STOP);
     let ck = hippo_learner::load_checkpoint(&folder.path().join("ck.hck")).unwrap();
     assert_eq!(ck.counters.updates, 0);
     no_leftovers(&run_id);
@@ -195,8 +199,7 @@ fn learner_sigterm_during_start_up_is_a_clean_stop() {
         with_sigterm_blocked(&mut learner(&run_id, folder.path())),
     );
     p.signal(libc::SIGTERM);
-    let st = p.wait_exit(LONG);
-    assert_clean(&p, st);
+    exits_cleanly(&mut p, LONG);
     no_leftovers(&run_id);
 }
 
@@ -209,14 +212,12 @@ fn acting_actor_reports_and_exits_on_sigterm_then_sigcont() {
     let mut a = Proc::spawn("hippo-actor", &mut actor(&run_id));
     a.find_stderr(LONG, "weights loaded; stepping");
     sigterm_then_sigcont(&a);
-    let st = a.wait_exit(STOP);
-    assert_clean(&a, st);
+    exits_cleanly(&mut a, STOP);
     let summary = last_json(&a);
     assert_eq!(summary["actor_id"], 1, "{summary}");
     assert!(summary["env_steps"].as_u64().is_some(), "{summary}");
     l.signal(libc::SIGTERM);
-    let st = l.wait_exit(STOP);
-    assert_clean(&l, st);
+    exits_cleanly(&mut l, STOP);
     no_leftovers(&run_id);
 }
 
@@ -225,7 +226,6 @@ fn actor_sigterm_during_start_up_is_a_clean_stop() {
     let run_id = unique_run_id("sig-actor-early");
     let mut a = Proc::spawn("hippo-actor", with_sigterm_blocked(&mut actor(&run_id)));
     a.signal(libc::SIGTERM);
-    let st = a.wait_exit(LONG);
-    assert_clean(&a, st);
+    exits_cleanly(&mut a, LONG);
     no_leftovers(&run_id);
 }

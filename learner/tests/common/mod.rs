@@ -92,3 +92,16 @@ pub fn cat_entropy(l: &[f64; 5]) -> f64 {
 pub fn gauss_entropy(ls: [f64; 3]) -> f64 {
     ls.iter().map(|l| 0.5 + 0.5 * LN_2PI + l).sum()
 }
+
+/// A fresh learner on the CPU as `c` configures it (model, seed, Adam, loss, clipping).
+pub fn learner_for(c: &hippo_learner::CheckpointConfig) -> hippo_learner::Learner {
+    hippo_learner::Learner::new(
+        &c.learner.model,
+        tch::Device::Cpu,
+        c.learner.seed,
+        c.learner.adam_config(),
+        c.learner.loss_config(&c.algo),
+        c.learner.max_grad_norm,
+    )
+    .unwrap()
+}

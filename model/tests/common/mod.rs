@@ -1,6 +1,8 @@
-//! Hand formulas in f64 shared by the model's integration tests, independent of the tensor code.
+//! Shared by the model's integration tests: hand formulas in f64, independent of the tensor
+//! code, and a checkpoint framed as the learner writes one.
 #![allow(dead_code)]
 
+use hippo_model::{PolicyNet, encode_checkpoint};
 use tch::{Kind, Tensor};
 
 pub fn vals(t: &Tensor) -> Vec<f64> {
@@ -26,4 +28,21 @@ pub fn joint_logp(u: [f64; 3], m: [f64; 3], ls: [f64; 3], logits: &[f64; 5], ben
         lp -= (1.0 - u[d].tanh().powi(2)).ln();
     }
     lp + log_softmax(logits)[bend]
+}
+
+/// A checkpoint as the learner frames it: the architecture at `config.learner.model`, the
+/// parameters, then optimiser state named `<state>/<parameter>` (all ones, unlike any
+/// parameter).
+pub fn checkpoint_of(net: &PolicyNet) -> Vec<u8> {
+    let header = serde_json::json!({
+        "config": { "algo": {}, "learner": { "model": net.config() } },
+        "counters": {},
+    });
+    let mut tensors = net.sorted_variables();
+    let state: Vec<(String, Tensor)> = tensors
+        .iter()
+        .map(|(n, t)| (format!("adam_m/{n}"), t.ones_like()))
+        .collect();
+    tensors.extend(state);
+    encode_checkpoint(&header, &tensors).unwrap()
 }

@@ -11,6 +11,7 @@ use prometheus::IntCounter;
 use super::context::{Inner, Maintenance};
 use super::message::Message;
 use super::publisher::{PortOptions, Publisher};
+use super::reconnect::Reconnect;
 use super::service::Opened;
 use super::spec::ServiceSpec;
 use super::subscriber::Subscriber;
@@ -34,6 +35,8 @@ pub(crate) struct Endpoint<
     maintenance: Maintenance,
     /// Messages sent or delivered, as [`Side`] says.
     pub(crate) counted: IntCounter,
+    /// Connections iceoryx2 failed to make, and their retry (see [`super::reconnect`]).
+    pub(crate) reconnect: Reconnect,
 }
 
 impl<P, H> Endpoint<P, H>
@@ -55,11 +58,13 @@ where
             Side::Send => inner.metrics.sent(spec.base),
             Side::Receive => inner.metrics.delivered(spec.base),
         };
+        let reconnect = Reconnect::new(&inner.metrics, spec.base, &opened.name);
         Ok(Endpoint {
             opened,
             inner,
             maintenance,
             counted,
+            reconnect,
         })
     }
 

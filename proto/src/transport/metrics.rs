@@ -18,6 +18,7 @@ pub struct TransportMetrics {
     receive_deferred: IntCounterVec,
     heartbeat: IntCounter,
     exhausted: IntCounterVec,
+    reconnects: IntCounterVec,
 }
 
 impl TransportMetrics {
@@ -34,6 +35,7 @@ impl TransportMetrics {
         registry.register(Box::new(m.receive_deferred.clone()))?;
         registry.register(Box::new(m.heartbeat.clone()))?;
         registry.register(Box::new(m.exhausted.clone()))?;
+        registry.register(Box::new(m.reconnects.clone()))?;
         Ok(m)
     }
 
@@ -94,6 +96,12 @@ impl TransportMetrics {
                  capacity) and were retried after a pause instead of ending the loop, by op.",
                 &["op"],
             )?,
+            reconnects: vec(
+                "hippo_transport_reconnects_total",
+                "Times a port of this process announced a new peer on its service after a \
+                 connection failed, so that iceoryx2 retries the connection.",
+                &["service"],
+            )?,
         })
     }
 
@@ -124,6 +132,9 @@ impl TransportMetrics {
     pub(crate) fn exhausted(&self, op: &str) {
         self.exhausted.with_label_values(&[op]).inc();
     }
+    pub(crate) fn reconnect(&self, service: &str) {
+        self.reconnects.with_label_values(&[service]).inc();
+    }
     pub(crate) fn protocol_mismatch(&self, service: &str) {
         self.protocol_mismatch.with_label_values(&[service]).inc();
     }
@@ -142,6 +153,10 @@ impl TransportMetrics {
     /// Current value of `hippo_transport_resource_exhausted_total{op}`.
     pub fn exhausted_count(&self, op: &str) -> u64 {
         self.exhausted.with_label_values(&[op]).get()
+    }
+    /// Current value of `hippo_transport_reconnects_total{service}`.
+    pub fn reconnect_count(&self, service: &str) -> u64 {
+        self.reconnects.with_label_values(&[service]).get()
     }
     /// Current value of `hippo_transport_receive_deferred_total{service}`.
     pub fn deferred_count(&self, service: &str) -> u64 {

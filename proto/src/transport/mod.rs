@@ -18,6 +18,9 @@
 //!   nothing large is ever built on the stack.
 //! * **Untrusted input**: every received message is `validate()`d; refusals are typed
 //!   ([`TransportError::Rejected`]) and counted in `hippo_rejected_total{service, cause}`.
+//! * **Failed connections are retried**: iceoryx2 0.10 retries a connection only when the
+//!   service's peers change, so a port whose connection failed announces a change itself
+//!   (see `reconnect`), counted in `hippo_transport_reconnects_total`.
 //! * **Dead nodes** (crashed processes) are cleaned up at node creation, periodically by every
 //!   port, and whenever a send times out. Runs with no live process at all are swept machine-wide
 //!   by [`sweep`] (the launcher does it at start and with `--cleanup`).
@@ -40,6 +43,7 @@ mod metrics;
 mod naming;
 mod options;
 mod publisher;
+mod reconnect;
 mod root;
 mod service;
 pub mod spec;

@@ -6,7 +6,6 @@ use std::time::{Duration, Instant};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo, SendError};
 
-use super::service::connection_failures;
 use iceoryx2::prelude::BackpressureStrategy;
 use prometheus::IntCounter;
 
@@ -58,7 +57,7 @@ impl<T: Message> Port for Publisher<T> {
                     BackpressureAction::Retry
                 }
             })
-            .set_degradation_handler(connection_failures(&end.inner.metrics, end.name()))
+            .set_degradation_handler(end.reconnect.handler())
             .create()
             .map_err(|e| TransportError::ice("publisher create", end.name(), e))?;
         let notifier = end.opened.notifier()?;
@@ -95,6 +94,7 @@ impl<T: Message> Publisher<T> {
     /// applies to waiting for a connection and, separately, to each full subscriber queue.
     pub fn send_with(&mut self, mut fill: impl FnMut(&mut T)) -> Result<usize, TransportError> {
         self.end.tick();
+        self.recover_connections();
         // The clock is read only once a send has to wait: the fast path stays clock-free.
         let mut waiting_since: Option<Instant> = None;
         let mut retry = 0u64;
@@ -131,6 +131,8 @@ impl<T: Message> Publisher<T> {
                         // A consumer that died leaves a connection behind; clean it up.
                         self.end.run_maintenance();
                     }
+                    // The subscriber may be there, its connection failed (see `reconnect`).
+                    self.recover_connections();
                     backoff::pause(retry);
                     retry += 1;
                 }
@@ -154,6 +156,11 @@ impl<T: Message> Publisher<T> {
             // through a stack temporary for large `T`.
             unsafe { std::ptr::copy_nonoverlapping(msg as *const T, slot as *mut T, 1) }
         })
+    }
+
+    fn recover_connections(&mut self) {
+        let opened = &self.end.opened;
+        self.end.reconnect.recover(|| opened.announce_subscriber());
     }
 
     fn notify(&self) {

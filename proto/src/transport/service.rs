@@ -12,7 +12,6 @@ use iceoryx2::service::builder::publish_subscribe::{
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
 use super::context::Inner;
-use super::metrics::TransportMetrics;
 use super::naming;
 use super::spec::ServiceSpec;
 use super::{Ipc, TransportError};
@@ -31,8 +30,8 @@ pub(crate) struct Opened<
 
 impl<P, H> Opened<P, H>
 where
-    P: std::fmt::Debug + ?Sized + iceoryx2::prelude::IceoryxSend,
-    H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend,
+    P: std::fmt::Debug + ?Sized + iceoryx2::prelude::IceoryxSend + 'static,
+    H: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static,
 {
     /// The event notifier a publisher wakes the subscribers with.
     pub(crate) fn notifier(&self) -> Result<Notifier<Ipc>, TransportError> {
@@ -49,42 +48,58 @@ where
             .create()
             .map_err(|e| TransportError::ice("listener create", &self.name, e))
     }
+
+    /// Creates a subscriber and drops it: the service's publishers retry the connections they
+    /// are missing (see [`super::reconnect`]).
+    pub(crate) fn announce_subscriber(&self) -> Result<(), String> {
+        self.data
+            .subscriber_builder()
+            .create()
+            .map(drop)
+            .map_err(|e| format!("{e:?}"))
+    }
 }
 
-impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend> Opened<T, ()> {
-    /// A subscriber port of a typed service with the spec's buffer.
+impl<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static> Opened<T, ()> {
+    /// A subscriber port of a typed service with the spec's buffer; `on_degradation` is its
+    /// degradation handler ([`super::reconnect::Reconnect::handler`]).
     pub(crate) fn subscriber(
         &self,
         spec: &ServiceSpec,
-        metrics: &TransportMetrics,
+        on_degradation: impl Fn(DegradationCause, &DegradationInfo) -> DegradationAction
+        + Send
+        + 'static,
     ) -> Result<Subscriber<Ipc, T, ()>, TransportError> {
         self.data
             .subscriber_builder()
             .buffer_size(spec.subscriber_buffer)
-            .set_degradation_handler(connection_failures(metrics, &self.name))
+            .set_degradation_handler(on_degradation)
             .create()
             .map_err(|e| TransportError::ice("subscriber create", &self.name, e))
     }
+
+    /// Creates a publisher and drops it: the service's subscribers retry the connections they
+    /// are missing (see [`super::reconnect`]).
+    pub(crate) fn announce_publisher(&self) -> Result<(), String> {
+        self.data
+            .publisher_builder()
+            .max_loaned_samples(1)
+            .create()
+            .map(drop)
+            .map_err(|e| format!("{e:?}"))
+    }
 }
 
-/// The degradation handler of every port. iceoryx2 skips a peer it cannot connect to (out of
-/// file descriptors: the peer's segment cannot be mapped) and tries again only when the set of
-/// peers changes; count it (`hippo_transport_resource_exhausted_total{op="connect"}`) and log
-/// it so that the stall is visible.
-pub(crate) fn connection_failures(
-    metrics: &TransportMetrics,
-    service: &str,
-) -> impl Fn(DegradationCause, &DegradationInfo) -> DegradationAction + Send + 'static {
-    let (metrics, service) = (metrics.clone(), service.to_string());
-    move |cause, _info| {
-        if let DegradationCause::FailedToEstablishConnection = cause {
-            metrics.exhausted("connect");
-            tracing::warn!(
-                "{service}: cannot connect to a new peer port (out of file descriptors?); \
-                 iceoryx2 retries when the set of peers changes"
-            );
-        }
-        DegradationAction::Warn
+impl Opened<[u8], WeightsHeader> {
+    /// As [`Opened::announce_publisher`] of a typed service.
+    pub(crate) fn announce_publisher(&self) -> Result<(), String> {
+        self.data
+            .publisher_builder()
+            .initial_max_slice_len(1)
+            .max_loaned_samples(1)
+            .create()
+            .map(drop)
+            .map_err(|e| format!("{e:?}"))
     }
 }
 

@@ -58,7 +58,7 @@ impl<T: Message> Deref for Received<T> {
 impl<T: Message> Port for Subscriber<T> {
     fn open(t: &Transport, spec: Spec, options: &PortOptions) -> Result<Self, TransportError> {
         let end = Endpoint::open(t, spec, Side::Receive, open_typed::<T>)?;
-        let port = end.opened.subscriber(spec, &end.inner.metrics)?;
+        let port = end.opened.subscriber(spec, end.reconnect.handler())?;
         let listener = end.opened.listener()?;
         let spin = options
             .receive_spin
@@ -86,6 +86,9 @@ impl<T: Message> Subscriber<T> {
     /// (not fatal: call again; messages already staged stay staged).
     pub fn try_receive(&mut self) -> Result<Option<Received<T>>, TransportError> {
         self.end.tick();
+        // A publisher this port failed to connect to (see `reconnect`): retry it now.
+        let opened = &self.end.opened;
+        self.end.reconnect.recover(|| opened.announce_publisher());
         // Stage what the connections hold now. iceoryx2 lends at most `subscriber_max_borrowed`
         // messages per connection (staged ones count), then skips that connection, and answers
         // `ExceedsMaxBorrows` once every connection with data is at its limit.

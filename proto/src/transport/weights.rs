@@ -97,6 +97,7 @@ impl WeightsPublisher {
             .initial_max_slice_len(initial_max_len.max(1))
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .max_loaned_samples(spec.publisher_max_loaned)
+            .set_degradation_handler(end.reconnect.handler())
             .create()
             .map_err(|e| TransportError::ice("publisher create", end.name(), e))?;
         let port = Arc::new(port);
@@ -171,6 +172,9 @@ impl WeightsPublisher {
             });
         }
         self.end.run_if_due();
+        // An actor this port failed to connect to (see `reconnect`): retry it now.
+        let opened = &self.end.opened;
+        self.end.reconnect.recover(|| opened.announce_subscriber());
         let mut sample = self
             .port
             .loan_slice_uninit(len)
@@ -214,6 +218,7 @@ impl WeightsSubscriber {
             .data
             .subscriber_builder()
             .buffer_size(spec.subscriber_buffer)
+            .set_degradation_handler(end.reconnect.handler())
             .create()
             .map_err(|e| TransportError::ice("subscriber create", end.name(), e))?;
         let listener = end.opened.listener()?;
@@ -236,6 +241,8 @@ impl WeightsSubscriber {
     /// refusal is returned as [`TransportError::Rejected`].
     pub fn try_latest(&mut self) -> Result<Option<Weights>, TransportError> {
         self.end.run_if_due();
+        let opened = &self.end.opened;
+        self.end.reconnect.recover(|| opened.announce_publisher());
         let mut newest: Option<Weights> = None;
         let mut refused: Option<WireError> = None;
         loop {

@@ -99,27 +99,14 @@ pub fn repair(
         }
         let k = key(v);
         let mut found = None;
-        'search: for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    // Saturating: a coordinate beyond i64::MAX tolerances has its cell at the
-                    // saturated key, and its neighbour's key overflowed (found by fuzzing).
-                    let cell = [
-                        k[0].saturating_add(dx),
-                        k[1].saturating_add(dy),
-                        k[2].saturating_add(dz),
-                    ];
-                    if let Some(list) = cells.get(&cell) {
-                        for &i in list {
-                            let w = kept[i as usize];
-                            let d2 = (w[0] - v[0]).powi(2)
-                                + (w[1] - v[1]).powi(2)
-                                + (w[2] - v[2]).powi(2);
-                            if d2 <= WELD_TOLERANCE_M * WELD_TOLERANCE_M {
-                                found = Some(i);
-                                break 'search;
-                            }
-                        }
+        'search: for cell in neighbour_cells(k) {
+            if let Some(list) = cells.get(&cell) {
+                for &i in list {
+                    let w = kept[i as usize];
+                    let d2 = (w[0] - v[0]).powi(2) + (w[1] - v[1]).powi(2) + (w[2] - v[2]).powi(2);
+                    if d2 <= WELD_TOLERANCE_M * WELD_TOLERANCE_M {
+                        found = Some(i);
+                        break 'search;
                     }
                 }
             }
@@ -354,9 +341,41 @@ impl SurfaceIndex {
     }
 }
 
+/// The 27 weld-grid cells around `k`, `k` itself included. Saturating: a coordinate beyond
+/// i64::MAX tolerances has its cell at the saturated key, and `k + 1` overflowed there (found by
+/// fuzzing: a panic with overflow checks, a wrap to the far end of the grid without).
+fn neighbour_cells(k: [i64; 3]) -> impl Iterator<Item = [i64; 3]> {
+    (-1..=1i64).flat_map(move |dx| {
+        (-1..=1i64).flat_map(move |dy| {
+            (-1..=1i64).map(move |dz| {
+                [
+                    k[0].saturating_add(dx),
+                    k[1].saturating_add(dy),
+                    k[2].saturating_add(dz),
+                ]
+            })
+        })
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn neighbour_cells_at_the_grid_edge_stay_there() {
+        let cells: Vec<[i64; 3]> = neighbour_cells([i64::MAX, i64::MIN, 0]).collect();
+        assert_eq!(cells.len(), 27);
+        for c in &cells {
+            assert!(c[0] >= i64::MAX - 1, "{c:?} wrapped");
+            assert!(c[1] <= i64::MIN + 1, "{c:?} wrapped");
+            assert!((-1..=1).contains(&c[2]));
+        }
+        // Inside the grid: exactly the 27 distinct neighbours.
+        let inner: std::collections::HashSet<[i64; 3]> = neighbour_cells([5, -7, 0]).collect();
+        assert_eq!(inner.len(), 27);
+        assert!(inner.contains(&[4, -8, -1]) && inner.contains(&[6, -6, 1]));
+    }
 
     fn quad_tube(rings: usize, sides: usize, r: f64, len: f64, z0: f64) -> SurfaceMesh {
         let mut m = SurfaceMesh::default();
