@@ -6,7 +6,7 @@
 //! then delivers them together when SIGCONT resumes it. This is what a shell's `kill %job` does
 //! to a stopped job. These tests show that every binary stops on it; they do not show the bug
 //! of the flag that kept only the last signal: the binaries from before the fix pass them too
-//! (signal frames nest, so SIGCONT's handler seems to run first and SIGTERM's last).
+//! (the kernel hands the two to the process's threads in no order the test controls).
 //! `proto/tests/stop_signals.rs` raises the losing order (SIGTERM handled, then SIGCONT) in one
 //! process, and fails without the fix.
 //!
