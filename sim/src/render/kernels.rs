@@ -60,7 +60,9 @@ impl Kernel {
     /// The fastest kernel this CPU runs.
     pub fn detect() -> Kernel {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("popcnt")
+        {
             return Kernel::Avx2;
         }
         Kernel::Scalar
@@ -78,7 +80,7 @@ impl Kernel {
 /// Draws the rows; returns the covered pixels (before the z-test).
 ///
 /// Panics if the box does not lie inside the image (a caller bug, never input-dependent).
-#[inline]
+#[inline(always)]
 pub(crate) fn draw(kernel: Kernel, t: &mut Targets, r: &Rows) -> u32 {
     // The vector kernel reads and writes LANES entries from the start of each row: the padding
     // makes that in bounds for boxes inside the image, and this check makes it sound for all.
@@ -98,7 +100,14 @@ pub(crate) fn draw(kernel: Kernel, t: &mut Targets, r: &Rows) -> u32 {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: `Kernel::Avx2` is only chosen where the CPU has AVX2 (`detect`), and the
         // assertion above keeps every vector access inside the four targets.
-        Kernel::Avx2 => unsafe { avx2::draw(t, r) },
+        Kernel::Avx2 => unsafe {
+            match r.cover {
+                Cover::Edges { e, step_x, step_y } if (r.width as usize) < LANES => {
+                    avx2::draw_narrow(t, r, e, step_x, step_y)
+                }
+                _ => avx2::draw(t, r),
+            }
+        },
     }
 }
 
@@ -158,6 +167,7 @@ fn draw_scalar(t: &mut Targets, r: &Rows) -> u32 {
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
+    use std::arch::asm;
     use std::arch::x86_64::*;
 
     use super::{Cover, IMG_W, LANES, Rows, Targets};
@@ -168,7 +178,8 @@ mod avx2 {
     /// # Safety
     /// The CPU must have AVX2, and for every row y of the box `y * IMG_W + x0 + width + LANES`
     /// must not exceed the length of any of the four targets.
-    #[target_feature(enable = "avx2")]
+    #[target_feature(enable = "avx2,popcnt")]
+    #[inline]
     pub(super) unsafe fn draw(t: &mut Targets, r: &Rows) -> u32 {
         let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
         let lane_f = _mm256_cvtepi32_ps(lane);
@@ -209,21 +220,13 @@ mod avx2 {
         ];
         let mut covered = 0;
         for y in r.y0..=r.y1 {
-            // (c + dx * x) + dy * y for the four planes at once, rounded to f32 as `as` does.
-            let cy = _mm256_set1_pd(y as f64 + 0.5);
-            let a4 = _mm256_cvtpd_ps(_mm256_add_pd(
-                _mm256_add_pd(pc, _mm256_mul_pd(px, cx)),
-                _mm256_mul_pd(py, cy),
-            ));
-            let a = [
-                _mm256_broadcastss_ps(a4),
-                _mm256_broadcastss_ps(_mm_permute_ps::<0b01>(a4)),
-                _mm256_broadcastss_ps(_mm_permute_ps::<0b10>(a4)),
-                _mm256_broadcastss_ps(_mm_permute_ps::<0b11>(a4)),
-            ];
             let idx0 = y as usize * IMG_W + r.x0 as usize;
             let mut ec = e;
             let mut c = lo;
+            // The row's attributes at its left pixel, computed at its first covered step: the
+            // corners of a small triangle's box are often rows it does not touch.
+            let mut a = [_mm256_setzero_ps(); 4];
+            let mut row_started = false;
             while c <= hi {
                 // Lanes past the row's end are never covered.
                 let mut inside = _mm256_cmpgt_epi32(_mm256_set1_epi32((hi - c) as i32 + 1), lane);
@@ -236,6 +239,22 @@ mod avx2 {
                 }
                 let bits = _mm256_movemask_ps(_mm256_castsi256_ps(inside));
                 if bits != 0 {
+                    if !row_started {
+                        // (c + dx * x) + dy * y for the four planes at once, rounded to f32 as
+                        // `as` does.
+                        let cy = _mm256_set1_pd(y as f64 + 0.5);
+                        let a4 = _mm256_cvtpd_ps(_mm256_add_pd(
+                            _mm256_add_pd(pc, _mm256_mul_pd(px, cx)),
+                            _mm256_mul_pd(py, cy),
+                        ));
+                        a = [
+                            _mm256_broadcastss_ps(a4),
+                            _mm256_broadcastss_ps(_mm_permute_ps::<0b01>(a4)),
+                            _mm256_broadcastss_ps(_mm_permute_ps::<0b10>(a4)),
+                            _mm256_broadcastss_ps(_mm_permute_ps::<0b11>(a4)),
+                        ];
+                        row_started = true;
+                    }
                     covered += bits.count_ones();
                     let k = _mm256_add_ps(_mm256_set1_ps(c as f32), lane_f);
                     let at = idx0 + c as usize;
@@ -246,15 +265,21 @@ mod avx2 {
                     let m = _mm256_and_ps(_mm256_castsi256_ps(inside), nearer);
                     // Load, blend, store rather than a masked store: masked stores are
                     // microcoded and slow on AMD's Zen cores. Unselected lanes (past the row,
-                    // or farther) write back what they read. `black_box` keeps the compiler
-                    // from fusing the three back into a masked store.
+                    // or farther) write back what they read. The empty `asm!` hides the loaded
+                    // value's origin (in a register, unlike `black_box`, which goes through
+                    // memory) so the compiler cannot fuse the three back into a masked store.
+                    let mut old = old;
+                    // SAFETY: an empty instruction sequence on a register.
+                    unsafe {
+                        asm!("/* {0} */", inout(ymm_reg) old, options(pure, nomem, nostack, preserves_flags))
+                    };
                     // SAFETY: as the load above.
                     unsafe {
-                        let old = std::hint::black_box(old);
                         _mm256_storeu_ps(targets[0].add(at), _mm256_blendv_ps(old, z, m));
                         for j in 1..4 {
                             let v = _mm256_add_ps(a[j], _mm256_mul_ps(d[j], k));
-                            let o = std::hint::black_box(_mm256_loadu_ps(targets[j].add(at)));
+                            let mut o = _mm256_loadu_ps(targets[j].add(at));
+                            asm!("/* {0} */", inout(ymm_reg) o, options(pure, nomem, nostack, preserves_flags));
                             _mm256_storeu_ps(targets[j].add(at), _mm256_blendv_ps(o, v, m));
                         }
                     }
@@ -264,6 +289,88 @@ mod avx2 {
             if edges {
                 for i in 0..3 {
                     e[i] = _mm256_add_epi32(e[i], sy[i]);
+                }
+            }
+        }
+        covered
+    }
+
+    /// Boxes narrower than LANES pixels, nearly all of the tube's triangles (2-3 pixels per
+    /// row): the row's coverage from one vector edge test, then each covered pixel alone, its
+    /// four attributes in one 4-wide vector, read and written with 4-byte accesses. Wide
+    /// loads and stores cost more here than the pixels: the next triangle of a strip reads the
+    /// pixels beside the ones this one wrote, and a wide load overlapping a pending narrower
+    /// or offset store waits for it to reach the cache. Every pixel gets the same operations
+    /// on the same values as in `draw` and `draw_scalar`, so the same bits.
+    ///
+    /// # Safety
+    /// As `draw`, with the box narrower than LANES pixels.
+    #[target_feature(enable = "avx2,popcnt,bmi1")]
+    #[inline]
+    pub(super) unsafe fn draw_narrow(
+        t: &mut Targets,
+        r: &Rows,
+        e: [i32; 3],
+        step_x: [i32; 3],
+        step_y: [i32; 3],
+    ) -> u32 {
+        let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let in_box = _mm256_cmpgt_epi32(_mm256_set1_epi32(r.width as i32 + 1), lane);
+        let mut ev = [0, 1, 2].map(|i| {
+            _mm256_add_epi32(
+                _mm256_set1_epi32(e[i]),
+                _mm256_mullo_epi32(_mm256_set1_epi32(step_x[i]), lane),
+            )
+        });
+        let sy = step_y.map(|s| _mm256_set1_epi32(s));
+        let plane = |f: fn(&(f64, f64, f64)) -> f64| {
+            let p = r.planes.map(|p| f(&p));
+            _mm256_setr_pd(p[0], p[1], p[2], p[3])
+        };
+        let (pc, px, py) = (plane(|p| p.0), plane(|p| p.1), plane(|p| p.2));
+        let pcx = _mm256_add_pd(pc, _mm256_mul_pd(px, _mm256_set1_pd(r.x0 as f64 + 0.5)));
+        let p1 = r.planes.map(|p| p.1 as f32);
+        let d = _mm_setr_ps(p1[0], p1[1], p1[2], p1[3]);
+        let (inv_z, u_z, v_z, l_z) = (
+            t.inv_z.as_mut_ptr(),
+            t.u_z.as_mut_ptr(),
+            t.v_z.as_mut_ptr(),
+            t.l_z.as_mut_ptr(),
+        );
+        let mut covered = 0;
+        for y in r.y0..=r.y1 {
+            let any_negative = _mm256_or_si256(_mm256_or_si256(ev[0], ev[1]), ev[2]);
+            let inside = _mm256_andnot_si256(_mm256_srai_epi32::<31>(any_negative), in_box);
+            for i in 0..3 {
+                ev[i] = _mm256_add_epi32(ev[i], sy[i]);
+            }
+            let mut bits = _mm256_movemask_ps(_mm256_castsi256_ps(inside)) as u32;
+            if bits == 0 {
+                continue;
+            }
+            covered += bits.count_ones();
+            // (c + dx * x) + dy * y for the four planes at once, rounded to f32 as `as` does.
+            let a = _mm256_cvtpd_ps(_mm256_add_pd(
+                pcx,
+                _mm256_mul_pd(py, _mm256_set1_pd(y as f64 + 0.5)),
+            ));
+            let idx0 = y as usize * IMG_W + r.x0 as usize;
+            while bits != 0 {
+                let k = bits.trailing_zeros();
+                bits &= bits - 1;
+                let v = _mm_add_ps(a, _mm_mul_ps(d, _mm_set1_ps(k as f32)));
+                let mut w = [0f32; 4];
+                // SAFETY: a local array of four.
+                unsafe { _mm_storeu_ps(w.as_mut_ptr(), v) };
+                let i = idx0 + k as usize;
+                // SAFETY: pixel i lies in the box, inside the image (caller).
+                unsafe {
+                    if w[0] > *inv_z.add(i) {
+                        *inv_z.add(i) = w[0];
+                        *u_z.add(i) = w[1];
+                        *v_z.add(i) = w[2];
+                        *l_z.add(i) = w[3];
+                    }
                 }
             }
         }

@@ -111,6 +111,7 @@ pub struct Renderer {
     frame_index: u64,
     noise_seed: u64,
     stats: RasterStats,
+    sag_per_radius: [f64; 4],
 }
 
 impl Renderer {
@@ -136,6 +137,7 @@ impl Renderer {
             frame_index: 0,
             noise_seed: cfg.depth_noise_seed,
             stats: RasterStats::default(),
+            sag_per_radius: rings::sag_per_radius(),
         }
     }
 
@@ -218,6 +220,7 @@ impl Renderer {
             half_fov_sin: half_diag.sin() as f32,
             half_fov_cos: half_diag.cos() as f32,
             v_base: ((proj.s_m / TEXEL_LENGTH_M) / tile_texels).floor() * tile_texels,
+            sag_per_radius: self.sag_per_radius,
         };
         rings::walk(colon, &view, ic, hi, 1, &mut self.fwd);
         rings::walk(colon, &view, ic, lo, -1, &mut self.bwd);

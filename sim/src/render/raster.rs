@@ -37,6 +37,12 @@ pub(crate) struct Vert {
     pub sx: f32,
     pub sy: f32,
     pub iz: f32,
+    /// Snapped screen position (1/16 px units) and the samples of the attribute planes (1/z,
+    /// u/z, v/z, l/z in f64): set with the projection, once per vertex rather than once per
+    /// triangle using it (about six).
+    pub px: i32,
+    pub py: i32,
+    pub w: [f64; 4],
     /// Frustum outcode: bit 0 behind the near plane, bits 1-4 outside the right, left, bottom,
     /// top planes. A triangle whose three outcodes share a bit is entirely outside.
     pub out: u8,
@@ -70,6 +76,11 @@ impl Projector {
         v.iz = iz;
         v.sx = (self.cx + self.focal_px * v.x * iz).clamp(-CLAMP_PX, CLAMP_PX);
         v.sy = (self.cy + self.focal_px * v.y * iz).clamp(-CLAMP_PX, CLAMP_PX);
+        // |sx|, |sy| <= 2^22 px: snapped, within i32.
+        v.px = snap(v.sx) as i32;
+        v.py = snap(v.sy) as i32;
+        let izf = iz as f64;
+        v.w = [izf, v.u as f64 * izf, v.v as f64 * izf, v.l as f64 * izf];
     }
 }
 
@@ -206,22 +217,57 @@ fn snap(v: f32) -> i64 {
     if (i as f64) > t { i - 1 } else { i }
 }
 
-/// Attribute plane a(x, y) = a0 + dx * x + dy * y over the triangle (screen space, px).
-#[inline]
-fn plane(x: [f64; 3], y: [f64; 3], a: [f64; 3], inv_area: f64) -> (f64, f64, f64) {
+/// The four attribute planes a(x, y) = a0 + dx * x + dy * y over the triangle (screen space,
+/// px), from the vertices' samples `w`. Written attribute-parallel so the four are one vector
+/// operation each where the CPU has the width (the same IEEE operations either way).
+#[inline(always)]
+fn planes(x: [f64; 3], y: [f64; 3], w: [&[f64; 4]; 3], inv_area: f64) -> [(f64, f64, f64); 4] {
     let (e1x, e1y, e2x, e2y) = (x[1] - x[0], y[1] - y[0], x[2] - x[0], y[2] - y[0]);
-    let (d1, d2) = (a[1] - a[0], a[2] - a[0]);
-    let dx = (d1 * e2y - d2 * e1y) * inv_area;
-    let dy = (d2 * e1x - d1 * e2x) * inv_area;
-    (a[0] - dx * x[0] - dy * y[0], dx, dy)
+    let mut c = [0.0; 4];
+    let mut dx = [0.0; 4];
+    let mut dy = [0.0; 4];
+    for p in 0..4 {
+        let (d1, d2) = (w[1][p] - w[0][p], w[2][p] - w[0][p]);
+        dx[p] = (d1 * e2y - d2 * e1y) * inv_area;
+        dy[p] = (d2 * e1x - d1 * e2x) * inv_area;
+        c[p] = w[0][p] - dx[p] * x[0] - dy[p] * y[0];
+    }
+    [0, 1, 2, 3].map(|p| (c[p], dx[p], dy[p]))
 }
 
 /// Rasterize a triangle whose vertices are all in front of the near plane.
 #[inline]
 fn setup(t: &mut Targets, stats: &mut RasterStats, cull: bool, a: &Vert, b: &Vert, c: &Vert) {
+    match t.kernel {
+        Kernel::Scalar => setup_with(Kernel::Scalar, t, stats, cull, a, b, c),
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `Kernel::Avx2` is only chosen where the CPU has its features (`detect`).
+        Kernel::Avx2 => unsafe { setup_avx2(t, stats, cull, a, b, c) },
+    }
+}
+
+/// The setup compiled for the AVX2 kernel's CPUs, with the kernel inlined: the triangle's
+/// constants stay in registers, and the four planes are one 4-wide f64 operation each (the
+/// same IEEE operations as the portable build, so the same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,popcnt")]
+fn setup_avx2(t: &mut Targets, stats: &mut RasterStats, cull: bool, a: &Vert, b: &Vert, c: &Vert) {
+    setup_with(Kernel::Avx2, t, stats, cull, a, b, c)
+}
+
+#[inline(always)]
+fn setup_with(
+    kernel: Kernel,
+    t: &mut Targets,
+    stats: &mut RasterStats,
+    cull: bool,
+    a: &Vert,
+    b: &Vert,
+    c: &Vert,
+) {
     let mut v = [a, b, c];
-    let mut px = [snap(a.sx), snap(b.sx), snap(c.sx)];
-    let mut py = [snap(a.sy), snap(b.sy), snap(c.sy)];
+    let mut px = [a.px as i64, b.px as i64, c.px as i64];
+    let mut py = [a.py as i64, b.py as i64, c.py as i64];
     // Quick reject: no pixel centre (i * SUB + SUB / 2 in snapped units) inside the bounding
     // box of the snapped vertices.
     let sub = SUB as i64;
@@ -278,21 +324,10 @@ fn setup(t: &mut Targets, stats: &mut RasterStats, cull: bool, a: &Vert, b: &Ver
     let fx = [px[0] as f64 / SUB, px[1] as f64 / SUB, px[2] as f64 / SUB];
     let fy = [py[0] as f64 / SUB, py[1] as f64 / SUB, py[2] as f64 / SUB];
     let inv_area = (SUB * SUB) / area as f64;
-    let iz = [v[0].iz as f64, v[1].iz as f64, v[2].iz as f64];
-    let pz = plane(fx, fy, iz, inv_area);
     // u, v and light are interpolated perspective-correct: as attribute / z, like 1 / z itself.
-    let over_z = |a: fn(&Vert) -> f32| {
-        let a = [0, 1, 2].map(|k| a(v[k]) as f64 * iz[k]);
-        plane(fx, fy, a, inv_area)
-    };
-    let pu = over_z(|x| x.u);
-    let pv = over_z(|x| x.v);
-    let pl = over_z(|x| x.l);
-
-    let planes = [pz, pu, pv, pl];
+    let planes = planes(fx, fy, [&v[0].w, &v[1].w, &v[2].w], inv_area);
     let width = x1 - x0;
     stats.rows += (y1 - y0 + 1) as u32;
-    let kernel = t.kernel;
     let mut rows = Rows {
         x0: x0 as u32,
         y0: y0 as u32,

@@ -40,6 +40,14 @@ pub(crate) struct View {
     pub half_fov_cos: f32,
     /// Texture row offset (texels) subtracted from the along coordinate to keep f32 small.
     pub v_base: f64,
+    /// `sag_per_radius()`, computed once per renderer.
+    pub sag_per_radius: [f64; SIDE_LEVELS.len()],
+}
+
+/// Sag of an N-gon inscribed in a unit circle, 1 - cos(pi / N), per entry of `SIDE_LEVELS`
+/// (the level of detail chooses among them for every ring of every frame).
+pub(crate) fn sag_per_radius() -> [f64; SIDE_LEVELS.len()] {
+    SIDE_LEVELS.map(|n| 1.0 - (std::f64::consts::PI / n as f64).cos())
 }
 
 /// Scratch buffers reused every frame.
@@ -87,8 +95,8 @@ fn make_ring(colon: &Colon, view: &View, j: usize) -> (Ring, f64) {
     let allowed = view.err_per_m * dist;
     // Sag of an N-gon inscribed in a circle: r (1 - cos(pi / N)).
     let mut sides = MAX_SIDES;
-    for &n in &SIDE_LEVELS {
-        let sag = r * (1.0 - (std::f64::consts::PI / n as f64).cos());
+    for (&n, &unit_sag) in SIDE_LEVELS.iter().zip(&view.sag_per_radius) {
+        let sag = r * unit_sag;
         if sag <= allowed {
             sides = n;
             break;
