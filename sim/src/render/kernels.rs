@@ -298,7 +298,7 @@ mod avx2 {
     /// Boxes narrower than LANES pixels, nearly all of the tube's triangles (2-3 pixels per
     /// row): the row's coverage from one vector edge test, then each covered pixel alone, its
     /// four attributes in one 4-wide vector, read and written with 4-byte accesses. Wide
-    /// loads and stores cost more here than the pixels (measured, about 10 % of the render),
+    /// loads and stores cost more here than the pixels (measured: the row kernels 9 % faster),
     /// likely because the next triangle of a strip reads the pixels beside the ones this one
     /// wrote, and a wide load overlapping an offset pending store waits for it to reach the
     /// cache. Every pixel gets the same operations on the same values as in `draw` and
