@@ -28,6 +28,7 @@ mod config;
 mod container;
 mod device;
 // A namespace of formulas on purpose: callers read as `dist::gaussian_kl(..)`.
+mod blocked;
 pub mod dist;
 mod drive;
 mod error;
@@ -44,7 +45,7 @@ pub use checkpoint_file::{
     checkpoint_policy_weights, decode_checkpoint, encode_checkpoint,
     policy_weights_from_checkpoint, read_checkpoint_file,
 };
-pub use config::ModelConfig;
+pub use config::{CONV_LAYERS, ModelConfig};
 pub use device::{DevicePref, set_threads};
 pub use drive::{DriveError, DriveState};
 pub use error::ModelError;

@@ -9,10 +9,16 @@ use rand_chacha::ChaCha8Rng;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
+use crate::blocked::blocked_conv2d;
 use crate::config::{CONV_LAYERS, ModelConfig};
 use crate::error::ModelError;
 use crate::precision::Precision;
 use hippo_proto::{AXIS_OFFSET_DIM, NUM_BENDS, TARGET_DIM, TRANSLATION_DIM};
+
+/// Which of the three convolutions the bf16 path computes on pixel blocks ([`crate::blocked`]):
+/// conv1 and conv2, whose weight gradients oneDNN's bf16 kernel runs several times faster so;
+/// conv3 (3x3, whose blocks need a zero-padded 4x4 kernel, 16/9 the work) ran slower.
+pub const BLOCKED_LAYERS: [bool; 3] = [true, true, false];
 
 /// Bounds of the log standard deviation used in the forward pass (the parameter itself is free):
 /// keeps sigma in [e^-5, e^2] so log-probabilities stay finite.
@@ -268,24 +274,38 @@ impl PolicyNet {
     }
 
     /// The 128 CNN features computed in `kind` from f32 parameters cast on the fly (the casts are
-    /// differentiable: gradients reach the f32 parameters), returned as f32.
+    /// differentiable: gradients reach the f32 parameters), returned as f32. The layers marked
+    /// in [`BLOCKED_LAYERS`] run as the same convolution on pixel blocks ([`crate::blocked`]);
+    /// the image's 1 / 255 is folded into conv1's weights, so the u8 pixels go to `kind` (exact:
+    /// bf16 holds every integer to 256) in the one pass that also gathers them into blocks.
     fn features_in(&self, obs: &Tensor, kind: Kind) -> Tensor {
-        let mut x = obs.permute([0, 3, 1, 2]).to_kind(kind) * (1.0 / 255.0);
-        for (c, (_, stride)) in self.convs.iter().zip(CONV_LAYERS) {
+        // The current activation in NHWC order (the wire batch is NHWC; every conv output is
+        // channels-last, so its NHWC permute is a view).
+        let mut nhwc = obs.shallow_clone();
+        for (i, (c, (_, stride))) in self.convs.iter().zip(CONV_LAYERS).enumerate() {
+            let w = if i == 0 {
+                (&c.ws * (1.0 / 255.0)).to_kind(kind)
+            } else {
+                c.ws.to_kind(kind)
+            };
             let bias = c.bs.as_ref().map(|b| b.to_kind(kind));
-            x = x
-                .conv2d(
-                    &c.ws.to_kind(kind),
+            let y = if BLOCKED_LAYERS[i] {
+                blocked_conv2d(&nhwc, &w, bias.as_ref(), stride, kind)
+            } else {
+                nhwc.permute([0, 3, 1, 2]).to_kind(kind).conv2d(
+                    &w,
                     bias,
                     [stride, stride],
                     [0, 0],
                     [1, 1],
                     1,
                 )
-                .relu();
+            };
+            nhwc = y.relu().permute([0, 2, 3, 1]);
         }
         let bias = self.fc.bs.as_ref().map(|b| b.to_kind(kind));
-        x.flatten(1, -1)
+        nhwc.permute([0, 3, 1, 2])
+            .flatten(1, -1)
             .linear(&self.fc.ws.to_kind(kind), bias)
             .relu()
             .to_kind(Kind::Float)
