@@ -12,6 +12,13 @@
 //!
 //! `update_phases_ms` (and `_f32`) split the mean update into forward, loss, backward and
 //! optimizer (clipping, Adam, priorities); `gather_ms_b256` times the gather alone.
+//! `train_cpu_ms_per_update_b256` (and `_f32`) is the process's CPU time per update: on a
+//! machine other work shares, wall time swings (OpenMP threads wait for a preempted peer at every
+//! barrier) far more than CPU time does. `page_faults_per_update` counts minor page faults.
+//! `train_gflop_s` is `train_mflop_per_sample` (the encoder's forward, weight-gradient and
+//! input-gradient FLOP, analytic) times the rate; `matmul_gflop_s_bf16` / `_f32`, a 2048-square
+//! matrix product on the same two threads measured in the same call, is the ceiling to read it
+//! against.
 //!
 //! Flags: `--device cpu|cuda` (default cpu; `deploy/cuda-bench.sh` builds against CUDA
 //! libtorch and passes `cuda`), `--updates N` (default 12 timed after 3 warm-up), `--infer N` (default 200), `--quick`
@@ -38,6 +45,20 @@ fn arg(name: &str, default: usize) -> Result<usize> {
             .with_context(|| format!("{name}: not a number")),
         None => Ok(default),
     }
+}
+
+/// This process's (minor page faults, CPU seconds: user + system) so far
+/// (`getrusage(RUSAGE_SELF)`). A minor fault is a page the allocator gave back to the kernel
+/// and touched again.
+fn usage() -> (i64, f64) {
+    // SAFETY: getrusage writes into the zeroed struct we pass; no other memory is touched.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    let rc = unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
+    if rc != 0 {
+        return (-1, f64::NAN);
+    }
+    let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    (ru.ru_minflt, secs(ru.ru_utime) + secs(ru.ru_stime))
 }
 
 fn flag_value(name: &str) -> Option<String> {
@@ -133,11 +154,13 @@ fn main() -> Result<()> {
     let loss_rel_diff = max_rel_diff(&f32_terms, &bf16_terms);
 
     // Seconds for the timed updates, and the mean of their phases (ms).
-    let time_updates = |learner: &mut Learner| -> Result<(f64, [f64; 4])> {
+    // (wall seconds, mean phases in ms, page faults per update, CPU ms per update)
+    let time_updates = |learner: &mut Learner| -> Result<(f64, [f64; 4], f64, f64)> {
         for _ in 0..warmup {
             learner.update(&batch, &info, prio)?;
         }
         let mut phases = [0.0; 4];
+        let (faults0, cpu0) = usage();
         let t0 = Instant::now();
         for _ in 0..updates {
             let p = learner.update(&batch, &info, prio)?.phases;
@@ -149,14 +172,22 @@ fn main() -> Result<()> {
                 *sum += x / updates as f64;
             }
         }
-        Ok((t0.elapsed().as_secs_f64(), phases))
+        let wall = t0.elapsed().as_secs_f64();
+        let (faults1, cpu1) = usage();
+        let n = updates as f64;
+        Ok((
+            wall,
+            phases,
+            (faults1 - faults0) as f64 / n,
+            (cpu1 - cpu0) * 1e3 / n,
+        ))
     };
     let phase_json = |p: [f64; 4]| {
         serde_json::json!({
             "forward_ms": p[0], "loss_ms": p[1], "backward_ms": p[2], "optimizer_ms": p[3],
         })
     };
-    let (train_s, phases_bf16) = time_updates(&mut learner)?;
+    let (train_s, phases_bf16, faults_bf16, cpu_bf16) = time_updates(&mut learner)?;
     let train_sps = (updates * 256) as f64 / train_s;
 
     let t0 = Instant::now();
@@ -178,8 +209,12 @@ fn main() -> Result<()> {
     }
     let weights_ms = t0.elapsed().as_secs_f64() * 1e3 / 5.0;
 
+    let flop = train_flop_per_sample(&model)?;
+    let ceiling_bf16 = matmul_gflop_s(tch::Kind::BFloat16, 2048);
+    let ceiling_f32 = matmul_gflop_s(tch::Kind::Float, 2048);
+
     let mut learner_f32 = new_learner()?;
-    let (train_f32_s, phases_f32) = time_updates(&mut learner_f32)?;
+    let (train_f32_s, phases_f32, faults_f32, cpu_f32) = time_updates(&mut learner_f32)?;
     let train_f32_sps = (updates * 256) as f64 / train_f32_s;
     drop(learner_f32);
 
@@ -224,6 +259,15 @@ fn main() -> Result<()> {
         "update_phases_ms": phase_json(phases_bf16),
         "update_phases_ms_f32": phase_json(phases_f32),
         "gather_ms_b256": gather_ms,
+        "train_gflop_s": train_sps * flop / 1e9,
+        "train_gflop_s_f32": train_f32_sps * flop / 1e9,
+        "matmul_gflop_s_bf16": ceiling_bf16,
+        "matmul_gflop_s_f32": ceiling_f32,
+        "train_mflop_per_sample": flop / 1e6,
+        "page_faults_per_update": faults_bf16,
+        "train_cpu_ms_per_update_b256": cpu_bf16,
+        "train_cpu_ms_per_update_b256_f32": cpu_f32,
+        "page_faults_per_update_f32": faults_f32,
         "train_ms_per_update_b256_f32": train_f32_s * 1e3 / updates as f64,
         "bf16_loss_rel_diff": loss_rel_diff,
         "infer_samples_per_s_batch16_1thread": infer_bf16_sps,
@@ -243,6 +287,48 @@ fn main() -> Result<()> {
     });
     println!("{json}");
     Ok(())
+}
+
+/// Multiply-adds of the encoder (three convolutions and the feature layer) for one sample,
+/// first layer apart: (conv1, the rest). The heads add under 0.5 %.
+fn encoder_macs(m: &ModelConfig) -> Result<(f64, f64)> {
+    let sides = m.conv_sides()?;
+    let mut in_ch = hippo_proto::OBS_CHANNELS as f64;
+    let mut per_layer = Vec::new();
+    for (((k, _), out), side) in hippo_model::CONV_LAYERS
+        .iter()
+        .zip(m.conv_channels)
+        .zip(sides)
+    {
+        per_layer.push((side * side) as f64 * out as f64 * in_ch * (k * k) as f64);
+        in_ch = out as f64;
+    }
+    let fc = in_ch * (sides[2] * sides[2]) as f64 * m.feature_dim as f64;
+    Ok((per_layer[0], per_layer[1..].iter().sum::<f64>() + fc))
+}
+
+/// FLOP of one training sample in the encoder: forward, weight gradient, input gradient (none
+/// for conv1, whose input is the image): 2 x (3 x MACs - conv1's).
+fn train_flop_per_sample(m: &ModelConfig) -> Result<f64> {
+    let (first, rest) = encoder_macs(m)?;
+    Ok(2.0 * (2.0 * first + 3.0 * rest))
+}
+
+/// GFLOP/s of libtorch's best case on this machine now: a square matrix product of `n` in
+/// `kind` on the current thread count, repeated for about half a second. The ceiling the
+/// training's GFLOP/s is read against (the machine's speed drifts; this drifts with it).
+fn matmul_gflop_s(kind: tch::Kind, n: i64) -> f64 {
+    let opts = (kind, tch::Device::Cpu);
+    let a = tch::Tensor::randn([n, n], opts);
+    let b = tch::Tensor::randn([n, n], opts);
+    let _ = a.matmul(&b);
+    let t0 = Instant::now();
+    let mut reps = 0;
+    while reps < 3 || t0.elapsed().as_secs_f64() < 0.5 {
+        let _ = std::hint::black_box(a.matmul(&b));
+        reps += 1;
+    }
+    2.0 * (n * n * n) as f64 * reps as f64 / t0.elapsed().as_secs_f64() / 1e9
 }
 
 /// The largest relative difference of the loss terms, `|b - f| / max(|f|, 0.01)`.
