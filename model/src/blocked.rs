@@ -10,11 +10,11 @@
 //! summation changes.
 //!
 //! Why: on a CPU with AVX-512 BF16 but no AMX, oneDNN 3.x computes bf16 weight gradients with
-//! its older direct kernel (`jit_bf16:avx512_core_bf16`), which runs strided and few-channel
-//! shapes badly: conv1 (3 channels, 8x8, stride 4) took 7x longer for its weight gradient than
-//! for its forward pass. On blocks (48 channels, 2x2, stride 1) the same gradient ran 4-6x
-//! faster (BENCHMARKS.md, "Throughput and the replay ratio"). The forward and input-gradient
-//! kernels (`brg_conv_fwd`, `brgconv_*`) are fast either way.
+//! its older direct kernel (`jit_bf16:avx512_core_bf16`). On the strided, few-channel shapes
+//! (conv1: 3 channels, 8x8, stride 4) that kernel collapsed when the learner shared the cores
+//! (7x its forward pass at load ~7); on blocks (48 channels, 2x2, stride 1) it held up 4-6x
+//! better. On a quiet machine the two forms measured alike (BENCHMARKS.md, "Throughput and the
+//! replay ratio").
 
 use tch::{Kind, Tensor};
 

@@ -16,8 +16,9 @@ use crate::precision::Precision;
 use hippo_proto::{AXIS_OFFSET_DIM, NUM_BENDS, TARGET_DIM, TRANSLATION_DIM};
 
 /// Which of the three convolutions the bf16 path computes on pixel blocks ([`crate::blocked`]):
-/// conv1 and conv2, whose weight gradients oneDNN's bf16 kernel runs several times faster so;
-/// conv3 (3x3, whose blocks need a zero-padded 4x4 kernel, 16/9 the work) ran slower.
+/// conv1 and conv2, whose weight gradients held up several times better so when the learner
+/// shares the cores; conv3 (3x3, whose blocks need a zero-padded 4x4 kernel, 16/9 the work) ran
+/// slower.
 pub const BLOCKED_LAYERS: [bool; 3] = [true, true, false];
 
 /// Bounds of the log standard deviation used in the forward pass (the parameter itself is free):
