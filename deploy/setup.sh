@@ -2,7 +2,8 @@
 # Idempotent setup for a fresh machine of this kind (Debian, Rust toolchain present).
 #
 # Installs what is missing and nothing else:
-#   * Debian packages the build and tests need (prometheus for the end-to-end scrape test);
+#   * Debian packages the build and tests need (prometheus for the end-to-end scrape test,
+#     chromium and chromium-driver for the live console's browser test);
 #   * libtorch 2.13.0 for tch 0.26 into `.libtorch/` (git-ignored):
 #       - CPU hosts: a CPU-only libtorch cut out of the PyPI torch wheel (no libtorch zip site is
 #         reachable here). libtorch_cpu.so still needs libcudart/libcupti at load time; they come
@@ -35,6 +36,8 @@ need_pkgs=()
 command -v prometheus >/dev/null 2>&1 || need_pkgs+=(prometheus)
 command -v unzip >/dev/null 2>&1 || need_pkgs+=(unzip)
 command -v g++ >/dev/null 2>&1 || need_pkgs+=(g++)
+command -v chromium >/dev/null 2>&1 || need_pkgs+=(chromium)
+command -v chromedriver >/dev/null 2>&1 || need_pkgs+=(chromium-driver)
 if [ ${#need_pkgs[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
     log "installing Debian packages: ${need_pkgs[*]}"

@@ -11,7 +11,7 @@ use hippo_proto::config::{AlgoConfig, RunConfig};
 use hippo_proto::transport::{
     PortOptions, Publisher, Transport, TransportError, TransportOptions, WeightsSubscriber, spec,
 };
-use hippo_proto::{Chunk, StepRecord, TARGET_DIM};
+use hippo_proto::{Chunk, StepRecord, TARGET_DIM, controller};
 use hippo_sim::endoscope::Action;
 use hippo_sim::env::EnvConfig;
 use hippo_sim::supervisor::{
@@ -22,6 +22,8 @@ use hippo_sim::vecenv::VecEnv;
 
 use crate::chunker::{Chunker, Origin, boxed_chunk};
 use crate::config::ActorConfig;
+use crate::console::{ConsoleLink, FrameInfo};
+use crate::demo::{DemoRecorder, DemoSource, DemoStep};
 use crate::error::ActorError;
 use crate::files::{open_append, unix_now_s};
 use crate::intervention::InterventionTrack;
@@ -47,6 +49,8 @@ pub struct ActorSetup {
     pub episode_log: Option<PathBuf>,
     /// Stop after this many env steps per env (tests); `None` runs until SIGTERM.
     pub max_steps_per_env: Option<u64>,
+    /// Where a person's takeovers are saved (with `actor.record_demos`); `None`: not saved.
+    pub demo_out: Option<PathBuf>,
     /// When the run started (Unix time, s) and how long it is planned to last (s): the clock of
     /// the intervention schedule. `None`: the actor's own start and no planned end (the schedule
     /// then never decays).
@@ -111,10 +115,24 @@ struct Lane {
     /// Always present: with EEM off it never acts (takeover probability 0) but still says when it
     /// would have (the policy's need for help, for plain PPO too).
     supervisor: ScriptedSupervisor,
+    /// A replayed demonstration (`actor.demo_source`), ahead of the scripted supervisor.
+    demo: Option<DemoSource>,
+    /// Who acts on this step ([`controller`]).
+    controller: u8,
+    /// The episode's step index of the step about to be taken.
+    step_index: u32,
+    collisions: u32,
+    last_security: f32,
 }
 
 impl Lane {
-    fn new(setup: &ActorSetup, env: usize, incarnation: u64, sup_cfg: &SupervisorConfig) -> Lane {
+    fn new(
+        setup: &ActorSetup,
+        env: usize,
+        incarnation: u64,
+        sup_cfg: &SupervisorConfig,
+        demo: Option<DemoSource>,
+    ) -> Lane {
         let salt = ((setup.actor_id as u64) << 32) | env as u64;
         Lane {
             chunker: Chunker::new(Origin {
@@ -133,6 +151,11 @@ impl Lane {
             would_prev: false,
             shadow_onset: false,
             supervisor: ScriptedSupervisor::with_salt(sup_cfg.clone(), salt),
+            demo,
+            controller: controller::POLICY,
+            step_index: 0,
+            collisions: 0,
+            last_security: 0.0,
         }
     }
 
@@ -146,6 +169,10 @@ impl Lane {
         self.has_last = false;
         self.track.reset();
         self.supervisor.on_reset();
+        self.collisions = 0;
+        if let Some(d) = self.demo.as_mut() {
+            d.on_reset();
+        }
     }
 }
 
@@ -165,9 +192,15 @@ pub fn run(
         },
     )?;
     let mut weights = transport.weights_subscriber()?;
+    let console = ConsoleLink::open(
+        transport,
+        setup.actor_id,
+        setup.actor.envs as usize,
+        &setup.actor,
+    )?;
     let incarnation = incarnation_id();
     let policy = first_weights(setup, &mut weights, metrics, incarnation)?;
-    let mut a = ActorLoop::new(setup, metrics, policy, incarnation)?;
+    let mut a = ActorLoop::new(setup, metrics, policy, incarnation, console)?;
     while !transport.termination_requested()
         && setup.max_steps_per_env.is_none_or(|m| a.steps_per_env < m)
     {
@@ -244,6 +277,8 @@ struct ActorLoop<'a> {
     actions: Vec<Action>,
     human: Vec<Option<Action>>,
     human_flags: Vec<bool>,
+    console: ConsoleLink,
+    recorder: Option<DemoRecorder>,
 }
 
 impl<'a> ActorLoop<'a> {
@@ -252,6 +287,7 @@ impl<'a> ActorLoop<'a> {
         metrics: &'a ActorMetrics,
         (policy, version): (Policy, u64),
         incarnation: u64,
+        console: ConsoleLink,
     ) -> Result<Self, ActorError> {
         let cfg = &setup.actor;
         let n = cfg.envs as usize;
@@ -265,8 +301,20 @@ impl<'a> ActorLoop<'a> {
             );
         }
         let sup_cfg = env_supervisor_config(setup);
+        let demo = match &cfg.demo_source {
+            Some(path) => {
+                let steps = crate::demo::read(path)?;
+                tracing::info!(
+                    path = %path.display(),
+                    steps = steps.len(),
+                    "replaying a demonstration as the intervention source"
+                );
+                Some(DemoSource::new(&steps))
+            }
+            None => None,
+        };
         let mut lanes: Vec<Lane> = (0..n)
-            .map(|i| Lane::new(setup, i, incarnation, &sup_cfg))
+            .map(|i| Lane::new(setup, i, incarnation, &sup_cfg, demo.clone()))
             .collect();
         let seeds: Vec<u64> = (0..n)
             .map(|i| episode_seed(cfg.seed, setup.actor_id, i as u32, 0))
@@ -304,6 +352,12 @@ impl<'a> ActorLoop<'a> {
             ],
             human: vec![None; n],
             human_flags: vec![false; n],
+            console,
+            recorder: setup
+                .demo_out
+                .clone()
+                .filter(|_| cfg.record_demos)
+                .map(DemoRecorder::new),
         })
     }
 
@@ -392,6 +446,8 @@ impl<'a> ActorLoop<'a> {
     /// over or not, and picks the action each env executes.
     fn intervene(&mut self, out: &ActOutput) {
         let metrics = self.metrics;
+        let now = Instant::now();
+        self.console.poll(now, metrics);
         for (i, lane) in self.lanes.iter_mut().enumerate() {
             let choice = PolicyChoice {
                 raw: out.raw[i],
@@ -423,7 +479,20 @@ impl<'a> ActorLoop<'a> {
                 target: env.target().vector,
             };
             lane.supervisor.set_takeover_probability(self.p_takeover);
-            self.human[i] = lane.supervisor.intervene(&view);
+            // Every source sees every step (each keeps its own state); the first with an action
+            // acts: a person, then a replayed demonstration, then the scripted supervisor. A
+            // person's action goes through the same `VecEnv::step` (and so the same safety
+            // override) as the policy's.
+            let scripted = lane.supervisor.intervene(&view);
+            let demo = lane.demo.as_mut().and_then(|d| d.intervene(&view));
+            let person = self.console.person_action(i, now);
+            (self.human[i], lane.controller) = match (person, demo, scripted) {
+                (Some(a), _, _) => (Some(a), controller::PERSON),
+                (None, Some(a), _) => (Some(a), controller::DEMO),
+                (None, None, Some(a)) => (Some(a), controller::SCRIPTED),
+                (None, None, None) => (None, controller::POLICY),
+            };
+            lane.step_index = view.privileged.steps;
             let would = lane.supervisor.would_intervene_now();
             if would {
                 metrics.would_intervene_steps.inc();
@@ -484,6 +553,36 @@ impl<'a> ActorLoop<'a> {
                     metrics.takeovers.inc();
                 }
             }
+            if step.info.collision {
+                lane.collisions += 1;
+            }
+            match (lane.controller, self.human[i]) {
+                (controller::PERSON, Some(action)) => {
+                    metrics.person_steps.inc();
+                    if let Some(r) = self.recorder.as_mut() {
+                        r.push(DemoStep {
+                            actor_id: self.setup.actor_id,
+                            env_id: i as u32,
+                            episode: lane.episode,
+                            step: lane.step_index,
+                            action,
+                        });
+                    }
+                }
+                (controller::DEMO, Some(_)) => metrics.demo_steps.inc(),
+                _ => {}
+            }
+            if self.console.watched(i, Instant::now()) {
+                let info = FrameInfo {
+                    episode: lane.episode,
+                    policy_version: self.version,
+                    controller: lane.controller,
+                    collisions: lane.collisions,
+                    last_security: lane.last_security,
+                };
+                self.console
+                    .send_frame(i, &self.venv.envs()[i], step, info, metrics);
+            }
             let full = lane.chunker.push(&lane.record, self.version);
             let (terminated, is_truncated) = (step.terminated, step.truncated);
             if terminated {
@@ -494,6 +593,7 @@ impl<'a> ActorLoop<'a> {
                 self.lanes[i].awaiting_bootstrap = true;
             }
         }
+        self.save_demos(false);
         let n = self.lanes.len();
         let progress: f64 = (0..n)
             .filter_map(|i| self.venv.last_step(i))
@@ -538,6 +638,9 @@ impl<'a> ActorLoop<'a> {
                 continue;
             };
             let lane = &mut self.lanes[i];
+            if let Some(ep) = step.episode.as_ref() {
+                lane.last_security = ep.total.security as f32;
+            }
             record_episode(
                 self.setup,
                 i,
@@ -571,8 +674,23 @@ impl<'a> ActorLoop<'a> {
         Ok(())
     }
 
+    /// Saves the person's new steps once no person holds an env (or at the end: `always`); a
+    /// failed write is counted and tried again later with every step still queued.
+    fn save_demos(&mut self, always: bool) {
+        if !always && self.console.any_person() {
+            return;
+        }
+        if let Some(r) = self.recorder.as_mut()
+            && let Err(e) = r.save()
+        {
+            self.metrics.demo_write_failures.inc();
+            tracing::warn!(error = %e, "demonstration not saved");
+        }
+    }
+
     /// The last chance for what is queued: what cannot go within a few deadlines is reported.
     fn finish(mut self, publ: &mut Publisher<Chunk>) -> ActorSummary {
+        self.save_demos(true);
         let mut sink = PublisherSink {
             publ,
             metrics: self.metrics,
@@ -741,6 +859,7 @@ mod tests {
             transport: TransportOptions::default(),
             episode_log: None,
             max_steps_per_env: None,
+            demo_out: None,
             run_started_unix_s: None,
             run_duration_s: None,
             run_actors: actors,

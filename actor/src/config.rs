@@ -33,6 +33,24 @@ pub struct ActorConfig {
     /// behaviour, for ablations: chunks then shrink to about 64 / envs-in-the-run steps). Without
     /// it chunks span versions and every step records its own.
     pub cut_chunks_at_version_change: bool,
+    /// After a person at the console releases every key, they keep the env this long (the tip
+    /// holds still, M_t = 1) before the policy is back, s; a key pressed again within it goes on
+    /// without a hand-back.
+    pub person_grace_s: f64,
+    /// A held key whose commands stop coming for this long (the console died) hands the env back
+    /// to the policy at once, s. The console repeats a held key's command far more often.
+    pub person_lapse_s: f64,
+    /// An env's frames go to the console this long after its last watch heartbeat, s; the console
+    /// repeats the heartbeat while anyone watches, so frames stop soon after nobody does.
+    pub watch_lapse_s: f64,
+    /// Save a person's takeovers as a demonstration file in the run folder (`demo-actor<i>.hdemo`).
+    pub record_demos: bool,
+    /// Replay this demonstration file as the intervention source: its takeovers are executed at
+    /// the same steps of every episode (before the scripted supervisor, after a person). "off":
+    /// none.
+    #[schemars(with = "Option<String>")]
+    #[serde(with = "hippo_proto::config::off")]
+    pub demo_source: Option<std::path::PathBuf>,
 }
 
 impl Default for ActorConfig {
@@ -47,6 +65,11 @@ impl Default for ActorConfig {
             first_weights_timeout_s: 300.0,
             seed: 1,
             cut_chunks_at_version_change: false,
+            person_grace_s: 0.3,
+            person_lapse_s: 1.0,
+            watch_lapse_s: 2.0,
+            record_demos: true,
+            demo_source: None,
         }
     }
 }
@@ -77,6 +100,22 @@ impl ActorConfig {
                 "actor.first_weights_timeout_s",
                 self.first_weights_timeout_s.to_string(),
                 "must be > 0",
+            );
+        }
+        for (key, v) in [
+            ("actor.person_grace_s", self.person_grace_s),
+            ("actor.person_lapse_s", self.person_lapse_s),
+            ("actor.watch_lapse_s", self.watch_lapse_s),
+        ] {
+            if !(v.is_finite() && (0.0..=60.0).contains(&v)) {
+                return bad(key, v.to_string(), "must be within 0..=60 s");
+            }
+        }
+        if self.person_lapse_s < 0.05 {
+            return bad(
+                "actor.person_lapse_s",
+                self.person_lapse_s.to_string(),
+                "must be >= 0.05 s (the console repeats a held key every 50 ms)",
             );
         }
         Ok(())

@@ -24,6 +24,8 @@ pub enum ActorError {
     NoWeights(f64),
     #[error("metrics: {0}")]
     Metrics(#[from] prometheus::Error),
+    #[error(transparent)]
+    Demo(#[from] crate::demo::DemoError),
     #[error("{path}: {source}")]
     Io {
         path: String,

@@ -10,6 +10,8 @@
 mod actor;
 mod chunker;
 mod config;
+mod console;
+mod demo;
 mod error;
 mod eval;
 mod evaluator;
@@ -17,11 +19,16 @@ mod files;
 mod intervention;
 mod metrics;
 mod outbox;
+mod person;
 mod record;
 mod seeds;
 
 pub use actor::{ActorSetup, ActorSummary, run as run_actor};
 pub use config::{ActorConfig, check_reward_bound};
+pub use demo::{
+    DEMO_VERSION, DemoError, DemoRecorder, DemoSource, DemoStep, Takeover, read as read_demo,
+    takeovers, write as write_demo,
+};
 pub use error::ActorError;
 pub use eval::{EvalFile, EvalMode, EvalReport, evaluate, table as eval_table};
 pub use evaluator::{

@@ -53,6 +53,9 @@ struct Cli {
     /// Append one JSON line per finished episode here.
     #[arg(long)]
     episode_log: Option<PathBuf>,
+    /// Save a person's takeovers here (a demonstration file, `actor.record_demos`).
+    #[arg(long)]
+    demo_out: Option<PathBuf>,
     /// Sets run.run_id.
     #[arg(long)]
     run_id: Option<String>,
@@ -208,6 +211,7 @@ fn main() -> Result<()> {
         transport: s.transport,
         episode_log: cli.episode_log.clone(),
         max_steps_per_env: cli.max_steps,
+        demo_out: cli.demo_out.clone(),
         run_started_unix_s: cli.run_started_unix_s,
         run_duration_s: cli.run_duration_s,
         run_actors: cli.run_actors,

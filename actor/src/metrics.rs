@@ -47,6 +47,18 @@ pub struct ActorMetrics {
     pub inference_seconds: Histogram,
     /// One lock-step of all envs (physics, render, detection, reward).
     pub env_step_seconds: Histogram,
+    /// Steps a person at the console controlled (a subset of `intervention_steps`).
+    pub person_steps: IntCounter,
+    /// Steps a replayed demonstration controlled (a subset of `intervention_steps`).
+    pub demo_steps: IntCounter,
+    /// The console's commands taken, by kind (`hold`, `release`, `abandon`; `no_env` for an env
+    /// this actor does not have).
+    pub person_commands: IntCounterVec,
+    /// Frames sent to the console, and frames no console took within the frame deadline.
+    pub frames_sent: IntCounter,
+    pub frames_dropped: IntCounter,
+    /// Demonstration file writes that failed (the steps stay queued for the next write).
+    pub demo_write_failures: IntCounter,
 }
 
 impl ActorMetrics {
@@ -89,7 +101,39 @@ impl ActorMetrics {
                 &["cause"],
             )?,
         )?;
+        let person_commands = register(
+            r,
+            IntCounterVec::new(
+                Opts::new(
+                    "hippo_actor_person_commands_total",
+                    "Console commands taken, by kind",
+                ),
+                &["kind"],
+            )?,
+        )?;
         Ok(ActorMetrics {
+            person_commands,
+            person_steps: c(
+                r,
+                "hippo_actor_person_steps_total",
+                "Steps a person at the console controlled",
+            )?,
+            demo_steps: c(
+                r,
+                "hippo_actor_demo_steps_total",
+                "Steps a replayed demonstration controlled",
+            )?,
+            frames_sent: c(r, "hippo_actor_frames_sent_total", "Frames sent to the console")?,
+            frames_dropped: c(
+                r,
+                "hippo_actor_frames_dropped_total",
+                "Frames no console took within the frame deadline",
+            )?,
+            demo_write_failures: c(
+                r,
+                "hippo_actor_demo_write_failures_total",
+                "Demonstration file writes that failed",
+            )?,
             env_steps: c(r, "hippo_actor_env_steps_total", "Env steps taken")?,
             reward: register(
                 r,

@@ -18,6 +18,7 @@ pub const SECTIONS: &[&str] = &[
     "sim",
     "replay",
     "learner",
+    "console",
 ];
 
 /// A run's config: the files layered in order, then the `--set` overrides. Every binary reads

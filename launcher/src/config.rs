@@ -49,6 +49,9 @@ pub struct LaunchConfig {
     pub eval_episodes_during: u32,
     /// Folder that holds one sub-folder per run.
     pub runs_dir: String,
+    /// Start the live console (`hippo-console`, `[console]`) with the run and print its address:
+    /// a person can watch any env and take over with the paper's keys.
+    pub console: bool,
 }
 
 impl Default for LaunchConfig {
@@ -69,6 +72,7 @@ impl Default for LaunchConfig {
             eval_interval_s: 180.0,
             eval_episodes_during: 1,
             runs_dir: "runs".into(),
+            console: true,
         }
     }
 }

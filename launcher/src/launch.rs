@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
-use hippo_proto::config::{ConfigError, RunConfig, RunFile};
+use hippo_proto::config::{ConfigError, ConsoleConfig, RunConfig, RunFile};
 use hippo_proto::transport::SweepReport;
 
 use crate::bench::{self, BenchError, LearningInputs, SeriesPoint};
@@ -250,6 +250,7 @@ pub fn run(req: &LaunchRequest) -> Result<RunOutcome, LaunchError> {
     }
     let liveness = launch.liveness_timeout_s.map(Duration::from_secs_f64);
     let mut procs = start_all(specs, &host, liveness)?;
+    print_console_url(req, &procs)?;
     let watched = supervise(req, &launch, &run, &host, &mut procs)?;
     stop_all(&mut procs, Duration::from_secs_f64(launch.stop_timeout_s));
 
@@ -336,8 +337,9 @@ fn plan_processes(
     host: &str,
     actors: u32,
 ) -> Result<(Vec<ProcSpec>, u16), LaunchError> {
-    // Ports: replay, learner, prometheus, the actors, the evaluator.
-    let port_list = ports::free_ports(host, actors as usize + 4).map_err(io(Path::new("ports")))?;
+    // Ports: replay, learner, prometheus, the actors, the evaluator, the console's metrics and
+    // page.
+    let port_list = ports::free_ports(host, actors as usize + 6).map_err(io(Path::new("ports")))?;
     let clock = RunClock {
         started_unix_s: std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -369,6 +371,15 @@ fn plan_processes(
             launch.eval_episodes_during,
         ));
     }
+    if launch.console {
+        let at = 4 + actors as usize;
+        specs.push(plan::console(
+            &req.bin_dir,
+            run,
+            port_list[at],
+            port_list[at + 1],
+        ));
+    }
     Ok((specs, port_list[2]))
 }
 
@@ -378,7 +389,7 @@ fn check_before_start(specs: &[ProcSpec], run: &RunDir) -> Result<(), LaunchErro
     let to_check = specs
         .iter()
         .enumerate()
-        .filter(|(k, s)| *k < 3 || s.role == Role::Evaluator)
+        .filter(|(k, s)| *k < 3 || matches!(s.role, Role::Evaluator | Role::Console))
         .map(|(_, s)| s);
     for spec in to_check {
         if let Err(e) = check(spec) {
@@ -405,6 +416,29 @@ fn add_prometheus(
         }
         None => println!("prometheus: not installed; skipped (deploy/setup.sh installs it)"),
     }
+    Ok(())
+}
+
+/// The console's address, as a person opens it (with the token when one is set).
+fn print_console_url(req: &LaunchRequest, procs: &[Managed]) -> Result<(), LaunchError> {
+    let Some(m) = procs.iter().find(|m| m.spec.role == Role::Console) else {
+        return Ok(());
+    };
+    let file = RunFile::load(&req.config_paths, &req.overrides)?;
+    let cfg: ConsoleConfig = file.section("console")?;
+    let port = m
+        .spec
+        .args
+        .iter()
+        .position(|a| a == "--port")
+        .and_then(|i| m.spec.args.get(i + 1))
+        .cloned()
+        .unwrap_or_default();
+    let token = cfg
+        .access_token
+        .map(|t| format!("?token={t}"))
+        .unwrap_or_default();
+    println!("console: http://{}:{port}/{token} (watch any env, take over with the arrow keys)", cfg.bind);
     Ok(())
 }
 

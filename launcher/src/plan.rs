@@ -14,6 +14,8 @@ pub enum Role {
     /// The policy-alone evaluator during training (`hippo-actor --evaluator`): not a training
     /// actor, sends no chunks.
     Evaluator,
+    /// The live console (`hippo-console`): sends no chunks, holds no data.
+    Console,
     Prometheus,
 }
 
@@ -67,6 +69,10 @@ impl RunDir {
     }
     pub fn train_log(&self) -> PathBuf {
         self.root.join("train.jsonl")
+    }
+    /// Where actor `actor` saves a person's takeovers (a demonstration file).
+    pub fn demo(&self, actor: u32) -> PathBuf {
+        self.root.join(format!("demo-actor{actor}.hdemo"))
     }
     pub fn episode_log(&self, actor: u32) -> PathBuf {
         self.root.join(format!("episodes-actor{actor}.jsonl"))
@@ -175,6 +181,8 @@ pub fn actor(bin: &Path, run: &RunDir, port: u16, id: u32, clock: &RunClock) -> 
         id.to_string(),
         "--episode-log".into(),
         s(&run.episode_log(id)),
+        "--demo-out".into(),
+        s(&run.demo(id)),
     ];
     args.extend(clock_args(clock));
     args.push("--run-actors".into());
@@ -222,6 +230,26 @@ pub fn evaluator(
         log: run.log("evaluator"),
         metrics_port: Some(port),
         nice: EVALUATOR_NICE,
+    }
+}
+
+/// The live console on `port`, its `/metrics` on `metrics_port`.
+pub fn console(bin: &Path, run: &RunDir, metrics_port: u16, port: u16) -> ProcSpec {
+    ProcSpec {
+        name: "console".into(),
+        role: Role::Console,
+        program: bin.join("hippo-console"),
+        args: vec![
+            "--config".into(),
+            s(&run.config()),
+            "--metrics-port".into(),
+            metrics_port.to_string(),
+            "--port".into(),
+            port.to_string(),
+        ],
+        log: run.log("console"),
+        metrics_port: Some(metrics_port),
+        nice: 0,
     }
 }
 
@@ -306,6 +334,29 @@ mod tests {
         );
         assert_eq!(e.nice, EVALUATOR_NICE);
         assert_eq!(e.program, PathBuf::from("bin/hippo-actor"));
+    }
+
+    #[test]
+    fn the_console_gets_its_ports_and_actors_save_demonstrations() {
+        let run = RunDir {
+            root: PathBuf::from("runs/r1"),
+        };
+        let c = console(Path::new("bin"), &run, 9400, 9401);
+        assert_eq!(c.role, Role::Console);
+        assert_eq!(value_of(&c.args, "--metrics-port"), Some("9400"));
+        assert_eq!(value_of(&c.args, "--port"), Some("9401"));
+        assert_eq!(c.metrics_port, Some(9400));
+        assert_eq!(c.program, PathBuf::from("bin/hippo-console"));
+        let clock = RunClock {
+            started_unix_s: 0.0,
+            duration_s: 0.0,
+            actors: 2,
+        };
+        let a = actor(Path::new("bin"), &run, 9200, 1, &clock);
+        assert_eq!(
+            value_of(&a.args, "--demo-out"),
+            Some("runs/r1/demo-actor1.hdemo")
+        );
     }
 
     #[test]

@@ -242,7 +242,7 @@ impl Managed {
 /// then the replay server (it stores what the actors sent last), then Prometheus.
 pub fn stop_rank(role: Role) -> u8 {
     match role {
-        Role::Evaluator => 0,
+        Role::Evaluator | Role::Console => 0,
         Role::Learner => 1,
         Role::Actor(_) => 2,
         Role::Replay => 3,

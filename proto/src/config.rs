@@ -11,6 +11,7 @@
 
 use serde::{Deserialize, Serialize};
 
+pub use crate::console_config::ConsoleConfig;
 pub use hippo_config::{ConfigError, RunFile, RunFileArgs, check, off, parse_table};
 
 /// `[run]`: identity and plumbing shared by every process of a run.

@@ -21,6 +21,7 @@ use crate::wire::{
     CHUNK_LEN, Chunk, ChunkHeader, MAX_BATCH, OBS_BYTES, PriorityUpdate, SampleRequest,
     SampledBatch, SampledTransition, StepRecord, WeightsHeader,
 };
+use crate::wire_console::{DEPTH_BYTES, Frame, HumanCommand, WatchRequest};
 
 /// Every wire type decoded from shared memory, in selector order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -32,10 +33,13 @@ pub enum WireKind {
     SampleRequest,
     SampledBatch,
     PriorityUpdate,
+    WatchRequest,
+    HumanCommand,
+    Frame,
 }
 
 impl WireKind {
-    pub const ALL: [WireKind; 7] = [
+    pub const ALL: [WireKind; 10] = [
         WireKind::StepRecord,
         WireKind::ChunkHeader,
         WireKind::Chunk,
@@ -43,6 +47,9 @@ impl WireKind {
         WireKind::SampleRequest,
         WireKind::SampledBatch,
         WireKind::PriorityUpdate,
+        WireKind::WatchRequest,
+        WireKind::HumanCommand,
+        WireKind::Frame,
     ];
 
     fn size(self) -> usize {
@@ -54,6 +61,9 @@ impl WireKind {
             WireKind::SampleRequest => size_of::<SampleRequest>(),
             WireKind::SampledBatch => size_of::<SampledBatch>(),
             WireKind::PriorityUpdate => size_of::<PriorityUpdate>(),
+            WireKind::WatchRequest => size_of::<WatchRequest>(),
+            WireKind::HumanCommand => size_of::<HumanCommand>(),
+            WireKind::Frame => size_of::<Frame>(),
         }
     }
 
@@ -77,6 +87,8 @@ impl WireKind {
                 size_of::<SampledTransition>(),
                 MAX_BATCH,
             ),
+            // The RGB image and the depth map lie side by side at the frame's start.
+            WireKind::Frame => vec![0..offset_of!(Frame, depth) + DEPTH_BYTES],
             _ => Vec::new(),
         };
         let mut out = Vec::with_capacity(images.len() + 1);
@@ -121,6 +133,9 @@ pub fn wire(data: &[u8]) -> bool {
             let _ = u.valid_items().len();
             u.validate().is_ok()
         }
+        WireKind::WatchRequest => fill::<WatchRequest>(kind, rest).validate().is_ok(),
+        WireKind::HumanCommand => fill::<HumanCommand>(kind, rest).validate().is_ok(),
+        WireKind::Frame => fill::<Frame>(kind, rest).validate().is_ok(),
     }
 }
 

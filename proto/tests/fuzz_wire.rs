@@ -3,8 +3,9 @@
 
 use hippo_proto::fuzz::{WireKind, wire, wire_input};
 use hippo_proto::{
-    Chunk, MAX_ABS_REWARD, MAX_BATCH, PROTOCOL_VERSION, PriorityUpdate, SampleRequest,
-    SampledBatch, StepRecord, WeightsHeader, boxed_zeroed,
+    BEND_NONE, Chunk, Frame, HumanCommand, MAX_ABS_REWARD, MAX_BATCH, PROTOCOL_VERSION,
+    PriorityUpdate, SampleRequest, SampledBatch, StepRecord, WatchRequest, WeightsHeader,
+    boxed_zeroed, command,
 };
 use hippo_testkit::fuzz::fuzz;
 use proptest::prelude::*;
@@ -59,6 +60,19 @@ fn valid(kind: WireKind, n: usize, payload: &[u8]) -> Vec<u8> {
             u.len = (n % (MAX_BATCH + 1)) as u32;
             u.items.iter_mut().for_each(|t| t.priority = 1.0);
             wire_input(kind, &*u)
+        }
+        WireKind::WatchRequest => wire_input(kind, &WatchRequest::new(1, (n % 64) as u32, 3)),
+        WireKind::HumanCommand => {
+            let z = (n % 11) as f32 / 10.0;
+            let c = HumanCommand::new(1, 2, command::HOLD, [0.0, 0.0, z], BEND_NONE, 4);
+            wire_input(kind, &c)
+        }
+        WireKind::Frame => {
+            let mut f = boxed_zeroed::<Frame>();
+            f.protocol = PROTOCOL_VERSION;
+            f.envs = (n % 64 + 1) as u32;
+            f.max_depth_m = 0.2;
+            wire_input(kind, &*f)
         }
     }
 }

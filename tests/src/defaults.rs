@@ -20,6 +20,7 @@ pub struct FullConfig {
     pub sim: hippo_sim::env::EnvConfig,
     pub replay: hippo_replay::ReplayConfig,
     pub learner: hippo_learner::LearnerConfig,
+    pub console: hippo_proto::config::ConsoleConfig,
 }
 
 impl FullConfig {
@@ -36,6 +37,7 @@ impl FullConfig {
             sim: file.section("sim")?,
             replay: file.section("replay")?,
             learner: file.section("learner")?,
+            console: file.section("console")?,
         };
         c.run.validate()?;
         c.algo.validate()?;
@@ -52,6 +54,7 @@ impl FullConfig {
             .validate()
             .map_err(|e| ConfigError::invalid(format!("learner.{}", e.key), e.value, e.why))?;
         c.learner.validate_with(&c.algo)?;
+        c.console.validate()?;
         Ok(c)
     }
 }

@@ -30,6 +30,7 @@
 //!   validation, wake-ups) for every service.
 
 mod backoff;
+pub mod console;
 mod context;
 mod endpoint;
 mod error;
