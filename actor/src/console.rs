@@ -4,7 +4,9 @@
 
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use hippo_proto::transport::{PortOptions, Publisher, Subscriber, Transport, TransportError, console};
+use hippo_proto::transport::{
+    PortOptions, Publisher, Subscriber, Transport, TransportError, console,
+};
 use hippo_proto::{Frame, HumanCommand, MAP_POINTS, PROTOCOL_VERSION, WatchRequest, controller};
 use hippo_sim::endoscope::Action;
 use hippo_sim::env::{Env, Step};
@@ -200,7 +202,13 @@ fn fill_frame(
     f.policy_version = info.policy_version;
     f.tip_m = si.tip_m.map(|v| position(v as f32));
     let t = env.target();
-    f.target_px = t.p_px.map(|v| if v.is_finite() { v.clamp(0.0, 128.0) } else { 64.0 });
+    f.target_px = t.p_px.map(|v| {
+        if v.is_finite() {
+            v.clamp(0.0, 128.0)
+        } else {
+            64.0
+        }
+    });
     f.translation = si.executed.translation.map(|v| v.clamp(-1.0, 1.0));
     f.progress = (si.progress as f32).clamp(0.0, 1.0);
     f.security = if info.last_security.is_finite() {
@@ -221,7 +229,10 @@ fn fill_frame(
 /// A coordinate within the wire's bound (a NaN becomes 0: the frame is for display only).
 fn position(v: f32) -> f32 {
     if v.is_finite() {
-        v.clamp(-hippo_proto::MAX_ABS_POSITION_M, hippo_proto::MAX_ABS_POSITION_M)
+        v.clamp(
+            -hippo_proto::MAX_ABS_POSITION_M,
+            hippo_proto::MAX_ABS_POSITION_M,
+        )
     } else {
         0.0
     }

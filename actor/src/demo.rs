@@ -85,7 +85,8 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Vec<DemoStep>, DemoError> {
     if bytes.len() < HEADER_BYTES + 4 || &bytes[..8] != MAGIC {
         return Err(corrupt(path, "not a demonstration file (magic)"));
     }
-    let u32_at = |o: usize| u32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
+    let u32_at =
+        |o: usize| u32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
     let u64_at = |o: usize| (u64::from(u32_at(o + 4)) << 32) | u64::from(u32_at(o));
     let version = u32_at(8);
     if version != DEMO_VERSION {

@@ -123,7 +123,11 @@ impl ActorMetrics {
                 "hippo_actor_demo_steps_total",
                 "Steps a replayed demonstration controlled",
             )?,
-            frames_sent: c(r, "hippo_actor_frames_sent_total", "Frames sent to the console")?,
+            frames_sent: c(
+                r,
+                "hippo_actor_frames_sent_total",
+                "Frames sent to the console",
+            )?,
             frames_dropped: c(
                 r,
                 "hippo_actor_frames_dropped_total",

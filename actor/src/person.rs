@@ -15,8 +15,13 @@ use hippo_sim::endoscope::Action;
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum State {
     Policy,
-    Holding { action: Action, last_command: Instant },
-    Grace { until: Instant },
+    Holding {
+        action: Action,
+        last_command: Instant,
+    },
+    Grace {
+        until: Instant,
+    },
 }
 
 /// The person's control of one env.

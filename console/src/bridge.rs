@@ -6,7 +6,9 @@ use std::sync::Arc;
 use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
-use hippo_proto::transport::{PortOptions, Publisher, Subscriber, Transport, TransportError, console};
+use hippo_proto::transport::{
+    PortOptions, Publisher, Subscriber, Transport, TransportError, console,
+};
 use hippo_proto::{Frame, HumanCommand, WatchRequest, command};
 
 use crate::shared::{EncodedFrame, Shared};

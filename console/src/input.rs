@@ -113,17 +113,26 @@ mod tests {
             ("{not json", Refusal::BadJson),
             (r#"{"t":"fly"}"#, Refusal::BadField),
             (r#"{"t":"watch","actor":"0","env":0}"#, Refusal::BadField),
-            (r#"{"t":"watch","actor":0,"env":0,"x":1}"#, Refusal::BadField),
+            (
+                r#"{"t":"watch","actor":0,"env":0,"x":1}"#,
+                Refusal::BadField,
+            ),
             (r#"{"t":"watch","actor":16,"env":0}"#, Refusal::OutOfRange),
             (r#"{"t":"watch","actor":-1,"env":0}"#, Refusal::OutOfRange),
             (r#"{"t":"watch","actor":0,"env":64}"#, Refusal::OutOfRange),
-            (r#"{"t":"key","key":"Escape","down":true}"#, Refusal::OutOfRange),
+            (
+                r#"{"t":"key","key":"Escape","down":true}"#,
+                Refusal::OutOfRange,
+            ),
             (r#"{"t":"watch","actor":1e30,"env":0}"#, Refusal::BadField),
         ] {
             assert_eq!(parse(text, 1024), Err(why), "{text}");
         }
         assert_eq!(
-            parse(&format!(r#"{{"t":"key","key":"{}","down":true}}"#, "a".repeat(2000)), 1024),
+            parse(
+                &format!(r#"{{"t":"key","key":"{}","down":true}}"#, "a".repeat(2000)),
+                1024
+            ),
             Err(Refusal::TooLarge)
         );
     }

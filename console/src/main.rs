@@ -9,7 +9,10 @@ use hippo_proto::metrics::MetricsServer;
 use hippo_proto::transport::{Transport, TransportMetrics, TransportOptions};
 
 #[derive(Debug, Parser)]
-#[command(version, about = "hippo console: watch a run's envs in a browser and take over")]
+#[command(
+    version,
+    about = "hippo console: watch a run's envs in a browser and take over"
+)]
 struct Cli {
     /// The run file (sections [run], [transport], [console] are read).
     #[command(flatten)]

@@ -74,7 +74,11 @@ pub struct Shared {
 }
 
 impl Shared {
-    pub fn new(cfg: ConsoleConfig, metrics: ConsoleMetrics, commands: Sender<HumanCommand>) -> Shared {
+    pub fn new(
+        cfg: ConsoleConfig,
+        metrics: ConsoleMetrics,
+        commands: Sender<HumanCommand>,
+    ) -> Shared {
         // A browser that falls this many frames behind skips to the newest.
         let (frames, _) = broadcast::channel(8);
         Shared {

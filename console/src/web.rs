@@ -46,16 +46,15 @@ fn authorized(shared: &Shared, q: &HashMap<String, String>) -> bool {
     diff == 0
 }
 
-async fn page(State(shared): State<Arc<Shared>>, Query(q): Query<HashMap<String, String>>) -> Response {
+async fn page(
+    State(shared): State<Arc<Shared>>,
+    Query(q): Query<HashMap<String, String>>,
+) -> Response {
     if !authorized(&shared, &q) {
         shared.metrics.refuse("unauthorized");
         return (StatusCode::FORBIDDEN, "token required").into_response();
     }
-    (
-        [(header::CONTENT_TYPE, "text/html; charset=utf-8")],
-        PAGE,
-    )
-        .into_response()
+    ([(header::CONTENT_TYPE, "text/html; charset=utf-8")], PAGE).into_response()
 }
 
 async fn socket(

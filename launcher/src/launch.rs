@@ -438,7 +438,10 @@ fn print_console_url(req: &LaunchRequest, procs: &[Managed]) -> Result<(), Launc
         .access_token
         .map(|t| format!("?token={t}"))
         .unwrap_or_default();
-    println!("console: http://{}:{port}/{token} (watch any env, take over with the arrow keys)", cfg.bind);
+    println!(
+        "console: http://{}:{port}/{token} (watch any env, take over with the arrow keys)",
+        cfg.bind
+    );
     Ok(())
 }
 

@@ -67,7 +67,10 @@ impl ConsoleConfig {
             ));
         }
         if let Some(t) = &self.access_token
-            && (t.len() < 16 || !t.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'))
+            && (t.len() < 16
+                || !t
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_'))
         {
             return Err(ConfigError::invalid(
                 "console.access_token",

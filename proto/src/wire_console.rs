@@ -372,6 +372,10 @@ mod tests {
         g.controller = controller::COUNT;
         assert!(g.validate().is_err());
         assert!(WatchRequest::new(3, 7, 0).validate().is_ok());
-        assert!(WatchRequest::new(MAX_ACTORS as u32, 0, 0).validate().is_err());
+        assert!(
+            WatchRequest::new(MAX_ACTORS as u32, 0, 0)
+                .validate()
+                .is_err()
+        );
     }
 }

@@ -17,8 +17,8 @@ use fantoccini::actions::{InputSource, KeyAction, KeyActions};
 use fantoccini::key::Key;
 use fantoccini::{Client, ClientBuilder};
 use hippo_proto::{BEND_NONE, StepRecord};
-use hippo_testkit::metrics::scrape_totals;
 use hippo_testkit::Proc;
+use hippo_testkit::metrics::scrape_totals;
 use hippo_testkit::{eventually, free_port};
 use hippo_tests::run::{LaunchedRun, workspace};
 use hippo_tests::unique_run_id;
@@ -75,7 +75,11 @@ impl Browser {
         let start = Instant::now();
         let client = loop {
             let connector = hyper_util::client::legacy::connect::HttpConnector::new();
-            match rt.block_on(ClientBuilder::new(connector).capabilities(caps.clone()).connect(&url)) {
+            match rt.block_on(
+                ClientBuilder::new(connector)
+                    .capabilities(caps.clone())
+                    .connect(&url),
+            ) {
                 Ok(c) => break c,
                 Err(e) if start.elapsed() < MIN => {
                     tracing::debug!("chromedriver not ready: {e}");
@@ -245,7 +249,10 @@ fn a_person_takes_over_with_the_papers_keys_and_refused_input_is_counted() {
     }
     assert!(forward.len() >= 2 && bends >= 1, "{forward:?} {bends}");
     assert!(forward.windows(2).all(|w| w[0] <= w[1]), "{forward:?}");
-    assert!(forward.last() > forward.first(), "a longer hold, a larger command: {forward:?}");
+    assert!(
+        forward.last() > forward.first(),
+        "a longer hold, a larger command: {forward:?}"
+    );
 
     // The replay server stored exactly those steps with M_t = 1, and no other.
     let mut want: Vec<Key5> = demo
@@ -277,7 +284,11 @@ fn a_person_takes_over_with_the_papers_keys_and_refused_input_is_counted() {
     // actor out of range, then takes env 0; the page's own key is then refused as a second
     // controller. When the second browser goes away, control is back at once.
     let ws = url.replacen("http://", "ws://", 1).replace("/?", "/ws?");
-    let ws = if ws.ends_with('/') { format!("{ws}ws") } else { ws };
+    let ws = if ws.ends_with('/') {
+        format!("{ws}ws")
+    } else {
+        ws
+    };
     b.js(&format!(
         r#"window.second = new WebSocket({ws:?});
            window.second.onopen = () => {{
@@ -297,13 +308,21 @@ fn a_person_takes_over_with_the_papers_keys_and_refused_input_is_counted() {
     });
     b.js("window.second.close(); return true;");
     eventually(MIN, "control back when the second browser left", || {
-        (labelled(actor, "hippo_actor_person_commands_total", ("kind", "abandon")) >= 1.0)
+        (labelled(
+            actor,
+            "hippo_actor_person_commands_total",
+            ("kind", "abandon"),
+        ) >= 1.0)
             .then_some(())
     });
     let after = total(actor, "hippo_actor_person_steps_total");
     std::thread::sleep(Duration::from_secs(1));
     assert_eq!(total(actor, "hippo_actor_person_steps_total"), after);
-    for (cause, n) in [("bad_json", 1.0), ("out_of_range", 1.0), ("second_controller", 1.0)] {
+    for (cause, n) in [
+        ("bad_json", 1.0),
+        ("out_of_range", 1.0),
+        ("second_controller", 1.0),
+    ] {
         assert_eq!(
             labelled(console, "hippo_console_refused_total", ("cause", cause)),
             n,
