@@ -40,8 +40,8 @@ fn authorized(shared: &Shared, q: &HashMap<String, String>) -> bool {
     let got = q.get("token").map(String::as_str).unwrap_or("");
     let (a, b) = (want.as_bytes(), got.as_bytes());
     let mut diff = a.len() ^ b.len();
-    for i in 0..a.len() {
-        diff |= usize::from(a[i] ^ b.get(i).copied().unwrap_or(0));
+    for (i, x) in a.iter().enumerate() {
+        diff |= usize::from(x ^ b.get(i).copied().unwrap_or(0));
     }
     diff == 0
 }

@@ -88,7 +88,10 @@ impl WireKind {
                 MAX_BATCH,
             ),
             // The RGB image and the depth map lie side by side at the frame's start.
-            WireKind::Frame => vec![0..offset_of!(Frame, depth) + DEPTH_BYTES],
+            WireKind::Frame => {
+                let rgb_and_depth = 0..offset_of!(Frame, depth) + DEPTH_BYTES;
+                vec![rgb_and_depth]
+            }
             _ => Vec::new(),
         };
         let mut out = Vec::with_capacity(images.len() + 1);
