@@ -33,6 +33,7 @@
 //!   validation, wake-ups) for every service.
 
 mod backoff;
+pub mod console;
 mod context;
 mod endpoint;
 mod error;
