@@ -572,7 +572,7 @@ impl<'a> ActorLoop<'a> {
                 (controller::DEMO, Some(_)) => metrics.demo_steps.inc(),
                 _ => {}
             }
-            if self.console.watched(i, Instant::now()) {
+            if self.console.frame_due(i, Instant::now()) {
                 let info = FrameInfo {
                     episode: lane.episode,
                     policy_version: self.version,

@@ -21,6 +21,11 @@ const FRAME_DEADLINE: Duration = Duration::from_millis(1);
 /// Messages of each console service taken per turn; the queues hold fewer.
 const MAX_PER_TURN: usize = 64;
 
+/// Shortest time between two frames of one env. Building a frame costs about 200 us
+/// (`console-bench`: a third of an env step); an env steps at hundreds of Hz while a screen
+/// shows 60 frames a second at most, so frames beyond 30 a second would only slow the actor.
+const FRAME_INTERVAL: Duration = Duration::from_micros(33_333);
+
 /// What the frame of one env needs beyond the env itself.
 #[derive(Debug, Clone, Copy)]
 pub struct FrameInfo {
@@ -39,6 +44,8 @@ pub struct ConsoleLink {
     frames: Publisher<Frame>,
     watch_lapse: Duration,
     watched_until: Vec<Option<Instant>>,
+    /// When each env's last frame was sent.
+    last_frame: Vec<Option<Instant>>,
     persons: Vec<PersonControl>,
 }
 
@@ -64,6 +71,7 @@ impl ConsoleLink {
             frames: transport.port(&console::FRAMES, &opts)?,
             watch_lapse: Duration::from_secs_f64(cfg.watch_lapse_s),
             watched_until: vec![None; envs],
+            last_frame: vec![None; envs],
             persons: vec![person; envs],
         })
     }
@@ -142,6 +150,12 @@ impl ConsoleLink {
         slot.is_some()
     }
 
+    /// Env `i` is watched at `now` and its last frame is at least [`FRAME_INTERVAL`] old: send
+    /// one with [`ConsoleLink::send_frame`].
+    pub fn frame_due(&mut self, i: usize, now: Instant) -> bool {
+        self.watched(i, now) && self.last_frame.get(i).is_some_and(|&t| frame_due(t, now))
+    }
+
     /// Sends env `i`'s frame after `step`. A frame nobody takes in time is dropped (counted).
     pub fn send_frame(
         &mut self,
@@ -153,6 +167,9 @@ impl ConsoleLink {
     ) {
         let envs = self.watched_until.len() as u32;
         let actor_id = self.actor_id;
+        if let Some(t) = self.last_frame.get_mut(i) {
+            *t = Some(Instant::now());
+        }
         let sent = self.frames.send_with(|f| {
             fill_frame(f, actor_id, i as u32, envs, env, step, &info);
         });
@@ -161,6 +178,11 @@ impl ConsoleLink {
             Err(_) => metrics.frames_dropped.inc(),
         }
     }
+}
+
+/// A frame whose predecessor went out at `last` may go out at `now`.
+fn frame_due(last: Option<Instant>, now: Instant) -> bool {
+    last.is_none_or(|t| now.saturating_duration_since(t) >= FRAME_INTERVAL)
 }
 
 fn fill_frame(
@@ -235,5 +257,21 @@ fn position(v: f32) -> f32 {
         )
     } else {
         0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frames_of_one_env_are_at_least_an_interval_apart() {
+        let t0 = Instant::now();
+        assert!(frame_due(None, t0), "the first frame goes at once");
+        assert!(!frame_due(Some(t0), t0));
+        assert!(!frame_due(Some(t0), t0 + FRAME_INTERVAL / 2));
+        assert!(frame_due(Some(t0), t0 + FRAME_INTERVAL));
+        // A clock read before the last frame (another thread's instant) is not due, not a panic.
+        assert!(!frame_due(Some(t0 + FRAME_INTERVAL), t0));
     }
 }

@@ -25,6 +25,7 @@ mod seeds;
 
 pub use actor::{ActorSetup, ActorSummary, run as run_actor};
 pub use config::{ActorConfig, check_reward_bound};
+pub use console::{ConsoleLink, FrameInfo};
 pub use demo::{
     DEMO_VERSION, DemoError, DemoRecorder, DemoSource, DemoStep, Takeover, read as read_demo,
     takeovers, write as write_demo,
